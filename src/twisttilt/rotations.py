@@ -1,0 +1,149 @@
+"""Rotation helpers on arrays with leading batch axes ``(..., 3)`` / ``(..., 3, 3)``.
+
+Quaternions are always scalar-first (``q_wxyz``), as MuJoCo stores them. Euler angles are the
+intrinsic Z-Y-X sequence (yaw, pitch, roll) of DESIGN.md §3, returned and taken as ``(..., 3)`` arrays
+ordered ``(roll, pitch, yaw)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 3, 3)`` cross-product matrix ``[v]×`` so that ``[v]× w = v × w``."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2
+    )
+
+
+def vee(m: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 3)`` vector of a skew-symmetric ``(..., 3, 3)`` matrix (inverse of skew)."""
+    return np.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], -1)
+
+
+_CYC1 = np.array([1, 2, 0])
+_CYC2 = np.array([2, 0, 1])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return ``a × b`` over the last axis; cheaper than ``np.cross`` on small arrays."""
+    return a[..., _CYC1] * b[..., _CYC2] - a[..., _CYC2] * b[..., _CYC1]
+
+
+def axis_rotation(axis: str, angle_rad: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 3, 3)`` rotation by ``angle_rad`` about the principal ``axis`` ('x', 'y', 'z')."""
+    a = np.asarray(angle_rad, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    if axis == "x":
+        rows = [[o, z, z], [z, c, -s], [z, s, c]]
+    elif axis == "y":
+        rows = [[c, z, s], [z, o, z], [-s, z, c]]
+    elif axis == "z":
+        rows = [[c, -s, z], [s, c, z], [z, z, o]]
+    else:
+        raise ValueError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
+    return np.stack([np.stack(r, -1) for r in rows], -2)
+
+
+def _quat_quadratic_form() -> np.ndarray:
+    """Return C ``(16, 9)`` with ``R.ravel() = (q qᵀ).ravel() @ C`` for a unit quaternion q (w first)."""
+    C = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+    entries = {
+        (0, 0): [(w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1)],
+        (1, 1): [(w, w, 1), (x, x, -1), (y, y, 1), (z, z, -1)],
+        (2, 2): [(w, w, 1), (x, x, -1), (y, y, -1), (z, z, 1)],
+        (0, 1): [(x, y, 2), (w, z, -2)], (1, 0): [(x, y, 2), (w, z, 2)],
+        (0, 2): [(x, z, 2), (w, y, 2)], (2, 0): [(x, z, 2), (w, y, -2)],
+        (1, 2): [(y, z, 2), (w, x, -2)], (2, 1): [(y, z, 2), (w, x, 2)],
+    }
+    for (i, j), terms in entries.items():
+        for k, m, c in terms:
+            C[k, m, i, j] += c
+    return C.reshape(16, 9)
+
+
+_QUAT_TO_MAT = _quat_quadratic_form()
+
+
+def quat_wxyz2mat(q_wxyz: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 3, 3)`` rotation matrix of a unit quaternion ``(..., 4)`` (w first).
+
+    Uses the homogeneous quadratic form R = Σ C q_k q_m (one outer product and one matrix product), which
+    is exact for unit quaternions and much cheaper than assembling nine entries on small arrays.
+    """
+    q = np.asarray(q_wxyz, dtype=float)
+    outer = (q[..., :, None] * q[..., None, :]).reshape(*q.shape[:-1], 16)
+    return (outer @ _QUAT_TO_MAT).reshape(*q.shape[:-1], 3, 3)
+
+
+def mat2quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 4)`` unit quaternion (w first, w ≥ 0) of a rotation matrix ``(..., 3, 3)``."""
+    R = np.asarray(R, dtype=float)
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    # Shepperd's method: pick the largest of 4|q_k|² for numerical safety.
+    cand = np.stack(
+        [1 + tr, 1 + 2 * R[..., 0, 0] - tr, 1 + 2 * R[..., 1, 1] - tr, 1 + 2 * R[..., 2, 2] - tr], -1
+    )
+    k = np.argmax(cand, axis=-1)
+    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 1e-300))
+    r21, r12 = R[..., 2, 1], R[..., 1, 2]
+    r02, r20 = R[..., 0, 2], R[..., 2, 0]
+    r10, r01 = R[..., 1, 0], R[..., 0, 1]
+    q0 = np.stack([s / 2, (r21 - r12) / (2 * s), (r02 - r20) / (2 * s), (r10 - r01) / (2 * s)], -1)
+    q1 = np.stack([(r21 - r12) / (2 * s), s / 2, (r01 + r10) / (2 * s), (r02 + r20) / (2 * s)], -1)
+    q2 = np.stack([(r02 - r20) / (2 * s), (r01 + r10) / (2 * s), s / 2, (r12 + r21) / (2 * s)], -1)
+    q3 = np.stack([(r10 - r01) / (2 * s), (r02 + r20) / (2 * s), (r12 + r21) / (2 * s), s / 2], -1)
+    q = np.choose(k[..., None], [q0, q1, q2, q3])
+    q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def euler_zyx2mat(rpy_rad: np.ndarray) -> np.ndarray:
+    """Return ``R = Rz(yaw) Ry(pitch) Rx(roll)`` ``(..., 3, 3)`` from ``(..., 3)`` (roll, pitch, yaw) in rad."""
+    rpy = np.asarray(rpy_rad, dtype=float)
+    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
+    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
+    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
+
+
+def mat2euler_zyx(R: np.ndarray) -> np.ndarray:
+    """Return ``(..., 3)`` intrinsic Z-Y-X angles (roll, pitch, yaw) in rad of ``R`` ``(..., 3, 3)``."""
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, yaw], -1)
+
+
+def euler_rates2body_rates(rpy_rad: np.ndarray, rpy_rate_rad_s: np.ndarray) -> np.ndarray:
+    """Return the body rate ``w_B`` ``(..., 3)`` in rad/s of Z-Y-X Euler angles moving at the given rates."""
+    r, p = rpy_rad[..., 0], rpy_rad[..., 1]
+    dr, dp, dy = rpy_rate_rad_s[..., 0], rpy_rate_rad_s[..., 1], rpy_rate_rad_s[..., 2]
+    return np.stack(
+        [
+            dr - np.sin(p) * dy,
+            np.cos(r) * dp + np.sin(r) * np.cos(p) * dy,
+            -np.sin(r) * dp + np.cos(r) * np.cos(p) * dy,
+        ],
+        -1,
+    )
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Return angles wrapped to ``[-π, π)``."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

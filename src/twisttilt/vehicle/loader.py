@@ -1,0 +1,320 @@
+"""Load a vehicle TOML file into a validated :class:`~twisttilt.vehicle.params.Vehicle`.
+
+Every error names the file, the dotted key, the value found and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from twisttilt.rotations import AXIS_INDEX
+from twisttilt.vehicle.params import (
+    Arm,
+    GearMotor,
+    Inertial,
+    Joint,
+    PointMass,
+    PropellerMotor,
+    Rotor,
+    Supply,
+    Vehicle,
+    VehicleError,
+)
+
+SOURCE_PREFIXES = ("dissertation", "assumed", "fitted")
+_SPIN = {"ccw": 1, "cw": -1}
+
+
+class VehicleFileError(VehicleError):
+    """A vehicle file cannot be read: names the file, the key and what was expected."""
+
+
+def builtin_vehicles() -> list[str]:
+    """Return the names of the vehicle files shipped with twisttilt."""
+    data = resources.files("twisttilt.vehicle") / "data"
+    return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+
+
+def vehicle_path(name_or_path: str | Path) -> Path:
+    """Return the path of a built-in vehicle name or of an existing file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise VehicleFileError(f"{p}: no such vehicle file")
+        return p
+    candidate = resources.files("twisttilt.vehicle") / "data" / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        raise VehicleFileError(
+            f"unknown vehicle {str(name_or_path)!r}: expected one of {builtin_vehicles()} or a .toml path"
+        )
+    return Path(str(candidate))
+
+
+class _Reader:
+    """Reads typed, provenance-carrying values out of nested TOML tables."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.provenance: dict[str, str] = {}
+
+    def fail(self, key: str, msg: str) -> VehicleFileError:
+        return VehicleFileError(f"{self.path}: key '{key}': {msg}")
+
+    def table(self, tbl: dict, key: str, where: str) -> dict:
+        if key not in tbl:
+            raise self.fail(f"{where}{key}", "missing table")
+        if not isinstance(tbl[key], dict):
+            raise self.fail(f"{where}{key}", f"expected a table, got {tbl[key]!r}")
+        return tbl[key]
+
+    def string(self, tbl: dict, key: str, where: str, choices: tuple[str, ...] | None = None) -> str:
+        if key not in tbl:
+            raise self.fail(f"{where}{key}", "missing" + (f"; expected one of {list(choices)}" if choices else ""))
+        val = tbl[key]
+        if not isinstance(val, str) or (choices is not None and val not in choices):
+            expected = f"one of {list(choices)}" if choices else "a string"
+            raise self.fail(f"{where}{key}", f"expected {expected}, got {val!r}")
+        return val
+
+    def number(
+        self, tbl: dict, key: str, where: str, *, size: int | None = None, lo: float = -math.inf,
+        hi: float = math.inf, lo_open: bool = False, unit: str = "",
+    ) -> Any:
+        """Return a float (``size=None``) or a tuple of ``size`` floats from ``{value, source}``."""
+        full = f"{where}{key}"
+        if key not in tbl:
+            raise self.fail(full, f"missing; expected {{ value = ..., source = ... }} in {unit}")
+        entry = tbl[key]
+        if not isinstance(entry, dict) or set(entry) != {"value", "source"}:
+            raise self.fail(full, f"expected {{ value = ..., source = \"...\" }}, got {entry!r}")
+        source = entry["source"]
+        if not isinstance(source, str) or not source.startswith(SOURCE_PREFIXES):
+            raise self.fail(full, f"source must start with one of {list(SOURCE_PREFIXES)}, got {source!r}")
+        raw = entry["value"]
+        values = raw if isinstance(raw, list) else [raw]
+        want = 1 if size is None else size
+        if (size is None) == isinstance(raw, list) or len(values) != want:
+            shape = "a number" if size is None else f"a list of {size} numbers"
+            raise self.fail(full, f"expected {shape} in {unit}, got {raw!r}")
+        out = []
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise self.fail(full, f"expected a finite number in {unit}, got {v!r}")
+            bad = v <= lo if lo_open else v < lo
+            if bad or v > hi:
+                rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
+                raise self.fail(full, f"value {v} is outside the allowed range {rng} {unit}")
+            out.append(float(v))
+        self.provenance[full] = source
+        return out[0] if size is None else tuple(out)
+
+    @staticmethod
+    def only(tbl: dict, allowed: set[str], where: str, fail) -> None:
+        extra = sorted(set(tbl) - allowed)
+        if extra:
+            raise fail(f"{where}{extra[0]}", f"unknown key; expected one of {sorted(allowed)}")
+
+
+_PART_KEYS = {"mass_kg", "axis_inertia_kg_m2", "com_m", "transverse_inertia_kg_m2"}
+
+
+def _part(r: _Reader, tbl: dict, where: str, name: str, axis: str) -> Inertial:
+    """Build an Inertial whose inertia about the joint ``axis`` (through the origin) equals the table's.
+
+    The principal moment along ``axis`` is the tabulated axis inertia minus the parallel-axis term of the
+    centre-of-mass offset; the other two are the ``transverse_inertia_kg_m2`` pair, in x, y, z order.
+    """
+    mass = r.number(tbl, "mass_kg", where, lo=0.0, lo_open=True, hi=100.0, unit="kg")
+    i_axis = r.number(tbl, "axis_inertia_kg_m2", where, lo=0.0, lo_open=True, hi=10.0, unit="kg·m²")
+    com = r.number(tbl, "com_m", where, size=3, lo=-2.0, hi=2.0, unit="m")
+    transverse = r.number(tbl, "transverse_inertia_kg_m2", where, size=2, lo=0.0, hi=10.0, unit="kg·m²")
+    k = AXIS_INDEX[axis]
+    offset2 = sum(c * c for j, c in enumerate(com) if j != k)
+    i_com_axis = i_axis - mass * offset2
+    if i_com_axis <= 0:
+        raise r.fail(
+            f"{where}com_m",
+            f"a {math.sqrt(offset2):.3f} m offset of {mass} kg alone exceeds the axis inertia {i_axis} kg·m²",
+        )
+    principal = list(transverse)
+    principal.insert(k, i_com_axis)
+    try:
+        return Inertial(name=name, mass_kg=mass, com_m=com, inertia_kg_m2=tuple(principal))
+    except VehicleError as e:
+        raise r.fail(f"{where}transverse_inertia_kg_m2", str(e)) from None
+
+
+_GEAR_KEYS = {
+    "gear_ratio": (1.0, 1e4, "-"), "torque_constant_N_m_A": (1e-6, 10, "N·m/A"), "resistance_ohm": (1e-4, 1e3, "Ω"),
+    "inductance_H": (0, 1, "H"), "rotor_inertia_kg_m2": (0, 1, "kg·m²"), "viscous_N_m_s_rad": (0, 100, "N·m·s/rad"),
+    "coulomb_N_m": (0, 100, "N·m"), "stribeck_N_m": (0, 100, "N·m"), "stribeck_velocity_rad_s": (1e-6, 100, "rad/s"),
+    "encoder_counts_per_rev": (1, 1e9, "counts"), "supply_V": (0.1, 1e3, "V"),
+}
+_BLDC_KEYS = {
+    "kv_rpm_V": (1, 1e5, "rpm/V"), "resistance_ohm": (1e-5, 100, "Ω"), "no_load_current_A": (0, 100, "A"),
+    "rotor_inertia_kg_m2": (0, 1, "kg·m²"), "current_limit_A": (0.01, 1e4, "A"),
+}
+
+
+def _motors(r: _Reader, doc: dict) -> dict[str, GearMotor | PropellerMotor]:
+    out: dict[str, GearMotor | PropellerMotor] = {}
+    for name, tbl in doc.get("motors", {}).items():
+        w = f"motors.{name}."
+        if not isinstance(tbl, dict):
+            raise r.fail(f"motors.{name}", "expected a table")
+        kind = r.string(tbl, "kind", w, choices=("gearmotor", "bldc"))
+        keys = _GEAR_KEYS if kind == "gearmotor" else _BLDC_KEYS
+        r.only(tbl, {"kind", *keys}, w, r.fail)
+        vals = {k: r.number(tbl, k, w, lo=lo, hi=hi, unit=u) for k, (lo, hi, u) in keys.items()}
+        try:
+            if kind == "gearmotor":
+                counts = vals["encoder_counts_per_rev"]
+                if counts != int(counts):
+                    raise r.fail(f"{w}encoder_counts_per_rev", f"expected a whole number of counts, got {counts}")
+                vals["encoder_counts_per_rev"] = int(counts)
+                out[name] = GearMotor(name=name, **vals)
+            else:
+                out[name] = PropellerMotor(name=name, **vals)
+        except VehicleFileError:
+            raise
+        except VehicleError as e:
+            raise r.fail(f"motors.{name}", str(e)) from None
+    return out
+
+
+def _motor_ref(r: _Reader, tbl: dict, where: str, motors: dict, kind: type):
+    if "motor" not in tbl:
+        return None
+    name = r.string(tbl, "motor", where, choices=tuple(n for n, m in motors.items() if isinstance(m, kind)))
+    return motors[name]
+
+
+def _arm_type(r: _Reader, tbl: dict, where: str, spin: int, motors: dict) -> dict:
+    r.only(tbl, {"distance_m", "height_m", "joints", "rotor"}, where, r.fail)
+    joints_raw = tbl.get("joints", [])
+    if not isinstance(joints_raw, list):
+        raise r.fail(f"{where}joints", "expected an array of tables [[...joints]]")
+    joints = []
+    for k, jt in enumerate(joints_raw):
+        jw = f"{where}joints[{k}]."
+        r.only(jt, {"name", "axis", "limits_deg", "motor"} | _PART_KEYS, jw, r.fail)
+        name = r.string(jt, "name", jw)
+        axis = r.string(jt, "axis", jw, choices=tuple(AXIS_INDEX))
+        lo, hi = r.number(jt, "limits_deg", jw, size=2, lo=-720.0, hi=720.0, unit="deg")
+        if lo >= hi:
+            raise r.fail(f"{jw}limits_deg", f"lower limit {lo} must be below upper limit {hi}")
+        joints.append(
+            Joint(name, axis, math.radians(lo), math.radians(hi), _part(r, jt, jw, f"{name} arm", axis),
+                  motor=_motor_ref(r, jt, jw, motors, GearMotor))
+        )
+    rw = f"{where}rotor."
+    rt = r.table(tbl, "rotor", where)
+    r.only(rt, {"thrust_coefficient_N_s2", "drag_coefficient_N_m_s2", "max_speed_rad_s", "diameter_m", "motor"}
+           | _PART_KEYS, rw, r.fail)
+    rotor = Rotor(
+        spin=spin,
+        thrust_coefficient_N_s2=r.number(rt, "thrust_coefficient_N_s2", rw, lo=0, lo_open=True, hi=1, unit="N·s²"),
+        drag_coefficient_N_m_s2=r.number(rt, "drag_coefficient_N_m_s2", rw, lo=0, hi=1, unit="N·m·s²"),
+        max_speed_rad_s=r.number(rt, "max_speed_rad_s", rw, lo=0, lo_open=True, hi=1e5, unit="rad/s"),
+        diameter_m=r.number(rt, "diameter_m", rw, lo=0, lo_open=True, hi=10, unit="m"),
+        link=_part(r, rt, rw, "propeller", "z"),
+        motor=_motor_ref(r, rt, rw, motors, PropellerMotor),
+    )
+    return {
+        "distance_m": r.number(tbl, "distance_m", where, lo=0, lo_open=True, hi=20, unit="m"),
+        "height_m": r.number(tbl, "height_m", where, lo=-5, hi=5, unit="m"),
+        "joints": tuple(joints),
+        "rotor": rotor,
+    }
+
+
+def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
+    """Return the :class:`Vehicle` of a built-in name (e.g. ``"twist-tilt-quad"``) or a TOML path."""
+    path = vehicle_path(name_or_path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise VehicleFileError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise VehicleFileError(f"{path}: not a UTF-8 text file: {e}") from None
+    r = _Reader(path)
+    r.only(doc, {"schema", "name", "description", "environment", "body", "offset_masses", "motors", "supply",
+                 "arm_types", "arms"}, "", r.fail)
+    if doc.get("schema") != 1:
+        raise r.fail("schema", f"expected 1, got {doc.get('schema')!r}")
+    name = r.string(doc, "name", "")
+
+    env = r.table(doc, "environment", "")
+    r.only(env, {"gravity_m_s2"}, "environment.", r.fail)
+    gravity = r.number(env, "gravity_m_s2", "environment.", lo=0, lo_open=True, hi=100, unit="m/s²")
+
+    bt = r.table(doc, "body", "")
+    r.only(bt, {"mass_kg", "principal_inertia_kg_m2", "com_m"}, "body.", r.fail)
+    body_mass = r.number(bt, "mass_kg", "body.", lo=0, lo_open=True, hi=1000, unit="kg")
+    body_com = r.number(bt, "com_m", "body.", size=3, lo=-2, hi=2, unit="m")
+    body_inertia = r.number(bt, "principal_inertia_kg_m2", "body.", size=3, lo=0, lo_open=True, hi=1e3,
+                            unit="kg·m²")
+    try:
+        body = Inertial(name="body", mass_kg=body_mass, com_m=body_com, inertia_kg_m2=body_inertia)
+    except VehicleError as e:
+        raise r.fail("body.principal_inertia_kg_m2", str(e)) from None
+
+    offset_masses = []
+    for k, om in enumerate(doc.get("offset_masses", [])):
+        w = f"offset_masses[{k}]."
+        r.only(om, {"name", "mass_kg", "position_m"}, w, r.fail)
+        offset_masses.append(
+            PointMass(
+                name=r.string(om, "name", w),
+                mass_kg=r.number(om, "mass_kg", w, lo=0, hi=100, unit="kg"),
+                position_m=r.number(om, "position_m", w, size=3, lo=-5, hi=5, unit="m"),
+            )
+        )
+
+    motors = _motors(r, doc)
+    supply = None
+    if "supply" in doc:
+        st = r.table(doc, "supply", "")
+        r.only(st, {"nominal_V", "empty_V", "internal_resistance_ohm", "capacity_Ah"}, "supply.", r.fail)
+        vals = {
+            "nominal_V": r.number(st, "nominal_V", "supply.", lo=0, lo_open=True, hi=1e3, unit="V"),
+            "empty_V": r.number(st, "empty_V", "supply.", lo=0, lo_open=True, hi=1e3, unit="V"),
+            "internal_resistance_ohm": r.number(st, "internal_resistance_ohm", "supply.", lo=0, hi=100, unit="Ω"),
+            "capacity_Ah": r.number(st, "capacity_Ah", "supply.", lo=0, lo_open=True, hi=1e4, unit="A·h"),
+        }
+        try:
+            supply = Supply(**vals)
+        except VehicleError as e:
+            raise r.fail("supply", str(e)) from None
+
+    types = r.table(doc, "arm_types", "")
+    arms_raw = doc.get("arms")
+    if not isinstance(arms_raw, list) or not arms_raw:
+        raise r.fail("arms", "expected at least one [[arms]] table")
+    arms = []
+    for k, at in enumerate(arms_raw):
+        w = f"arms[{k}]."
+        r.only(at, {"name", "type", "azimuth_deg", "spin", "distance_m", "height_m"}, w, r.fail)
+        type_name = r.string(at, "type", w, choices=tuple(types))
+        spin = _SPIN[r.string(at, "spin", w, choices=tuple(_SPIN))]
+        spec = _arm_type(r, types[type_name], f"arm_types.{type_name}.", spin, motors)
+        for override in ("distance_m", "height_m"):
+            if override in at:
+                spec[override] = r.number(at, override, w, lo=-20, hi=20, unit="m")
+        azimuth = r.number(at, "azimuth_deg", w, lo=-360, hi=360, unit="deg")
+        arm_name = r.string(at, "name", w)
+        try:
+            arms.append(Arm(name=arm_name, azimuth_rad=math.radians(azimuth), **spec))
+        except VehicleError as e:
+            raise r.fail(f"arms[{k}]", str(e)) from None
+    try:
+        return Vehicle(
+            name=name, body=body, offset_masses=tuple(offset_masses), arms=tuple(arms), gravity_m_s2=gravity,
+            supply=supply, provenance=dict(r.provenance), source=str(path),
+        )
+    except VehicleError as e:
+        raise VehicleFileError(f"{path}: {e}") from None

@@ -1,0 +1,124 @@
+"""The vehicle file: values and provenance from the dissertation, and clear errors for bad files."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twisttilt import load_vehicle
+from twisttilt.vehicle import VehicleFileError, builtin_vehicles, lumped_mass_properties
+from twisttilt.vehicle.loader import vehicle_path
+
+TABLE_2_1 = {  # part: (mass kg, inertia about its joint axis kg·m²)
+    "alpha": (0.251, 9368.3e-6),
+    "beta": (0.227, 42.4e-6),
+    "propeller": (0.023, 244.9e-6),
+}
+
+
+def test_builtin_vehicle_matches_table_2_1(vehicle):
+    assert builtin_vehicles() == ["twist-tilt-quad"]
+    assert vehicle.n_arms == 4
+    assert vehicle.body.mass_kg == 3.459
+    np.testing.assert_allclose(vehicle.body.inertia_kg_m2, [0.13343, 0.13343, 0.26605])
+    assert vehicle.mass_kg == pytest.approx(3.459 + 0.225 + 4 * (0.251 + 0.227 + 0.023))
+    for arm in vehicle.arms:
+        alpha, beta = arm.joints
+        assert (alpha.name, alpha.axis, beta.name, beta.axis) == ("alpha", "x", "beta", "y")
+        for part, axis in ((alpha.link, "x"), (beta.link, "y"), (arm.rotor.link, "z")):
+            key = "propeller" if part.name == "propeller" else part.name.split()[0]
+            mass, inertia = TABLE_2_1[key]
+            assert part.mass_kg == mass
+            # The full tensor is built so that its value about the joint axis equals Table 2.1's.
+            assert part.inertia_about_origin_axis(axis) == pytest.approx(inertia, rel=1e-12)
+
+
+def test_geometry_and_spin_follow_design_conventions(vehicle):
+    arrays = vehicle.arrays()
+    np.testing.assert_allclose(
+        arrays.p_BA_m, [[0.66, 0, 0], [0, 0.66, 0], [-0.66, 0, 0], [0, -0.66, 0]], atol=1e-12
+    )
+    np.testing.assert_array_equal(arrays.spin, [1, -1, 1, -1])
+    assert arrays.thrust_coefficient_N_s2 == pytest.approx([8.3e-5] * 4)
+
+
+def test_every_number_carries_provenance(vehicle):
+    lines = vehicle_path("twist-tilt-quad").read_text().splitlines()
+    n_values = sum(bool(re.search(r"=\s*\{\s*value\s*=", ln)) for ln in lines if not ln.lstrip().startswith("#"))
+    assert n_values >= 20
+    # Every {value, source} entry in the file was read and its source recorded under its dotted key.
+    assert len(vehicle.provenance) == n_values
+    for key, source in vehicle.provenance.items():
+        assert source.startswith(("dissertation", "assumed", "fitted")), key
+        if source.startswith("assumed"):
+            assert len(source) > len("assumed: ") + 10, f"{key}: an assumption needs a reason"
+
+
+def test_myrio_offset_gives_plus_roll_minus_pitch_bias(vehicle):
+    mp = lumped_mass_properties(vehicle)
+    # Gravity torque about B of the offset centre of mass, body level: c × (0, 0, -m g).
+    tau = np.cross(mp.com_B_m, [0, 0, -mp.mass_kg * 9.81])
+    assert tau[0] > 0 and tau[1] < 0
+    centred = lumped_mass_properties(vehicle, include_offset_masses=False)
+    np.testing.assert_allclose(centred.com_B_m, 0, atol=1e-12)
+    # Lumped inertia: symmetric vehicle, roll = pitch, and arms at D dominate.
+    I = centred.inertia_origin_B_kg_m2
+    assert I[0, 0] == pytest.approx(I[1, 1])
+    assert I[2, 2] == pytest.approx(0.26605 + 4 * 0.501 * 0.66**2, rel=0.02)
+
+
+def test_vehicle_with_three_arms_loads(tmp_path):
+    """Nothing assumes four arms: a tricopter made by editing the file loads and has 3 arms."""
+    text = vehicle_path("twist-tilt-quad").read_text()
+    head, *arms = text.split("[[arms]]")
+    tri = head + "".join(
+        "[[arms]]" + re.sub(r"azimuth_deg = \{ value = [0-9.]+", f"azimuth_deg = {{ value = {a}", blk)
+        for blk, a in zip(arms[:3], (0.0, 120.0, 240.0), strict=True)
+    )
+    p = tmp_path / "tri.toml"
+    p.write_text(tri)
+    v = load_vehicle(p)
+    assert v.n_arms == 3
+    np.testing.assert_allclose(lumped_mass_properties(v).com_B_m[:2], [0.0 + (-0.09 * 0.225) / v.mass_kg] * 2,
+                               atol=1e-3)
+
+
+def _mutated(tmp_path: Path, old: str, new: str) -> Path:
+    text = vehicle_path("twist-tilt-quad").read_text()
+    assert old in text, old
+    p = tmp_path / "bad.toml"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "expect"),
+    [
+        ("mass_kg = { value = 3.459", "mass_kg = { value = -3.459", r"body\.mass_kg.*outside.*kg"),
+        ('mass_kg = { value = 3.459, source = "dissertation Table 2.1 (body)" }', "", r"body\.mass_kg.*missing"),
+        ("distance_m = { value = 0.66", 'distance_m = { value = "far"', r"distance_m.*finite number in m"),
+        ('source = "dissertation Table 2.1 (body)"', 'source = "my guess"', r"body\.mass_kg.*source must start"),
+        ("mass_kg = { value = 3.459", "mas_kg = 1\nmass_kg = { value = 3.459", r"body\.mas_kg.*unknown key"),
+        ('spin = "cw"', 'spin = "sideways"', r"arms\[1\]\.spin.*'ccw', 'cw'"),
+        ('axis = "x"', 'axis = "q"', r"joints\[0\]\.axis.*'x', 'y', 'z'"),
+        ("value = [0.006, 0.006]", "value = [0.0001, 0.0001]", r"triangle inequality"),
+        ("value = [-180.0, 180.0]", "value = [180.0, -180.0]", r"limits_deg.*lower limit"),
+        ("principal_inertia_kg_m2 = { value = [0.13343, 0.13343, 0.26605]",
+         "principal_inertia_kg_m2 = { value = [0.13343, 0.13343]", r"list of 3 numbers"),
+        ("schema = 1", "schema = 1\n[broken", r"not valid TOML"),
+    ],
+)
+def test_bad_vehicle_file_names_file_key_and_expectation(tmp_path, old, new, expect):
+    p = _mutated(tmp_path, old, new)
+    with pytest.raises(VehicleFileError) as info:
+        load_vehicle(p)
+    msg = str(info.value)
+    assert str(p) in msg
+    assert re.search(expect, msg), msg
+    assert "\n" not in msg
+
+
+def test_unknown_vehicle_name_lists_the_builtins():
+    with pytest.raises(VehicleFileError, match=r"unknown vehicle 'nope'.*twist-tilt-quad"):
+        load_vehicle("nope")
