@@ -1,0 +1,289 @@
+"""Control allocation: body wrench U = (u_F, u_τ) to joint angles and propeller speeds (chapter 5).
+
+* 12-input scheme (eq. 5.7–5.11): ``U = W q`` with ``q`` the stacked per-arm body-frame thrust vectors
+  ``q_i = ω_i² R_BA,i t_i`` (rad²/s², eq. 4.9); the minimum-norm ``q = W⁺ U`` then goes through the
+  inverse kinematics of every arm.
+* 6-input scheme (eq. 5.12–5.17): every thrust points along ``n = u_F / |u_F|``; each arm's joint angles
+  come from the IK of ``n`` in its frame, and the squared speeds from the 4×n system
+  ``[ρ; u_τ] = A(φ, θ) ω²`` derived here from the general map (:func:`parallel_thrust_matrix`).
+
+Spin convention (DESIGN.md §3, eq. 4.2): ``spin_i = +1`` (ccw seen from above, arms 1 and 3) puts the drag
+torque ``−C_τ ω² t`` on the body, so ``J_i = C_p [d_i]× − spin_i C_τ I``, which is eq. 5.9's
+``C_p [d_i]× + (−1)^i C_τ I`` for the dissertation's vehicle (eq. 5.9 prints ``c_p d_i``: the cross-product
+matrix is meant, as eq. 4.8 shows).
+
+Everything that depends only on the vehicle (W, W⁺, the 6-input pieces, prepared joint limits) is computed
+once by :func:`allocation_model`; the allocators run at 100 Hz on batch shape () and are written with few
+numpy calls. All functions take leading batch axes ``...``; one vehicle is batch shape ().
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from twisttilt.kinematics import JointLimits, _ik_xy, _require_ik, _thrust_vectors_B_xy, joint_limits
+from twisttilt.rotations import skew
+from twisttilt.vehicle.params import ArmArrays, Vehicle
+
+SINGULAR_RATIO = 1e-2
+"""6-input: flag ``singular`` when σ_min/σ_max of the row-scaled 4×n matrix is below this."""
+FORCE_EPS_N = 1e-9
+"""6-input: below this ``|u_F|`` (N) the common thrust direction is ẑ (φ = θ = 0)."""
+_Z = np.array([0.0, 0.0, 1.0])
+_CLIP_TOL = 1e-9  # relative to ω²_max: a squared speed clipped by less is not reported as saturated
+
+
+def _arrays(vehicle_or_arrays: Vehicle | ArmArrays | AllocationModel) -> ArmArrays:
+    """Return the :class:`ArmArrays` of a vehicle, of an allocation model, or the arrays themselves."""
+    if isinstance(vehicle_or_arrays, ArmArrays):
+        return vehicle_or_arrays
+    if isinstance(vehicle_or_arrays, AllocationModel):
+        return vehicle_or_arrays.arms
+    if isinstance(vehicle_or_arrays, Vehicle):
+        return vehicle_or_arrays.arrays()
+    raise TypeError(f"expected a Vehicle, ArmArrays or AllocationModel, got {type(vehicle_or_arrays)!r}")
+
+
+def _torque_blocks(arms: ArmArrays) -> np.ndarray:
+    """Return the ``(n, 3, 3)`` blocks ``J_i = C_p,i [d_i]× − spin_i C_τ,i I`` in N·m·s² (eq. 5.9)."""
+    cp = arms.thrust_coefficient_N_s2[:, None, None]
+    ct = (arms.spin * arms.drag_coefficient_N_m_s2)[:, None, None]
+    return cp * skew(arms.p_BA_m) - ct * np.eye(3)
+
+
+def wrench_matrix(vehicle: Vehicle | ArmArrays) -> np.ndarray:
+    """Return the ``(6, 3n)`` wrench map W with ``U = W q`` (eq. 5.7–5.9), rows in N and N·m per rad²/s².
+
+    ``W = [[C_p,1 I … C_p,n I], [J_1 … J_n]]``, ``J_i = C_p,i [d_i]× − spin_i C_τ,i I`` with ``d_i`` the
+    rotor centre in B (eq. 4.7–4.8); ``q`` stacks the body-frame ``q_i = ω_i² R_BA,i t_i`` arm by arm.
+    """
+    arms = _arrays(vehicle)
+    n = arms.R_BA.shape[0]
+    top = arms.thrust_coefficient_N_s2[:, None, None] * np.eye(3)  # (n, 3, 3)
+    blocks = np.concatenate([top, _torque_blocks(arms)], axis=1)  # (n, 6, 3)
+    return blocks.transpose(1, 0, 2).reshape(6, 3 * n)
+
+
+def _parallel_pieces(arms: ArmArrays) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(A0 (4, n), G (4n, 3))`` with ``A(n̂) = A0 + (G n̂).reshape(4, n)`` for a unit ``n̂``.
+
+    Row 0 is ``C_p,i`` (``ρ = Σ C_p,i ω_i²`` since ``|n̂| = 1``); torque row k, column i is ``(J_i n̂)_k``.
+    """
+    n = arms.R_BA.shape[0]
+    A0 = np.zeros((4, n))
+    A0[0] = arms.thrust_coefficient_N_s2
+    G = np.zeros((4 * n, 3))
+    G[n:] = _torque_blocks(arms).transpose(1, 0, 2).reshape(3 * n, 3)
+    return A0, G
+
+
+def parallel_thrust_matrix(
+    vehicle: Vehicle | ArmArrays, phi_rad: np.ndarray, theta_rad: np.ndarray
+) -> np.ndarray:
+    """Return the ``(..., 4, n)`` map ``ω² ↦ (ρ, u_τx, u_τy, u_τz)`` for parallel thrusts (eq. 5.12–5.15).
+
+    Derived from the general map (eq. 4.7–4.8, 5.8–5.9) with every ``q_i = ω_i² n`` along
+    ``n = (sin φ cos θ, sin φ sin θ, cos φ)`` in B: row 0 is ``C_p,i`` and column i of the torque rows is
+    ``J_i n = C_p,i d_i × n − spin_i C_τ,i n``, in N (row 0) and N·m (rows 1–3) per rad²/s².
+
+    Eq. 5.15 as printed has ``C_τ cθ`` in row 4, column 1 (``C_p D sφ sθ − C_τ cθ``); the derivation, and the
+    symmetry with columns 2–4 (``± C_τ cφ``), give ``C_p D sφ sθ − C_τ cφ``: a typo in the dissertation.
+    Every other entry agrees with eq. 5.15 for the dissertation's vehicle (tests/test_allocation.py).
+    """
+    arms = _arrays(vehicle)
+    phi = np.asarray(phi_rad, dtype=float)
+    theta = np.asarray(theta_rad, dtype=float)
+    sp = np.sin(phi)
+    n_B = np.stack(np.broadcast_arrays(sp * np.cos(theta), sp * np.sin(theta), np.cos(phi)), -1)
+    A0, G = _parallel_pieces(arms)
+    return A0 + (G @ n_B[..., None])[..., 0].reshape(*n_B.shape[:-1], 4, A0.shape[1])
+
+
+@dataclass(frozen=True, slots=True)
+class AllocationModel:
+    """Everything the allocators need, computed once from the vehicle (:func:`allocation_model`)."""
+
+    arms: ArmArrays
+    n_arms: int
+    W: np.ndarray  # (6, 3n) wrench map, eq. 5.8
+    W_pinv: np.ndarray  # (3n, 6) right pseudo-inverse Wᵀ(WWᵀ)⁻¹, eq. 5.11
+    W_pinv_A: np.ndarray  # (3n, 6) blockdiag(R_BA,iᵀ) W⁺: U ↦ stacked q_i in the arm frames
+    R_AB: np.ndarray  # (n, 3, 3) body → arm rotations
+    omega_max_rad_s: np.ndarray  # (n,)
+    omega2_max_rad2_s2: np.ndarray  # (n,)
+    omega2_clip_low: np.ndarray  # (n,) ω² below this is reported as clipped (saturated): −1e-9 ω²_max
+    omega2_clip_high: np.ndarray  # (n,) ω² above this is reported as clipped: (1 + 1e-9) ω²_max
+    arm_length_m: float  # characteristic arm length L scaling the torque rows (mean |d_i|)
+    row_scale: np.ndarray  # (4,) = (1, 1/L, 1/L, 1/L)
+    parallel_A0_scaled: np.ndarray  # (4, n) row-scaled A0 of _parallel_pieces
+    parallel_G_scaled: np.ndarray  # (4n, 3) row-scaled G of _parallel_pieces
+    parallel_map: np.ndarray  # (7n, 3) [G_scaled; R_AB stacked]: n_B ↦ (A_s − A0_s, n in every arm frame)
+    limits: JointLimits  # joint limits prepared for the IK
+    singular_ratio: float
+    force_eps_N: float
+
+
+@dataclass(frozen=True, slots=True)
+class AllocationResult:
+    """Actuator commands of one allocation (leading batch axes ``...``)."""
+
+    joint_rad: np.ndarray  # (..., n, 2) joint angles after IK (and clamping to the limits)
+    omega_rad_s: np.ndarray  # (..., n) propeller speeds after clipping to [0, max speed]
+    q_B: np.ndarray  # (..., n, 3) thrust vectors ω² R_BA t actually commanded, rad²/s² (eq. 4.9)
+    saturated: np.ndarray  # (...,) bool: some ω clipped or some joint clamped to its limits
+    singular: np.ndarray  # (...,) bool: 6-input matrix near rank deficiency (always False for 12-input)
+    phi_rad: np.ndarray  # (...,) 6-input polar angle of u_F from z_B (0 for 12-input)
+    theta_rad: np.ndarray  # (...,) 6-input azimuth of u_F about z_B (0 for 12-input)
+
+
+def allocation_model(
+    vehicle: Vehicle | ArmArrays, *, singular_ratio: float = SINGULAR_RATIO, force_eps_N: float = FORCE_EPS_N
+) -> AllocationModel:
+    """Return the :class:`AllocationModel` of ``vehicle``: W (eq. 5.8), W⁺ (eq. 5.11) and 6-input pieces.
+
+    W⁺ = Wᵀ(WWᵀ)⁻¹, computed once, when W has full row rank 6 (as for the dissertation's vehicle);
+    otherwise the SVD pseudo-inverse (least-squares wrench). The allocators need an x–y joint chain.
+    ``singular_ratio`` and ``force_eps_N`` are the 6-input thresholds of :func:`allocate_6`.
+    """
+    arms = _arrays(vehicle)
+    _require_ik(arms.joint_axes)
+    n = arms.R_BA.shape[0]
+    W = wrench_matrix(arms)
+    if np.linalg.matrix_rank(W) == 6:
+        W_pinv = W.T @ np.linalg.inv(W @ W.T)
+    else:
+        W_pinv = np.linalg.pinv(W)
+    R_AB = np.ascontiguousarray(np.swapaxes(arms.R_BA, -1, -2))
+    W_pinv_A = (R_AB @ W_pinv.reshape(n, 3, 6)).reshape(3 * n, 6)
+    L = float(np.mean(np.linalg.norm(arms.p_BA_m, axis=-1)))
+    L = L if L > 1e-9 else 1.0
+    row_scale = np.array([1.0, 1.0 / L, 1.0 / L, 1.0 / L])
+    A0, G = _parallel_pieces(arms)
+    G_s = G * np.repeat(row_scale, n)[:, None]
+    w_max = np.asarray(arms.max_speed_rad_s, dtype=float)
+    return AllocationModel(
+        arms=arms,
+        n_arms=n,
+        W=W,
+        W_pinv=W_pinv,
+        W_pinv_A=W_pinv_A,
+        R_AB=R_AB,
+        omega_max_rad_s=w_max,
+        omega2_max_rad2_s2=w_max * w_max,
+        omega2_clip_low=-_CLIP_TOL * w_max * w_max,
+        omega2_clip_high=(1.0 + _CLIP_TOL) * w_max * w_max,
+        arm_length_m=L,
+        row_scale=row_scale,
+        parallel_A0_scaled=A0 * row_scale[:, None],
+        parallel_G_scaled=G_s,
+        parallel_map=np.concatenate([G_s, R_AB.reshape(3 * n, 3)]),
+        limits=joint_limits(arms.lower_rad, arms.upper_rad),
+        singular_ratio=float(singular_ratio),
+        force_eps_N=float(force_eps_N),
+    )
+
+
+def _prev(prev_joint_rad: np.ndarray | None, batch: tuple[int, ...], n: int) -> np.ndarray:
+    if prev_joint_rad is None:
+        return np.zeros((*batch, n, 2))
+    return np.asarray(prev_joint_rad, dtype=float)
+
+
+def allocate_12(
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: AllocationModel
+) -> AllocationResult:
+    """Return the 12-input :class:`AllocationResult` for the body wrench ``U`` ``(..., 6)`` (eq. 5.7–5.11).
+
+    ``U = (u_F [N], u_τ [N·m])`` in B. ``q = W⁺ U`` (minimum ``Σ|q_i|²``, eq. 5.10–5.11), then per-arm IK
+    nearest ``prev_joint_rad`` ``(..., n, 2)`` (None: zeros) and ω clipped to the maximum speed.
+    ``singular`` is always False; ``phi_rad`` and ``theta_rad`` are 0.
+    """
+    U = np.asarray(U, dtype=float)
+    batch = U.shape[:-1]
+    n = model.n_arms
+    q_A = (model.W_pinv_A @ U[..., None]).reshape(*batch, n, 3)
+    joint, omega, clamped = _ik_xy(q_A, _prev(prev_joint_rad, batch, n), model.limits)
+    fast = omega > model.omega_max_rad_s
+    omega = np.minimum(omega, model.omega_max_rad_s)
+    zeros = np.zeros(batch)
+    return AllocationResult(
+        joint_rad=joint,
+        omega_rad_s=omega,
+        q_B=_thrust_vectors_B_xy(joint, omega * omega, model.arms.R_BA),
+        saturated=np.logical_or.reduce(fast | clamped, axis=-1),
+        singular=np.zeros(batch, dtype=bool),
+        phi_rad=zeros,
+        theta_rad=zeros.copy(),
+    )
+
+
+def allocate_6(
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: AllocationModel
+) -> AllocationResult:
+    """Return the 6-input :class:`AllocationResult` for the body wrench ``U`` ``(..., 6)`` (eq. 5.12–5.17).
+
+    ``ρ = |u_F|``, ``φ = acos(u_Fz / ρ)``, ``θ = atan2(u_Fy, u_Fx)`` (eq. 5.12–5.14; φ = θ = 0 and n = ẑ for
+    ``ρ ≤ force_eps_N``). Every arm points along ``n`` (IK of n in its frame, nearest ``prev_joint_rad``);
+    ``ω²`` solves ``[ρ; u_τ] = A(φ, θ) ω²`` (eq. 5.15, :func:`parallel_thrust_matrix`), then is clipped to
+    ``[0, ω²_max]`` (``saturated``).
+
+    Singularity (eq. 5.16–5.17: rank 3 at φ = π/2): the torque rows are divided by the arm length L so all
+    rows are in N per rad²/s²; with the SVD ``A_s = Σ σ_k u_k v_kᵀ`` of this scaled matrix, ``singular`` is
+    ``σ_min < r σ_max`` with ``r = model.singular_ratio`` (default 1e-2; on the dissertation's vehicle the
+    ratio is 0.040 away from the singularity, limited by the drag-torque yaw authority C_τ / (C_p L), and
+    ``singular`` is raised within 0.81° of φ = 90°, for every θ). The solve is
+    ``ω² = Σ σ_k / max(σ_k, r σ_max)² (u_kᵀ b_s) v_k``: the exact inverse when not singular and, below the
+    threshold, a damping that fades the ill-conditioned direction continuously to zero (truncation at
+    σ = 0), so the output stays finite and continuous in U; the part of U in the lost direction (at
+    φ = π/2 the torque about the axis normal to n in the body plane, eq. 5.17) is then not produced.
+
+    ``q_B`` is ``ω_i² n`` when every joint range spans 2π (no joint can be clamped, and the IK reaches n
+    to within ``LOCK_EPS_RAD``), otherwise the forward kinematics of the (clamped) joint angles. All outputs
+    are finite for finite U, including U = 0 and φ exactly π/2.
+    """
+    U = np.asarray(U, dtype=float)
+    batch = U.shape[:-1]
+    n = model.n_arms
+    uF = U[..., :3]
+    rho = np.hypot(np.hypot(uF[..., 0], uF[..., 1]), uF[..., 2])
+    small = rho <= model.force_eps_N
+    n_B = uF / np.maximum(rho, model.force_eps_N)[..., None]
+    if small.ndim == 0:  # one vehicle: a Python branch is cheaper than masked assignment
+        if small:
+            n_B = _Z.copy()
+    else:
+        n_B[small] = _Z
+    nx, ny, nz = n_B[..., 0], n_B[..., 1], n_B[..., 2]
+    phi = np.arctan2(np.hypot(nx, ny), nz)  # = acos(u_Fz / ρ), accurate near 0 and π
+    theta = np.arctan2(ny, nx)
+    # Row-scaled system A_s ω² = b_s (torque rows divided by L), and the common direction n in each arm
+    # frame (unit magnitude: direction only, ω comes from the 4×n system), from one product.
+    lin = (model.parallel_map @ n_B[..., None])[..., 0]
+    A_s = model.parallel_A0_scaled + lin[..., : 4 * n].reshape(*batch, 4, n)
+    n_A = lin[..., 4 * n :].reshape(*batch, n, 3)
+    b_s = U[..., 2:] * model.row_scale
+    b_s[..., 0] = rho
+    Uu, s, Vt = np.linalg.svd(A_s, full_matrices=False)
+    tau = s[..., :1] * model.singular_ratio
+    singular = s[..., -1] < tau[..., 0]
+    c = (b_s[..., None, :] @ Uu)[..., 0, :] * (s / np.square(np.maximum(s, tau)))
+    omega2 = (c[..., None, :] @ Vt)[..., 0, :]
+    clipped = (omega2 < model.omega2_clip_low) | (omega2 > model.omega2_clip_high)
+    omega2 = np.minimum(np.maximum(omega2, 0.0), model.omega2_max_rad2_s2)
+    joint, _, clamped = _ik_xy(n_A, _prev(prev_joint_rad, batch, n), model.limits, None)
+    if model.limits.full_range:
+        # No joint can be clamped and the IK reaches n to within LOCK_EPS_RAD: the thrusts are ω² n.
+        q_B = omega2[..., None] * n_B[..., None, :]
+    else:
+        q_B = _thrust_vectors_B_xy(joint, omega2, model.arms.R_BA)
+    return AllocationResult(
+        joint_rad=joint,
+        omega_rad_s=np.sqrt(omega2),
+        q_B=q_B,
+        saturated=np.logical_or.reduce(clipped | clamped, axis=-1),
+        singular=singular,
+        phi_rad=phi,
+        theta_rad=theta,
+    )

@@ -1,0 +1,270 @@
+"""Forward and inverse kinematics of twist-tilt arms (DESIGN.md §3–§4; dissertation eq. 4.1, 4.9).
+
+Conventions (DESIGN.md §3): a joint chain is a tuple of principal axes, each joint rotating about that axis
+of the frame left by the joints before it; the propeller spins about the z axis after the last joint. For
+the twist-tilt chain ``('x', 'y')`` (α about x_A, then β about the α-rotated y axis)
+
+    t = Rx(α) Ry(β) ẑ = (sin β, −sin α cos β, cos α cos β).
+
+A *thrust vector* ``q = ω² t`` is in rad²/s² (eq. 4.9 without C_p; force is ``C_p q``).
+
+Inverse kinematics (x–y chain only) picks, among the two branches ``(α, β)`` and ``(α + π, π − β)`` and
+their 2π wraps, the solution inside the joint limits nearest (Euclidean, joint space) to the previous joint
+angles, so that a smooth command never makes a joint jump; if none is inside, the nearest is clamped onto
+the limits. The angles that are undefined hold their last value:
+
+* ``|q| ≤ zero_eps_rad2_s2``: both previous angles are held and ω = 0;
+* gimbal lock (t along the α axis x_A, cos β → 0): α is undefined. α is solved relative to the previous α,
+  so at the lock one of the two branches is exactly "α held, β = ±π/2" and, not moving α, it is the
+  nearest. Directions within ``lock_eps_rad`` of what the previous α reaches are snapped onto it (α held,
+  direction error below ``lock_eps_rad``), which also absorbs rounding noise near the lock.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from twisttilt.rotations import AXIS_INDEX
+from twisttilt.vehicle.params import ArmArrays
+
+XY_CHAIN: tuple[str, str] = ("x", "y")
+ZERO_EPS_RAD2_S2 = 1e-9
+"""Below this ``|q|`` (rad²/s², i.e. ω below ~3e-5 rad/s) the thrust is zero: angles are held."""
+LOCK_EPS_RAD = 1e-9
+"""Largest direction error (rad) accepted to keep α at gimbal lock instead of recomputing it."""
+LIMIT_TOL_RAD = 1e-9
+"""Candidates this far outside a joint limit still count as inside (then clamped onto it)."""
+
+_TWO_PI = 2.0 * np.pi
+_HALF_PI = 0.5 * np.pi
+
+# Forward kinematics of the x–y chain with one sin call: sin(joint @ _FK_M + _FK_C) =
+# (sin β, −sin α, cos α, 1, cos β, cos β), so t = S[..., :3] * S[..., 3:].
+_FK_M = np.array([[0.0, -1.0, 1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
+_FK_C = np.array([0.0, 0.0, _HALF_PI, _HALF_PI, _HALF_PI, _HALF_PI])
+
+
+# IK candidates, one column per (branch, joint), relative to prev:
+# (Δα, β1, β_p) @ _IK_M + _IK_C = (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p) with branch 2 = (α1 + π, π − β1).
+_IK_M = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, -1.0, -1.0]])
+_IK_C = np.array([0.0, np.pi, 0.0, np.pi])
+_IK_PREV = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])  # prev @ _IK_PREV = (α_p, α_p, β_p, β_p)
+_IK_PAIR = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]])  # (α1, α2, β1, β2) -> per branch sums
+_INV_TWO_PI = 1.0 / _TWO_PI
+_OUTSIDE_PENALTY = 1e12  # rad², added to the squared distance of a branch outside the limits
+
+
+@dataclass(frozen=True, slots=True)
+class JointLimits:
+    """Joint limits of n x–y arms prepared for the inverse kinematics (built once by :func:`joint_limits`)."""
+
+    lower_rad: np.ndarray  # (n, 2)
+    upper_rad: np.ndarray  # (n, 2)
+    cand_lower_rad: np.ndarray  # (n, 4) lower limits − LIMIT_TOL_RAD in the candidate layout (α, α, β, β)
+    cand_upper_rad: np.ndarray  # (n, 4)
+    full_range: bool  # every joint spans at least 2π: some wrap of every candidate is inside
+
+
+def joint_limits(lower_rad: np.ndarray, upper_rad: np.ndarray) -> JointLimits:
+    """Return the :class:`JointLimits` of the ``(n, 2)`` limit arrays (rad) of an x–y chain."""
+    lo = np.array(lower_rad, dtype=float).reshape(-1, 2)
+    hi = np.array(upper_rad, dtype=float).reshape(-1, 2)
+    if np.any(hi < lo):
+        raise ValueError("every upper joint limit must be at or above the lower one")
+    return JointLimits(
+        lower_rad=lo,
+        upper_rad=hi,
+        cand_lower_rad=lo @ _IK_PREV - LIMIT_TOL_RAD,
+        cand_upper_rad=hi @ _IK_PREV + LIMIT_TOL_RAD,
+        full_range=bool(np.all(hi - lo >= _TWO_PI)),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _joint_limits_cached(lower: bytes, upper: bytes) -> JointLimits:
+    return joint_limits(np.frombuffer(lower), np.frombuffer(upper))
+
+
+def _limits_of(lower_rad: np.ndarray, upper_rad: np.ndarray) -> JointLimits:
+    """Return the :class:`JointLimits` of raw limit arrays, cached (the public IK is called at 100 Hz)."""
+    lo = np.asarray(lower_rad, dtype=float)
+    hi = np.asarray(upper_rad, dtype=float)
+    if lo.shape != hi.shape or lo.shape[-1:] != (2,):
+        raise ValueError(f"joint limits must both have shape (n, 2), got {lo.shape} and {hi.shape}")
+    return _joint_limits_cached(lo.tobytes(), hi.tobytes())
+
+
+def ik_supported(joint_axes: Sequence[str]) -> bool:
+    """Return True when :func:`inverse_kinematics` handles the joint chain ``joint_axes`` (only x–y)."""
+    return tuple(joint_axes) == XY_CHAIN
+
+
+def _require_ik(joint_axes: Sequence[str]) -> None:
+    if not ik_supported(joint_axes):
+        raise NotImplementedError(
+            f"inverse kinematics is implemented for the twist-tilt chain {XY_CHAIN} only, got "
+            f"{tuple(joint_axes)}; add a solver for this chain (see twisttilt.kinematics.ik_supported)"
+        )
+
+
+def _rotate(axis: str, c: np.ndarray, s: np.ndarray, v: list[np.ndarray]) -> list[np.ndarray]:
+    """Return the components of ``v`` rotated about the principal ``axis`` by the angle with cos c, sin s."""
+    x, y, z = v
+    if axis == "x":
+        return [x, c * y - s * z, s * y + c * z]
+    if axis == "y":
+        return [c * x + s * z, y, c * z - s * x]
+    return [c * x - s * y, s * x + c * y, z]
+
+
+def thrust_direction(joint_rad: np.ndarray, *, joint_axes: Sequence[str] = XY_CHAIN) -> np.ndarray:
+    """Return the ``(..., 3)`` unit spin axis t in the arm frame A (dimensionless; eq. 4.1's t̂_i).
+
+    ``t = R_{a1}(θ_1) R_{a2}(θ_2) … ẑ`` for the chain ``joint_axes = (a1, a2, …)`` and ``joint_rad``
+    ``(..., n_joints)`` in rad. For the x–y chain ``t = (sin β, −sin α cos β, cos α cos β)``; for an empty
+    chain ``t = ẑ``.
+    """
+    j = np.asarray(joint_rad, dtype=float)
+    axes = tuple(joint_axes)
+    if j.shape[-1:] != (len(axes),):
+        raise ValueError(f"joint_rad has shape {j.shape}; its last axis must match the chain {axes}")
+    if axes == XY_CHAIN:
+        S = np.sin(j @ _FK_M + _FK_C)
+        return S[..., :3] * S[..., 3:]
+    s, c = np.sin(j), np.cos(j)
+    for a in axes:
+        if a not in AXIS_INDEX:
+            raise ValueError(f"joint axes must be 'x', 'y' or 'z', got {axes}")
+    zero = np.zeros(j.shape[:-1])
+    v = [zero, zero, zero + 1.0]
+    for k in range(len(axes) - 1, -1, -1):
+        v = _rotate(axes[k], c[..., k], s[..., k], v)
+    return np.stack(v, -1)
+
+
+def thrust_vectors_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, arms: ArmArrays) -> np.ndarray:
+    """Return the ``(..., n, 3)`` thrust vectors ``q_i = ω_i² R_BA,i t_i`` in B, in rad²/s² (eq. 4.9).
+
+    ``joint_rad`` is ``(..., n, n_joints)`` in rad, ``omega_rad_s`` is ``(..., n)``. The force of arm i on
+    the body is ``C_p,i q_i`` (eq. 4.1, 4.7).
+    """
+    t_A = thrust_direction(joint_rad, joint_axes=arms.joint_axes)
+    w = np.asarray(omega_rad_s, dtype=float)
+    return (arms.R_BA @ t_A[..., None])[..., 0] * (w * w)[..., None]
+
+
+def _thrust_vectors_B_xy(joint_rad: np.ndarray, omega2_rad2_s2: np.ndarray, R_BA: np.ndarray) -> np.ndarray:
+    """Return :func:`thrust_vectors_B` of an x–y chain from squared speeds, with no checks (hot path)."""
+    S = np.sin(joint_rad @ _FK_M + _FK_C)
+    return (R_BA @ (S[..., :3] * S[..., 3:])[..., None])[..., 0] * omega2_rad2_s2[..., None]
+
+
+def _ik_xy(
+    q_A: np.ndarray,
+    prev_joint_rad: np.ndarray,
+    limits: JointLimits,
+    zero_eps_rad2_s2: float | None = ZERO_EPS_RAD2_S2,
+    lock_eps_rad: float = LOCK_EPS_RAD,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Return (joint_rad (..., n, 2), omega_rad_s (..., n), clamped (..., n) bool): x–y chain IK.
+
+    ``zero_eps_rad2_s2=None`` skips the zero-thrust test and ω (returned as None), for unit directions.
+    Written with few numpy calls on tiny arrays: this runs at 100 Hz on batch shape ().
+    """
+    q = np.asarray(q_A, dtype=float)
+    # The joints cannot be outside their limits; measuring distances from a clipped prev also bounds them.
+    P = np.minimum(np.maximum(prev_joint_rad, limits.lower_rad), limits.upper_rad)
+    a_p = P[..., 0]
+    ca, sa = np.cos(a_p), np.sin(a_p)
+    qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
+    # Work relative to the previous α: (y1, z1) are (q_y, q_z) seen in the frame Rx(α_p). Branch 1 is
+    # α = α_p + atan2(−y1, z1), β = atan2(q_x, |(y1, z1)|); y1 = 0 means that α_p itself reaches q. At gimbal
+    # lock y1 = z1 = 0, so branch 1 or branch 2 (Δα = ±π, +π) keeps α = α_p: α holds its last value.
+    y1 = ca * qy + sa * qz
+    z1 = ca * qz - sa * qy
+    r = np.hypot(qx, np.hypot(y1, z1))  # |q|
+    # Directions within lock_eps_rad of the plane reachable with α = α_p snap onto it (α held; this also
+    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock).
+    y1 = np.where(np.abs(y1) > lock_eps_rad * r, y1, 0.0)
+    ang = np.empty((*y1.shape, 3))
+    np.arctan2(-y1, z1, out=ang[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
+    np.arctan2(qx, np.hypot(y1, z1), out=ang[..., 1])  # β1; accurate near gimbal lock, unlike asin(t_x)
+    ang[..., 2] = P[..., 1]
+    # Both branches, each joint on its 2π wrap nearest to prev (distance and box limits are separable per
+    # joint, so this is the nearest of all wraps); since prev lies inside the limits, one 2π step brings a
+    # wrap that left them back inside whenever the joint's range spans 2π.
+    D = ang @ _IK_M + _IK_C
+    D -= _TWO_PI * np.rint(D * _INV_TWO_PI)
+    P4 = P @ _IK_PREV
+    X = D + P4
+    np.subtract(X, _TWO_PI, out=X, where=X > limits.cand_upper_rad)
+    np.add(X, _TWO_PI, out=X, where=X < limits.cand_lower_rad)
+    D = X - P4
+    cost = (D * D) @ _IK_PAIR  # (..., n, 2): squared joint-space distance of branch 1, 2
+    if not limits.full_range:
+        outside = (X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)
+        cost += (outside @ _IK_PAIR) * _OUTSIDE_PENALTY
+    c1, c2 = cost[..., 0], cost[..., 1]
+    # Nearest branch inside the limits, else the nearest of all, clamped onto the limits.
+    chosen = np.where((c2 < c1)[..., None], X[..., 1::2], X[..., 0::2])
+    joint = np.minimum(np.maximum(chosen, limits.lower_rad), limits.upper_rad)
+    if limits.full_range:
+        clamped = np.zeros(r.shape, dtype=bool)
+    else:
+        clamped = np.minimum(c1, c2) >= 0.5 * _OUTSIDE_PENALTY
+    if zero_eps_rad2_s2 is None:
+        return joint, None, clamped
+    zero = r <= zero_eps_rad2_s2
+    joint = np.where(zero[..., None], P, joint)
+    omega = np.sqrt(np.where(zero, 0.0, r))
+    return joint, omega, np.greater(clamped, zero)  # clamped and not zero
+
+
+def inverse_kinematics(
+    q_A: np.ndarray,
+    prev_joint_rad: np.ndarray,
+    *,
+    lower_rad: np.ndarray,
+    upper_rad: np.ndarray,
+    joint_axes: Sequence[str] = XY_CHAIN,
+    zero_eps_rad2_s2: float = ZERO_EPS_RAD2_S2,
+    lock_eps_rad: float = LOCK_EPS_RAD,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(joint_rad (..., n, 2) in rad, omega_rad_s (..., n) in rad/s)`` realising ``q_A`` (eq. 4.9).
+
+    ``q_A`` ``(..., n, 3)`` is the wanted thrust vector ``ω² t`` of each arm in its arm frame A, rad²/s²;
+    ``ω = sqrt(|q|)``, ``β = asin(t_x)``, ``α = atan2(−t_y, t_z)`` (DESIGN.md §4). Of both branches and their
+    2π wraps the candidate inside ``[lower_rad, upper_rad]`` (``(n, 2)``) nearest (Euclidean, joint space)
+    to ``prev_joint_rad`` ``(..., n, 2)`` is returned; if none is inside, the nearest is clamped to the
+    limits. ``|q| ≤ zero_eps_rad2_s2`` holds the previous angles (ω = 0); at gimbal lock α is held (module
+    docstring). Only the x–y chain is supported (:func:`ik_supported`); others raise NotImplementedError.
+    """
+    _require_ik(joint_axes)
+    limits = _limits_of(lower_rad, upper_rad)
+    joint, omega, _ = _ik_xy(q_A, prev_joint_rad, limits, zero_eps_rad2_s2, lock_eps_rad)
+    return joint, omega
+
+
+def inverse_kinematics_B(
+    q_B: np.ndarray,
+    prev_joint_rad: np.ndarray,
+    *,
+    arms: ArmArrays,
+    zero_eps_rad2_s2: float = ZERO_EPS_RAD2_S2,
+    lock_eps_rad: float = LOCK_EPS_RAD,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(joint_rad (..., n, 2) in rad, omega_rad_s (..., n) in rad/s)`` realising ``q_B`` (eq. 4.9).
+
+    ``q_B`` ``(..., n, 3)`` holds the thrust vectors ``q_i = ω_i² R_BA,i t_i`` in the body frame B
+    (rad²/s²); they are rotated into the arm frames (``R_BA,iᵀ q_i``) and solved by
+    :func:`inverse_kinematics` with the arms' joint limits.
+    """
+    _require_ik(arms.joint_axes)
+    q_A = (np.swapaxes(arms.R_BA, -1, -2) @ np.asarray(q_B, float)[..., None])[..., 0]
+    limits = _limits_of(arms.lower_rad, arms.upper_rad)
+    joint, omega, _ = _ik_xy(q_A, prev_joint_rad, limits, zero_eps_rad2_s2, lock_eps_rad)
+    return joint, omega
