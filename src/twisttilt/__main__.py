@@ -1,0 +1,5 @@
+import sys
+
+from twisttilt.cli import main
+
+sys.exit(main())

@@ -1,0 +1,91 @@
+"""Figures of a run in the layout of chapter 6: tracking (Fig. 6.3) and the 12 actuators (Fig. 6.4)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are files
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from twisttilt.sim.log import write_atomic
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(Path(path), buf.getvalue())
+
+
+def tracking_figure(frames: dict[str, pd.DataFrame], title: str = ""):
+    """Return a figure: x, y, z (m) on the left, roll, pitch, yaw (deg) on the right; reference dashed.
+
+    ``frames`` maps a label (e.g. the scheme) to a log frame; several runs overlay on the same axes.
+    """
+    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    first = next(iter(frames.values()))
+    specs = [("x", "m", 1.0), ("y", "m", 1.0), ("z", "m", 1.0)]
+    att = [("roll", "rad", np.degrees(1.0)), ("pitch", "rad", np.degrees(1.0)), ("yaw", "rad", np.degrees(1.0))]
+    for col, group, ylab in ((0, specs, "m"), (1, att, "deg")):
+        for row, (name, unit, scale) in enumerate(group):
+            ax = axes[row, col]
+            t = first["time_s"]
+            ax.plot(t, first[f"{name}_ref_{unit}"] * scale, "k--", lw=1.2, label="reference")
+            for label, f in frames.items():
+                ax.plot(f["time_s"], f[f"{name}_{unit}"] * scale, lw=1.2, label=label)
+            ax.set_ylabel(f"{name} ({ylab})")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(title or "Position and attitude tracking")
+    fig.tight_layout()
+    return fig
+
+
+def actuator_figure(frame: pd.DataFrame, title: str = ""):
+    """Return a figure with one column per arm and one row per joint plus the rotor speed (Fig. 6.4)."""
+    arms = sorted({int(m.group(1)) for c in frame.columns if (m := re.fullmatch(r"omega_rad_s_(\d+)", c))})
+    joints = sorted(
+        {m.group(1) for c in frame.columns if (m := re.fullmatch(r"([a-z]+)_rad_(\d+)", c)) and m.group(1) != "omega"},
+        key=lambda j: {"alpha": 0, "beta": 1}.get(j, 2),
+    )
+    rows = [*joints, "omega"]
+    fig, axes = plt.subplots(len(rows), len(arms), figsize=(3.2 * len(arms), 2.4 * len(rows)), sharex=True,
+                             squeeze=False)
+    t = frame["time_s"]
+    for c, i in enumerate(arms):
+        for r, name in enumerate(rows):
+            ax = axes[r, c]
+            if name == "omega":
+                ax.plot(t, frame[f"omega_rad_s_{i}"], lw=1.2, label="actual")
+                ax.plot(t, frame[f"omega_cmd_rad_s_{i}"], "k--", lw=0.9, label="command")
+                ax.set_ylabel(f"ω{i} (rad/s)")
+            else:
+                ax.plot(t, np.degrees(frame[f"{name}_rad_{i}"]), lw=1.2, label="actual")
+                ax.plot(t, np.degrees(frame[f"{name}_cmd_rad_{i}"]), "k--", lw=0.9, label="command")
+                ax.set_ylabel(f"{name} {i} (deg)")
+            ax.grid(alpha=0.3)
+        axes[-1, c].set_xlabel("time (s)")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Actuators")
+    fig.tight_layout()
+    return fig
+
+
+def save_tracking(frames: dict[str, pd.DataFrame], path: Path, title: str = "") -> None:
+    """Write :func:`tracking_figure` as PNG to ``path`` (atomically)."""
+    _save(tracking_figure(frames, title), path)
+
+
+def save_actuators(frame: pd.DataFrame, path: Path, title: str = "") -> None:
+    """Write :func:`actuator_figure` as PNG to ``path`` (atomically)."""
+    _save(actuator_figure(frame, title), path)

@@ -1,0 +1,73 @@
+"""Command line: ``twisttilt fly …`` and ``twisttilt scenarios``. Parsing and printing only."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from twisttilt.commands import DEFAULT_SCENARIO, list_scenarios, run_fly, summary_table
+from twisttilt.control.schemes import Scheme
+from twisttilt.sim.backends import Fidelity
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error on one line (plus the usage) and exits with 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"twisttilt: error: {message}\n")
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    fly = sub.add_parser("fly", help="fly a scenario and write log, metrics and plots")
+    fly.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
+    fly.add_argument("--controller", default="12-input", choices=[s.value for s in Scheme])
+    fly.add_argument("--fidelity", default="design", choices=[f.value for f in Fidelity])
+    fly.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
+    fly.add_argument("--seed", type=_non_negative_int, default=0)
+    fly.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "scenarios":
+            for name, description in list_scenarios():
+                print(f"{name:<16} {description}")
+            return 0
+        outcome = run_fly(
+            scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
+            out=args.out, vehicle=args.vehicle,
+        )
+    except ValueError as e:  # every input error of twisttilt is a ValueError with a full sentence
+        print(f"twisttilt: error: {e}", file=sys.stderr)
+        return 2
+    m = outcome.metrics
+    sim_s = float(outcome.result.log.columns["time_s"][-1]) if len(outcome.result.log) else 0.0
+    status = "completed" if m["completed"] else f"FAILED: {m['failure']}"
+    print(f"{m['scenario']} | {m['controller']} | {m['fidelity']} model | {status}")
+    print(summary_table(m))
+    rtf = sim_s / max(outcome.wall_s, 1e-9)
+    print(f"simulated {sim_s:.1f} s in {outcome.wall_s:.2f} s wall ({rtf:.0f}× real time)")
+    print(f"wrote {outcome.out_dir}/")
+    return 0 if m["completed"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

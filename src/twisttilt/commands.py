@@ -1,0 +1,118 @@
+"""What the CLI commands do, as Python functions (the CLI only parses arguments and prints)."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from twisttilt.analysis.metrics import METRIC_KEYS, tracking_metrics
+from twisttilt.analysis.plots import save_actuators, save_tracking
+from twisttilt.scenarios import builtin_scenarios, load_scenario
+from twisttilt.sim.log import write_atomic
+from twisttilt.sim.loop import RunConfig, RunResult, fly
+from twisttilt.vehicle import load_vehicle
+
+DEFAULT_SCENARIO = "composite-40s"
+OUTPUT_FILES = ("log.parquet", "metrics.json", "tracking.png", "actuators.png", "run.json")
+
+
+@dataclass(frozen=True, slots=True)
+class FlyOutcome:
+    """Where a ``fly`` run wrote its files, its metrics and its result."""
+
+    out_dir: Path
+    metrics: dict
+    result: RunResult
+    wall_s: float
+
+
+def new_run_dir(root: Path, scenario: str, scheme: str) -> Path:
+    """Return a fresh folder ``root/<UTC time>-<scenario>-<scheme>`` (suffixed if it already exists)."""
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{stamp}-{Path(scenario).stem}-{scheme}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
+def metrics_document(result: RunResult) -> dict:
+    """Return the ``metrics.json`` document of a run (issue 2 layout)."""
+    m = tracking_metrics(result.log.to_frame())
+    return {
+        "scenario": result.scenario.name,
+        "controller": str(result.config.scheme),
+        "fidelity": str(result.config.fidelity),
+        "completed": result.completed,
+        "failure": result.failure,
+        **m,
+    }
+
+
+def run_fly(
+    *, scenario: str = DEFAULT_SCENARIO, controller: str = "12-input", fidelity: str = "design", seed: int = 0,
+    out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
+    physics_hz: int | None = None,
+) -> FlyOutcome:
+    """Fly a scenario and write log.parquet, metrics.json, tracking.png, actuators.png and run.json.
+
+    Input errors (unknown scenario, bad vehicle file, invalid option) raise ``ValueError`` subclasses before
+    anything is written. A run that diverges still writes everything it logged.
+    """
+    veh = load_vehicle(vehicle)
+    scen = load_scenario(scenario)
+    config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz)
+    config.rates  # noqa: B018 - validates the rates before the run starts
+    out_dir = Path(out) if out is not None else new_run_dir(runs_root, scen.name, controller)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    started = datetime.now(UTC)
+    t0 = time.perf_counter()
+    result = fly(veh, scen, config)
+    wall = time.perf_counter() - t0
+
+    frame = result.log.to_frame()
+    result.log.write_parquet(out_dir / "log.parquet")
+    metrics = metrics_document(result)
+    write_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    title = f"{scen.name} — {controller} scheme, {fidelity} model"
+    save_tracking({controller: frame}, out_dir / "tracking.png", title)
+    save_actuators(frame, out_dir / "actuators.png", title)
+
+    from twisttilt import __version__
+
+    run_doc = {
+        "vehicle": {"name": veh.name, "source": veh.source},
+        "scenario": {"name": scen.name, "source": scen.source},
+        "controller": str(config.scheme),
+        "fidelity": str(config.fidelity),
+        "seed": config.seed,
+        "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
+        "package_version": __version__,
+        "started_utc": started.isoformat(),
+        "wall_time_s": wall,
+        "simulated_s": float(frame["time_s"].iloc[-1]) if len(frame) else 0.0,
+        "completed": result.completed,
+        "failure": result.failure,
+    }
+    write_atomic(out_dir / "run.json", json.dumps(run_doc, indent=2) + "\n")
+    return FlyOutcome(out_dir=out_dir, metrics=metrics, result=result, wall_s=wall)
+
+
+def summary_table(metrics: dict) -> str:
+    """Return a short plain-text table of RMS and maximum errors per degree of freedom."""
+    lines = [f"{'DOF':<8}{'RMS':>12}{'max':>12}"]
+    for k in METRIC_KEYS:
+        name, unit = k.rsplit("_", 1)
+        unit = "m" if unit == "m" else "deg"
+        lines.append(f"{name:<8}{metrics['rms_error'][k]:>9.4f} {unit:<3}{metrics['max_error'][k]:>8.4f} {unit}")
+    return "\n".join(lines)
+
+
+def list_scenarios() -> list[tuple[str, str]]:
+    """Return (name, description) of every built-in scenario."""
+    return [(n, load_scenario(n).description) for n in builtin_scenarios()]

@@ -1,0 +1,19 @@
+"""Control: high-level laws (chapter 5) and the 12-input / 6-input schemes."""
+
+from twisttilt.control.laws import PID3, HighLevelGains, controller_model
+from twisttilt.control.schemes import (
+    Command,
+    ControllerMemory,
+    ControllerParams,
+    Measurement,
+    Reference,
+    Scheme,
+    controller_params,
+    controller_step,
+    initial_memory,
+)
+
+__all__ = [
+    "PID3", "Command", "ControllerMemory", "ControllerParams", "HighLevelGains", "Measurement", "Reference",
+    "Scheme", "controller_model", "controller_params", "controller_step", "initial_memory",
+]

@@ -1,0 +1,145 @@
+"""High-level control laws of chapter 5: position (eq. 5.1, 5.3–5.4) and attitude (eq. 5.2, 5.5–5.6).
+
+Conventions chosen where the text leaves room (DESIGN.md §5):
+- Position gains multiply the mass (eq. 5.1): they are accelerations per metre, per metre-second and per
+  metre per second. The law runs in W and is then rotated into B.
+- The attitude error is Lee's ``e_R = ½ vee(R_dᵀR − RᵀR_d)`` (eq. 5.5 as printed has no ½). With the ½,
+  e_R ≈ the rotation-vector error for small angles, so Table 5.1's attitude gains keep their meaning as
+  N·m per rad and N·m per rad/s; without it they would act doubled.
+- ``e_Ω = Ω − RᵀR_d Ω_d`` (Lee et al.; eq. 5.6 as printed reads R R_dᵀ, which does not map the desired
+  body rate into the current body frame).
+- Integral terms use clamping anti-windup: each integrator state is held inside a box whose edge makes the
+  integral term worth at most ``integral_limit`` (an acceleration for position, a torque for attitude).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twisttilt.rotations import cross, vee
+from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
+
+
+def _vec3(x) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"expected 3 finite numbers, got {x!r}")
+    return a
+
+
+@dataclass(frozen=True, slots=True)
+class PID3:
+    """Per-axis PID gains ``(3,)`` each (x, y, z or roll, pitch, yaw) and the integral-term limit ``(3,)``."""
+
+    kp: np.ndarray
+    ki: np.ndarray
+    kd: np.ndarray
+    integral_limit: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    integral_state_limit: np.ndarray = field(init=False, repr=False, compare=False)
+    """``(3,)`` bound on the integrator state implied by ``integral_limit`` (0 where ki = 0)."""
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd", "integral_limit"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (3,) or np.any(a < 0) or np.any(np.isnan(a)):
+                raise ValueError(f"PID3.{name} must be 3 non-negative numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, a)
+        safe_ki = np.where(self.ki > 0, self.ki, 1.0)
+        object.__setattr__(self, "integral_state_limit", np.where(self.ki > 0, self.integral_limit / safe_ki, 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class HighLevelGains:
+    """Gains of the position and attitude laws."""
+
+    position: PID3
+    attitude: PID3
+
+    @classmethod
+    def table_5_1(cls) -> HighLevelGains:
+        """Return the gains of dissertation Table 5.1 (attitude integral gains are 0 there)."""
+        return cls(
+            position=PID3(
+                kp=np.array([5.55, 5.55, 6.5]),
+                ki=np.array([0.12, 0.12, 0.5443]),
+                kd=np.array([1.665, 1.665, 3.2]),
+                # assumed: the integrators may cancel at most 1.5 m/s² of bias acceleration per axis.
+                integral_limit=np.array([1.5, 1.5, 1.5]),
+            ),
+            attitude=PID3(
+                kp=np.array([8.0, 8.0, 5.0]),
+                ki=np.array([0.0, 0.0, 0.0]),
+                kd=np.array([3.0, 3.0, 0.1]),
+                integral_limit=np.array([1.0, 1.0, 1.0]),
+            ),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerModel:
+    """The controller's own model of the vehicle (which may differ from the plant)."""
+
+    mass_kg: float
+    inertia_B_kg_m2: np.ndarray  # (3, 3) about the B origin
+    com_B_m: np.ndarray  # (3,)
+    gravity_m_s2: float
+
+
+def controller_model(vehicle: Vehicle, *, knows_offset_masses: bool = False) -> ControllerModel:
+    """Return the controller's model of ``vehicle``; by default it does not know the MyRIO offset."""
+    mp = lumped_mass_properties(vehicle, include_offset_masses=knows_offset_masses)
+    return ControllerModel(
+        mass_kg=mp.mass_kg, inertia_B_kg_m2=mp.inertia_origin_B_kg_m2, com_B_m=mp.com_B_m,
+        gravity_m_s2=vehicle.gravity_m_s2,
+    )
+
+
+def _integrate(integral: np.ndarray, error: np.ndarray, dt_s: float, gains: PID3) -> np.ndarray:
+    lim = gains.integral_state_limit
+    return np.clip(integral + error * dt_s, -lim, lim)
+
+
+def position_law(
+    p_WB_m: np.ndarray, v_WB_m_s: np.ndarray, R_WB: np.ndarray, p_ref_W_m: np.ndarray,
+    v_ref_W_m_s: np.ndarray, integral_m_s: np.ndarray, *, gains: PID3, model: ControllerModel, dt_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return (u_F in B ``(..., 3)`` N, new integrator ``(..., 3)`` m·s) of eq. 5.1 with an integral term.
+
+    u_F = m Rᵀ (g ẑ − K_p e_p − K_i ∫e_p − K_v e_v), e_p = p − p_d, e_v = ṗ − ṗ_d (eq. 5.3–5.4).
+    """
+    e_p = p_WB_m - p_ref_W_m
+    e_v = v_WB_m_s - v_ref_W_m_s
+    integral = _integrate(integral_m_s, e_p, dt_s, gains)
+    a_W = -gains.kp * e_p - gains.ki * integral - gains.kd * e_v
+    a_W[..., 2] += model.gravity_m_s2
+    u_F_B = model.mass_kg * np.einsum("...ji,...j->...i", R_WB, a_W)
+    return u_F_B, integral
+
+
+def attitude_error(R_WB: np.ndarray, R_ref_WB: np.ndarray) -> np.ndarray:
+    """Return e_R ``(..., 3)`` = ½ vee(R_dᵀR − RᵀR_d) (eq. 5.5 with Lee's ½; ≈ rotation vector, rad)."""
+    M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB
+    return 0.5 * vee(M - np.swapaxes(M, -1, -2))
+
+
+def attitude_law(
+    R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray, R_ref_WB: np.ndarray, w_ref_B_rad_s: np.ndarray,
+    integral_rad_s: np.ndarray, *, gains: PID3, model: ControllerModel, dt_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return (u_τ in B ``(..., 3)`` N·m, new integrator ``(..., 3)`` rad·s) of eq. 5.2.
+
+    u_τ = h − τ_g − K_R e_R − K_i ∫e_R − K_Ω e_Ω with h = Ω × IΩ and τ_g the gravity moment about B of the
+    controller's model (zero when it puts the centre of mass at B).
+    """
+    e_R = attitude_error(R_WB, R_ref_WB)
+    M = np.swapaxes(R_WB, -1, -2) @ R_ref_WB
+    e_w = w_WB_B_rad_s - (M @ w_ref_B_rad_s[..., None])[..., 0]
+    integral = _integrate(integral_rad_s, e_R, dt_s, gains)
+    h = cross(w_WB_B_rad_s, w_WB_B_rad_s @ model.inertia_B_kg_m2.T)
+    # Gravity in B is Rᵀ(0, 0, −g): its z-column row, negated.
+    g_B = -model.gravity_m_s2 * R_WB[..., 2, :]
+    tau_g = model.mass_kg * cross(np.broadcast_to(model.com_B_m, g_B.shape), g_B)
+    u_tau = h - tau_g - gains.kp * e_R - gains.ki * integral - gains.kd * e_w
+    return u_tau, integral

@@ -1,0 +1,136 @@
+"""The 12-input and 6-input control schemes (Fig. 5.1 and 5.5): laws → wrench mapper → IK → commands.
+
+A scheme is a pure function of the measurement, the reference and the controller memory; it returns the
+actuator commands and the new memory. Every array may carry leading batch axes ``(...)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from twisttilt.allocation import AllocationModel, allocate_6, allocate_12, allocation_model
+from twisttilt.control.laws import (
+    ControllerModel,
+    HighLevelGains,
+    attitude_law,
+    controller_model,
+    position_law,
+)
+from twisttilt.rotations import euler_rates2body_rates, euler_zyx2mat
+from twisttilt.vehicle.params import Vehicle
+
+
+class Scheme(StrEnum):
+    """Which wrench mapper the controller uses."""
+
+    TWELVE_INPUT = "12-input"
+    SIX_INPUT = "6-input"
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """What the controller sees of the vehicle: pose and twist of the body origin B."""
+
+    p_WB_m: np.ndarray  # (..., 3)
+    v_WB_m_s: np.ndarray  # (..., 3)
+    R_WB: np.ndarray  # (..., 3, 3)
+    w_WB_B_rad_s: np.ndarray  # (..., 3)
+
+
+@dataclass(frozen=True, slots=True)
+class Reference:
+    """Desired position, velocity, Z-Y-X attitude (roll, pitch, yaw) and its rates; ``(..., 3)`` each."""
+
+    p_W_m: np.ndarray
+    v_W_m_s: np.ndarray
+    rpy_rad: np.ndarray
+    rpy_rate_rad_s: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerMemory:
+    """Controller state carried between high-level ticks."""
+
+    position_integral_m_s: np.ndarray  # (..., 3)
+    attitude_integral_rad_s: np.ndarray  # (..., 3)
+    joint_rad: np.ndarray  # (..., n_arms, n_joints): last commanded joint angles (IK continuity)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """Actuator commands and what the high level asked for."""
+
+    joint_rad: np.ndarray  # (..., n_arms, n_joints)
+    omega_rad_s: np.ndarray  # (..., n_arms)
+    wrench_B: np.ndarray  # (..., 6) u_F (N) and u_τ (N·m) in B, as requested by the laws
+    saturated: np.ndarray  # (...,) bool
+    singular: np.ndarray  # (...,) bool
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerParams:
+    """Everything a scheme needs that does not change during a run."""
+
+    scheme: Scheme
+    gains: HighLevelGains
+    model: ControllerModel
+    allocation: AllocationModel
+    dt_s: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scheme", Scheme(self.scheme))
+        if not self.dt_s > 0:
+            raise ValueError(f"controller period must be > 0 s, got {self.dt_s}")
+
+
+def controller_params(
+    vehicle: Vehicle, *, scheme: Scheme | str, dt_s: float = 0.01, gains: HighLevelGains | None = None,
+    knows_offset_masses: bool = False,
+) -> ControllerParams:
+    """Return the constants of a scheme for ``vehicle`` (Table 5.1 gains unless given)."""
+    return ControllerParams(
+        scheme=Scheme(scheme),
+        gains=gains or HighLevelGains.table_5_1(),
+        model=controller_model(vehicle, knows_offset_masses=knows_offset_masses),
+        allocation=allocation_model(vehicle),
+        dt_s=dt_s,
+    )
+
+
+def initial_memory(params: ControllerParams, batch_shape: tuple[int, ...] = ()) -> ControllerMemory:
+    """Return zeroed controller memory with joints at 0 for ``batch_shape`` vehicles."""
+    n = params.allocation.arms.R_BA.shape[0]
+    n_joints = len(params.allocation.arms.joint_axes)
+    return ControllerMemory(
+        position_integral_m_s=np.zeros((*batch_shape, 3)),
+        attitude_integral_rad_s=np.zeros((*batch_shape, 3)),
+        joint_rad=np.zeros((*batch_shape, n, n_joints)),
+    )
+
+
+def controller_step(
+    meas: Measurement, ref: Reference, memory: ControllerMemory, *, params: ControllerParams
+) -> tuple[Command, ControllerMemory]:
+    """Return (actuator commands, new memory) of one high-level tick of the chosen scheme."""
+    g = params.gains
+    u_F, pos_int = position_law(
+        meas.p_WB_m, meas.v_WB_m_s, meas.R_WB, ref.p_W_m, ref.v_W_m_s, memory.position_integral_m_s,
+        gains=g.position, model=params.model, dt_s=params.dt_s,
+    )
+    R_ref = euler_zyx2mat(ref.rpy_rad)
+    w_ref_B = euler_rates2body_rates(ref.rpy_rad, ref.rpy_rate_rad_s)
+    u_tau, att_int = attitude_law(
+        meas.R_WB, meas.w_WB_B_rad_s, R_ref, w_ref_B, memory.attitude_integral_rad_s,
+        gains=g.attitude, model=params.model, dt_s=params.dt_s,
+    )
+    U = np.concatenate([u_F, u_tau], axis=-1)
+    allocate = allocate_12 if params.scheme is Scheme.TWELVE_INPUT else allocate_6
+    res = allocate(U, memory.joint_rad, model=params.allocation)
+    cmd = Command(
+        joint_rad=res.joint_rad, omega_rad_s=res.omega_rad_s, wrench_B=U, saturated=res.saturated,
+        singular=res.singular,
+    )
+    return cmd, ControllerMemory(pos_int, att_int, res.joint_rad)

@@ -1,0 +1,225 @@
+"""Scenarios: data files of setpoints with slew limits, and the reference generator.
+
+A scenario is a TOML file (see ``scenarios/data/*.toml``): an initial pose, the slew-rate limits of
+chapter 6, a list of setpoints (from time ``t_s`` on, the named channels aim at new values) and optional
+external forces. The reference generator turns it into a slew-limited trajectory sampled at the
+high-level rate, with the velocity feed-forward that the slew limiter implies.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
+_SETPOINT_KEYS = {"x_m": 0, "y_m": 1, "z_m": 2, "roll_deg": 3, "pitch_deg": 4, "yaw_deg": 5}
+
+
+class ScenarioError(ValueError):
+    """A scenario file or name is invalid: names the file, the key and what was expected."""
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """From ``t_s`` on, the channels where ``mask`` is true aim at ``target`` (m and rad)."""
+
+    t_s: float
+    mask: tuple[bool, ...]  # (6,) over CHANNELS
+    target: tuple[float, ...]  # (6,) SI
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbance:
+    """A constant external force in W, through the centre of mass, on ``[t_start_s, t_end_s)``."""
+
+    t_start_s: float
+    t_end_s: float
+    force_W_N: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A whole scenario, validated."""
+
+    name: str
+    description: str
+    duration_s: float
+    initial: tuple[float, ...]  # (6,) x, y, z (m), roll, pitch, yaw (rad)
+    slew_rate: tuple[float, ...]  # (6,) m/s and rad/s; inf = no limit
+    setpoints: tuple[Setpoint, ...]
+    disturbances: tuple[Disturbance, ...] = ()
+    source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ScenarioError(f"{self.source}: duration_s must be > 0, got {self.duration_s}")
+        times = [s.t_s for s in self.setpoints]
+        if times != sorted(times):
+            raise ScenarioError(f"{self.source}: setpoints must be in time order, got t_s = {times}")
+        if any(r <= 0 for r in self.slew_rate):
+            raise ScenarioError(f"{self.source}: slew rates must be > 0, got {self.slew_rate}")
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceTrajectory:
+    """Slew-limited reference sampled every ``dt_s``: arrays with a leading time axis of K samples."""
+
+    t_s: np.ndarray  # (K,)
+    p_W_m: np.ndarray  # (K, 3)
+    v_W_m_s: np.ndarray  # (K, 3)
+    rpy_rad: np.ndarray  # (K, 3)
+    rpy_rate_rad_s: np.ndarray  # (K, 3)
+    force_W_N: np.ndarray  # (K, 3) external disturbance
+
+
+def builtin_scenarios() -> list[str]:
+    """Return the names of the scenario files shipped with twisttilt."""
+    data = resources.files("twisttilt.scenarios") / "data"
+    return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+
+
+def _scenario_path(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"{p}: no such scenario file")
+        return p
+    candidate = resources.files("twisttilt.scenarios") / "data" / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        raise ScenarioError(
+            f"unknown scenario {str(name_or_path)!r}: expected one of {builtin_scenarios()} or a .toml path"
+        )
+    return Path(str(candidate))
+
+
+def _number(tbl: dict, key: str, where: str, path: Path, *, lo: float = -math.inf, hi: float = math.inf,
+            size: int | None = None):
+    val = tbl[key]
+    vals = val if isinstance(val, list) else [val]
+    ok = (size is None) != isinstance(val, list) and len(vals) == (size or 1)
+    ok = ok and all(not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v) for v in vals)
+    if not ok:
+        shape = "a finite number" if size is None else f"a list of {size} finite numbers"
+        raise ScenarioError(f"{path}: key '{where}{key}': expected {shape}, got {val!r}")
+    for v in vals:
+        if not lo <= v <= hi:
+            raise ScenarioError(f"{path}: key '{where}{key}': value {v} is outside [{lo}, {hi}]")
+    return float(vals[0]) if size is None else tuple(float(v) for v in vals)
+
+
+def _only(tbl: dict, allowed: set[str], where: str, path: Path) -> None:
+    extra = sorted(set(tbl) - allowed)
+    if extra:
+        raise ScenarioError(f"{path}: key '{where}{extra[0]}': unknown key; expected one of {sorted(allowed)}")
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Return the :class:`Scenario` of a built-in name (see :func:`builtin_scenarios`) or a TOML path."""
+    path = _scenario_path(name_or_path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{path}: not a valid TOML file: {e}") from None
+    _only(doc, {"schema", "name", "description", "duration_s", "initial", "slew", "setpoints", "disturbances"},
+          "", path)
+    if doc.get("schema") != 1:
+        raise ScenarioError(f"{path}: key 'schema': expected 1, got {doc.get('schema')!r}")
+    for key in ("name", "duration_s"):
+        if key not in doc:
+            raise ScenarioError(f"{path}: key '{key}': missing")
+    duration = _number(doc, "duration_s", "", path, lo=1e-3, hi=1e5)
+
+    init = doc.get("initial", {})
+    _only(init, {"position_m", "rpy_deg"}, "initial.", path)
+    p0 = _number(init, "position_m", "initial.", path, size=3, lo=-1e3, hi=1e3) if "position_m" in init else (0,) * 3
+    rpy0 = _number(init, "rpy_deg", "initial.", path, size=3, lo=-180, hi=180) if "rpy_deg" in init else (0,) * 3
+
+    slew = doc.get("slew", {})
+    slew_keys = {"position_m_s": (0, 1, 2), "roll_rad_s": (3,), "pitch_rad_s": (4,), "yaw_rad_s": (5,)}
+    _only(slew, set(slew_keys), "slew.", path)
+    rates = [math.inf] * 6
+    for key, idx in slew_keys.items():
+        if key in slew:
+            r = _number(slew, key, "slew.", path, lo=1e-6, hi=1e3)
+            for i in idx:
+                rates[i] = r
+
+    setpoints = []
+    last_t = -math.inf
+    for k, sp in enumerate(doc.get("setpoints", [])):
+        where = f"setpoints[{k}]."
+        _only(sp, {"t_s", *_SETPOINT_KEYS}, where, path)
+        if "t_s" not in sp:
+            raise ScenarioError(f"{path}: key '{where}t_s': missing")
+        t = _number(sp, "t_s", where, path, lo=0, hi=duration)
+        if t < last_t:
+            raise ScenarioError(f"{path}: key '{where}t_s': {t} s comes before the previous setpoint ({last_t} s)")
+        last_t = t
+        mask, target = [False] * 6, [0.0] * 6
+        for key, i in _SETPOINT_KEYS.items():
+            if key in sp:
+                lim = 1e3 if i < 3 else 720
+                v = _number(sp, key, where, path, lo=-lim, hi=lim)
+                mask[i], target[i] = True, (v if i < 3 else math.radians(v))
+        if not any(mask):
+            raise ScenarioError(
+                f"{path}: key '{where[:-1]}': names no channel; expected some of {list(_SETPOINT_KEYS)}"
+            )
+        setpoints.append(Setpoint(t, tuple(mask), tuple(target)))
+
+    disturbances = []
+    for k, d in enumerate(doc.get("disturbances", [])):
+        where = f"disturbances[{k}]."
+        _only(d, {"t_start_s", "t_end_s", "force_N"}, where, path)
+        for key in ("t_start_s", "force_N"):
+            if key not in d:
+                raise ScenarioError(f"{path}: key '{where}{key}': missing")
+        t0 = _number(d, "t_start_s", where, path, lo=0, hi=duration)
+        t1 = _number(d, "t_end_s", where, path, lo=t0, hi=1e9) if "t_end_s" in d else math.inf
+        disturbances.append(Disturbance(t0, t1, _number(d, "force_N", where, path, size=3, lo=-1e3, hi=1e3)))
+
+    return Scenario(
+        name=str(doc["name"]), description=str(doc.get("description", "")), duration_s=duration,
+        initial=tuple(p0) + tuple(math.radians(a) for a in rpy0), slew_rate=tuple(rates),
+        setpoints=tuple(setpoints), disturbances=tuple(disturbances), source=str(path),
+    )
+
+
+def reference_trajectory(scenario: Scenario, *, dt_s: float) -> ReferenceTrajectory:
+    """Return the slew-limited reference of ``scenario`` sampled at ``t = k·dt_s`` for k = 0 … K−1.
+
+    Each channel moves toward its current target by at most ``slew_rate·dt_s`` per sample (a rate limiter
+    as on the hardware, section 6.4.2); its velocity feed-forward is the limiter's own rate.
+    """
+    n = round(scenario.duration_s / dt_s) + 1
+    t = np.arange(n) * dt_s
+    target = np.empty((n, 6))
+    current = np.array(scenario.initial, dtype=float)
+    k = 0
+    for sp in scenario.setpoints:
+        k_sp = min(math.ceil(sp.t_s / dt_s - 1e-9), n)
+        target[k:k_sp] = current
+        current = np.where(sp.mask, sp.target, current)
+        k = k_sp
+    target[k:] = current
+
+    step = np.array(scenario.slew_rate) * dt_s
+    ref = np.empty((n, 6))
+    ref[0] = scenario.initial
+    for i in range(1, n):
+        ref[i] = ref[i - 1] + np.clip(target[i - 1] - ref[i - 1], -step, step)
+    rate = np.zeros((n, 6))
+    rate[:-1] = np.diff(ref, axis=0) / dt_s
+
+    force = np.zeros((n, 3))
+    for d in scenario.disturbances:
+        force[(t >= d.t_start_s) & (t < d.t_end_s)] += d.force_W_N
+    return ReferenceTrajectory(
+        t_s=t, p_W_m=ref[:, :3], v_W_m_s=rate[:, :3], rpy_rad=ref[:, 3:], rpy_rate_rad_s=rate[:, 3:],
+        force_W_N=force,
+    )

@@ -1,0 +1,65 @@
+"""Plant backends the simulation loop drives. Each holds the plant state and exposes the same four calls.
+
+- ``observe()`` → what the controller may see (a :class:`~twisttilt.control.Measurement`);
+- ``actuate(command)`` → hand the latest actuator commands to the plant;
+- ``advance(n_ticks, force_W_N)`` → step the physics ``n_ticks`` times under an external force;
+- ``actuator_state()`` → (joint angles, rotor speeds) actually reached, for the log.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+import numpy as np
+
+from twisttilt.control.schemes import Command, Measurement
+from twisttilt.dynamics import body_origin_kinematics, design_plant, rk4_step, rotor_wrench_B, state_at_rest
+from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz
+from twisttilt.sim.clock import Rates
+from twisttilt.vehicle.params import Vehicle
+
+
+class Fidelity(StrEnum):
+    """Which plant model a run uses."""
+
+    DESIGN = "design"
+
+
+class DesignBackend:
+    """Rigid body with ideal actuators (joints and rotor speeds reach their commands at once), RK4."""
+
+    def __init__(
+        self, vehicle: Vehicle, *, rates: Rates, initial_pose: np.ndarray, offset_masses: bool = False
+    ) -> None:
+        self.plant = design_plant(vehicle, offset_masses=offset_masses)
+        self.dt_s = rates.physics_dt_s
+        self.x = state_at_rest(initial_pose[:3], plant=self.plant)
+        self.x[6:10] = mat2quat_wxyz(euler_zyx2mat(initial_pose[3:]))
+        arms = self.plant.arms
+        self.joint_rad = np.zeros((arms.R_BA.shape[0], len(arms.joint_axes)))
+        self.omega_rad_s = np.zeros(arms.R_BA.shape[0])
+        self.wrench_B = np.zeros(6)
+
+    def observe(self) -> Measurement:
+        p, v, R = body_origin_kinematics(self.x, plant=self.plant)
+        return Measurement(p_WB_m=p, v_WB_m_s=v, R_WB=R, w_WB_B_rad_s=self.x[10:13].copy())
+
+    def actuate(self, command: Command) -> None:
+        self.joint_rad = command.joint_rad
+        self.omega_rad_s = command.omega_rad_s
+        self.wrench_B = rotor_wrench_B(self.joint_rad, self.omega_rad_s, plant=self.plant)
+
+    def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
+        for _ in range(n_ticks):
+            self.x = rk4_step(self.x, self.wrench_B, force_W_N, self.dt_s, plant=self.plant)
+
+    def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.joint_rad, self.omega_rad_s
+
+    def applied_wrench_B(self) -> np.ndarray:
+        return self.wrench_B
+
+
+# Ideal actuators hold the wrench constant between control ticks, so RK4 at the control rate is exact to
+# ~3e-11 m against 1 kHz on composite-40s (tests/test_sim.py checks the step-halving bound).
+DEFAULT_PHYSICS_HZ = {Fidelity.DESIGN: 100}

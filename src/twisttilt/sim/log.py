@@ -1,0 +1,60 @@
+"""Run log: one row per logged (high-level) tick, SI columns with units in their names."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder, so a crash leaves no torso."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@dataclass(frozen=True, slots=True)
+class Log:
+    """Logged signals: ``columns`` maps a column name to a ``(K,)`` array; all columns have K rows."""
+
+    columns: Mapping[str, np.ndarray]
+
+    def __post_init__(self) -> None:
+        lengths = {len(v) for v in self.columns.values()}
+        if len(lengths) > 1:
+            raise ValueError(f"log columns differ in length: {sorted(lengths)}")
+        if "time_s" not in self.columns:
+            raise ValueError("a log needs a time_s column")
+
+    def __len__(self) -> int:
+        return len(self.columns["time_s"])
+
+    def to_frame(self) -> pd.DataFrame:
+        """Return the log as a DataFrame (one row per tick)."""
+        return pd.DataFrame(dict(self.columns))
+
+    def write_parquet(self, path: Path) -> None:
+        """Write the log as Parquet, atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            self.to_frame().to_parquet(tmp, index=False)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise

@@ -1,0 +1,156 @@
+"""The multi-rate simulation loop: reference → controller → plant, on integer ticks of the physics step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from twisttilt.control.schemes import Reference, Scheme, controller_params, controller_step, initial_memory
+from twisttilt.rotations import mat2euler_zyx
+from twisttilt.scenarios import Scenario, reference_trajectory
+from twisttilt.sim.backends import DEFAULT_PHYSICS_HZ, DesignBackend, Fidelity
+from twisttilt.sim.clock import Rates
+from twisttilt.sim.log import Log
+from twisttilt.vehicle.params import Vehicle
+
+# A run is declared diverged past these bounds (the design model has no enclosure to hit).
+MAX_DISTANCE_M = 100.0
+MAX_TILT_RAD = np.radians(120.0)
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    """How to fly: scheme, plant fidelity, rates, seed and plant options."""
+
+    scheme: Scheme = Scheme.TWELVE_INPUT
+    fidelity: Fidelity = Fidelity.DESIGN
+    seed: int = 0
+    physics_hz: int | None = None  # None: the fidelity's default
+    control_hz: int = 100
+    offset_masses: bool = False  # plant keeps the MyRIO off centre (the controller never knows it)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scheme", Scheme(self.scheme))
+        object.__setattr__(self, "fidelity", Fidelity(self.fidelity))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+
+    @property
+    def rates(self) -> Rates:
+        return Rates(physics_hz=self.physics_hz or DEFAULT_PHYSICS_HZ[self.fidelity], control_hz=self.control_hz)
+
+
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    """The log of a run and how it ended."""
+
+    log: Log
+    completed: bool
+    failure: str | None
+    config: RunConfig
+    scenario: Scenario
+    vehicle_name: str
+
+
+def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig):
+    pose = np.array(scenario.initial, dtype=float)
+    if config.fidelity is Fidelity.DESIGN:
+        return DesignBackend(vehicle, rates=config.rates, initial_pose=pose, offset_masses=config.offset_masses)
+    raise ValueError(f"fidelity {config.fidelity!r} is not available")
+
+
+def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -> RunResult:
+    """Return the :class:`RunResult` of flying ``scenario`` with ``vehicle`` under ``config``.
+
+    The high level runs every ``physics_hz / control_hz`` physics ticks; commands are held in between.
+    A run that diverges stops at once and keeps the rows logged so far, with the reason in ``failure``.
+    """
+    config = config or RunConfig()
+    rates = config.rates
+    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s)
+    ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    backend = _backend(vehicle, scenario, config)
+    memory = initial_memory(params)
+
+    K = len(ref.t_s)
+    n_arms, n_joints = memory.joint_rad.shape[-2:]
+    # Per-tick signals go into preallocated arrays; derived columns (Euler angles) are computed once at the end.
+    p = np.full((K, 3), np.nan)
+    v = np.full((K, 3), np.nan)
+    R = np.full((K, 3, 3), np.nan)
+    w = np.full((K, 3), np.nan)
+    wrench_cmd = np.full((K, 6), np.nan)
+    wrench_applied = np.full((K, 6), np.nan)
+    joint_cmd = np.full((K, n_arms, n_joints), np.nan)
+    joint_act = np.full((K, n_arms, n_joints), np.nan)
+    omega_cmd = np.full((K, n_arms), np.nan)
+    omega_act = np.full((K, n_arms), np.nan)
+    saturated = np.zeros(K, dtype=bool)
+    singular = np.zeros(K, dtype=bool)
+    failure: str | None = None
+    k_done = 0
+    for k in range(K):
+        meas = backend.observe()
+        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k])
+        cmd, memory = controller_step(meas, reference, memory, params=params)
+        backend.actuate(cmd)
+        joint_act[k], omega_act[k] = backend.actuator_state()
+        p[k], v[k], R[k], w[k] = meas.p_WB_m, meas.v_WB_m_s, meas.R_WB, meas.w_WB_B_rad_s
+        wrench_cmd[k], wrench_applied[k] = cmd.wrench_B, backend.applied_wrench_B()
+        joint_cmd[k], omega_cmd[k] = cmd.joint_rad, cmd.omega_rad_s
+        saturated[k], singular[k] = cmd.saturated, cmd.singular
+        k_done = k + 1
+        # NaN fails both comparisons, so a non-finite state is caught here too.
+        if not (np.abs(meas.p_WB_m).max() < MAX_DISTANCE_M and meas.R_WB[2, 2] > np.cos(MAX_TILT_RAD)):
+            failure = _divergence(meas, ref.t_s[k])
+            break
+        if k < K - 1:
+            backend.advance(rates.physics_per_control, ref.force_W_N[k])
+
+    s = slice(0, k_done)
+    cols: dict[str, np.ndarray] = {"time_s": ref.t_s[s]}
+    for i, c in enumerate("xyz"):
+        cols[f"{c}_ref_m"] = ref.p_W_m[s, i]
+    for i, a in enumerate(("roll", "pitch", "yaw")):
+        cols[f"{a}_ref_rad"] = ref.rpy_rad[s, i]
+    rpy = mat2euler_zyx(R[s])
+    for i, c in enumerate("xyz"):
+        cols[f"{c}_m"] = p[s, i]
+    for i, a in enumerate(("roll", "pitch", "yaw")):
+        cols[f"{a}_rad"] = rpy[:, i]
+    for i, c in enumerate("xyz"):
+        cols[f"v{c}_m_s"] = v[s, i]
+    for i, c in enumerate("xyz"):
+        cols[f"w{c}_rad_s"] = w[s, i]
+    for prefix, arr in (("", wrench_cmd), ("applied_", wrench_applied)):
+        for i, c in enumerate("xyz"):
+            cols[f"{prefix}uF_{c}_N"] = arr[s, i]
+        for i, c in enumerate("xyz"):
+            cols[f"{prefix}utau_{c}_N_m"] = arr[s, 3 + i]
+    for i, c in enumerate("xyz"):
+        cols[f"disturbance_{c}_N"] = ref.force_W_N[s, i]
+    for a, arm in enumerate(vehicle.arms):
+        for j, joint in enumerate(arm.joints):
+            cols[f"{joint.name}_cmd_rad_{a + 1}"] = joint_cmd[s, a, j]
+            cols[f"{joint.name}_rad_{a + 1}"] = joint_act[s, a, j]
+        cols[f"omega_cmd_rad_s_{a + 1}"] = omega_cmd[s, a]
+        cols[f"omega_rad_s_{a + 1}"] = omega_act[s, a]
+    cols["saturated"] = saturated[s]
+    cols["singular"] = singular[s]
+    return RunResult(
+        log=Log(cols), completed=failure is None, failure=failure, config=config, scenario=scenario,
+        vehicle_name=vehicle.name,
+    )
+
+
+def _divergence(meas, t_s: float) -> str:
+    """Return why the run diverged at ``t_s``."""
+    values = np.concatenate([meas.p_WB_m, meas.v_WB_m_s, meas.R_WB.ravel(), meas.w_WB_B_rad_s])
+    if not np.all(np.isfinite(values)):
+        return f"diverged at t = {t_s:.2f} s: the state is no longer finite"
+    dist = float(np.abs(meas.p_WB_m).max())
+    if dist >= MAX_DISTANCE_M:
+        return f"diverged at t = {t_s:.2f} s: {dist:.0f} m from the origin along an axis (limit {MAX_DISTANCE_M:.0f} m)"
+    tilt = float(np.arccos(np.clip(meas.R_WB[2, 2], -1, 1)))
+    return f"diverged at t = {t_s:.2f} s: tilted {np.degrees(tilt):.0f}° (limit {np.degrees(MAX_TILT_RAD):.0f}°)"

@@ -1,0 +1,90 @@
+"""The command line: files written, metrics layout, and one-line errors with non-zero exits."""
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from twisttilt.cli import main
+from twisttilt.commands import OUTPUT_FILES
+
+SHORT = 'schema = 1\nname = "short"\ndescription = "test"\nduration_s = 3.0\n[[setpoints]]\nt_s = 0.5\nz_m = 0.1\n'
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "twisttilt", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=120)
+
+
+def test_fly_writes_every_file_with_the_documented_layout(tmp_path, capsys):
+    scen = tmp_path / "short.toml"
+    scen.write_text(SHORT)
+    out = tmp_path / "run"
+    assert main(["fly", "--scenario", str(scen), "--controller", "6-input", "--seed", "3", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "roll" in printed and "RMS" in printed and str(out) in printed
+    for name in OUTPUT_FILES:
+        assert (out / name).stat().st_size > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"scenario", "controller", "fidelity", "completed", "failure", "rms_error", "max_error"}
+    assert metrics["controller"] == "6-input" and metrics["fidelity"] == "design" and metrics["completed"]
+    keys = {"x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"}
+    assert set(metrics["rms_error"]) == keys == set(metrics["max_error"])
+    run = json.loads((out / "run.json").read_text())
+    assert run["seed"] == 3 and run["vehicle"]["name"] == "twist-tilt-quad" and run["package_version"]
+    log = pd.read_parquet(out / "log.parquet")
+    assert len(log) == 301
+    for col in ("time_s", "x_ref_m", "x_m", "roll_ref_rad", "yaw_rad", "alpha_cmd_rad_1", "beta_rad_4",
+                "omega_cmd_rad_s_2", "omega_rad_s_3"):
+        assert col in log.columns
+    assert (out / "tracking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_scenarios_lists_builtins(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    assert "composite-40s" in out and "hover" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["fly", "--scenario", "nope"], "unknown scenario 'nope'"),
+        (["fly", "--controller", "13-input"], "invalid choice: '13-input'"),
+        (["fly", "--sed", "3"], "unrecognized arguments: --sed"),
+        (["fly", "--seed", "-1"], "expected a non-negative integer"),
+        (["fly", "--fidelity", "quantum"], "invalid choice: 'quantum'"),
+        (["flyy"], "invalid choice: 'flyy'"),
+    ],
+)
+def test_bad_invocation_gives_one_line_and_non_zero_exit(tmp_path, args, expect):
+    r = _cli(*args, "--out", str(tmp_path / "o")) if args[0] == "fly" and "--sed" not in args else _cli(*args)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_vehicle_file_gives_one_line(tmp_path):
+    bad = tmp_path / "veh.toml"
+    bad.write_text('schema = 1\nname = "x"\n')
+    r = _cli("fly", "--vehicle", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    line = r.stderr.strip()
+    assert "\n" not in line and str(bad) in line and "environment" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_diverging_run_exits_1_and_still_writes(tmp_path):
+    scen = tmp_path / "shove.toml"
+    scen.write_text(SHORT.replace("duration_s = 3.0", "duration_s = 5.0")
+                    + "[[disturbances]]\nt_start_s = 0.2\nforce_N = [1000.0, 0.0, 0.0]\n")
+    r = _cli("fly", "--scenario", str(scen), "--out", str(tmp_path / "o"))
+    assert r.returncode == 1, r.stderr
+    assert "FAILED: diverged at t = " in r.stdout
+    metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert metrics["completed"] is False and metrics["failure"].startswith("diverged at t = ")
+    assert len(pd.read_parquet(tmp_path / "o" / "log.parquet")) > 10

@@ -1,0 +1,101 @@
+"""High-level laws (eq. 5.1–5.6) against hand-derived values."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from twisttilt.control.laws import (
+    HighLevelGains,
+    attitude_error,
+    attitude_law,
+    controller_model,
+    position_law,
+)
+from twisttilt.rotations import euler_zyx2mat
+
+
+@pytest.fixture(scope="module")
+def model(vehicle):
+    return controller_model(vehicle)
+
+
+G = HighLevelGains.table_5_1()
+
+
+def test_model_does_not_know_the_myrio_offset(vehicle, model):
+    assert model.mass_kg == pytest.approx(vehicle.mass_kg)
+    np.testing.assert_allclose(model.com_B_m, 0, atol=1e-12)
+    knows = controller_model(vehicle, knows_offset_masses=True)
+    assert np.linalg.norm(knows.com_B_m) > 1e-3
+
+
+def test_position_law_at_reference_is_gravity_feed_forward_in_body_frame(model):
+    R = euler_zyx2mat(np.array([0.2, -0.3, 1.0]))
+    u, integ = position_law(np.zeros(3), np.zeros(3), R, np.zeros(3), np.zeros(3), np.zeros(3),
+                            gains=G.position, model=model, dt_s=0.01)
+    np.testing.assert_allclose(R @ u, [0, 0, model.mass_kg * 9.81], atol=1e-12)
+    np.testing.assert_array_equal(integ, 0)
+
+
+def test_position_gains_are_accelerations(model):
+    e = np.array([0.1, -0.2, 0.05])
+    v = np.array([0.3, 0.0, -0.1])
+    u, integ = position_law(e, v, np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                            gains=G.position, model=model, dt_s=0.01)
+    expected = model.mass_kg * (np.array([0, 0, 9.81]) - G.position.kp * e - G.position.ki * e * 0.01
+                                - G.position.kd * v)
+    np.testing.assert_allclose(u, expected, rtol=1e-12)
+    np.testing.assert_allclose(integ, e * 0.01)
+
+
+def test_integral_anti_windup_clamps_the_integral_term(model):
+    integ = np.zeros(3)
+    for _ in range(10_000):
+        _, integ = position_law(np.array([1.0, 1.0, 1.0]), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
+                                integ, gains=G.position, model=model, dt_s=0.01)
+    np.testing.assert_allclose(G.position.ki * integ, G.position.integral_limit)
+
+
+@pytest.mark.parametrize("rotvec", [[0.01, 0, 0], [0, -0.02, 0.0], [0.003, 0.004, -0.005], [0.5, 0.2, -0.3]])
+def test_attitude_error_is_half_vee_and_small_angle_rotation_vector(rotvec):
+    R_d = euler_zyx2mat(np.array([0.1, 0.2, 0.3]))
+    R = R_d @ Rotation.from_rotvec(rotvec).as_matrix()
+    e = attitude_error(R, R_d)
+    angle = np.linalg.norm(rotvec)
+    # ½ vee(R_dᵀR − RᵀR_d) = sin(angle) · axis exactly, ≈ rotvec for small angles.
+    np.testing.assert_allclose(e, np.sin(angle) * np.asarray(rotvec) / angle, rtol=1e-10, atol=1e-15)
+
+
+def test_attitude_law_terms(model):
+    R = np.eye(3)
+    w = np.array([0.5, -0.2, 0.3])
+    u, _ = attitude_law(R, w, R, np.zeros(3), np.zeros(3), gains=G.attitude, model=model, dt_s=0.01)
+    I = model.inertia_B_kg_m2
+    np.testing.assert_allclose(u, np.cross(w, I @ w) - G.attitude.kd * w, rtol=1e-12)
+    # Feed-forward of the desired body rate: no damping when the body moves as desired.
+    u, _ = attitude_law(R, w, R, w, np.zeros(3), gains=G.attitude, model=model, dt_s=0.01)
+    np.testing.assert_allclose(u, np.cross(w, I @ w), rtol=1e-12)
+
+
+def test_attitude_law_gravity_term_with_known_offset(vehicle):
+    knows = controller_model(vehicle, knows_offset_masses=True)
+    R = np.eye(3)
+    u, _ = attitude_law(R, np.zeros(3), R, np.zeros(3), np.zeros(3), gains=G.attitude, model=knows, dt_s=0.01)
+    tau_g = np.cross(knows.com_B_m, [0, 0, -knows.mass_kg * 9.81])
+    np.testing.assert_allclose(u, -tau_g, atol=1e-12)
+
+
+def test_laws_batch_equal_loop(model):
+    rng = np.random.default_rng(1)
+    p, v, pr, vr, integ = rng.normal(size=(5, 4, 3))
+    R = Rotation.random(4, random_state=2).as_matrix()
+    ub, ib = position_law(p, v, R, pr, vr, integ, gains=G.position, model=model, dt_s=0.01)
+    for i in range(4):
+        ui, ii = position_law(p[i], v[i], R[i], pr[i], vr[i], integ[i], gains=G.position, model=model, dt_s=0.01)
+        np.testing.assert_allclose(ub[i], ui, rtol=0, atol=1e-13)
+        np.testing.assert_array_equal(ib[i], ii)
+    Rd = Rotation.random(4, random_state=3).as_matrix()
+    tb, _ = attitude_law(R, v, Rd, vr, integ, gains=G.attitude, model=model, dt_s=0.01)
+    for i in range(4):
+        ti, _ = attitude_law(R[i], v[i], Rd[i], vr[i], integ[i], gains=G.attitude, model=model, dt_s=0.01)
+        np.testing.assert_allclose(tb[i], ti, rtol=0, atol=1e-13)
