@@ -109,17 +109,20 @@ def mat2quat_wxyz(R: np.ndarray) -> np.ndarray:
 def euler_zyx2mat(rpy_rad: np.ndarray) -> np.ndarray:
     """Return ``R = Rz(yaw) Ry(pitch) Rx(roll)`` ``(..., 3, 3)`` from ``(..., 3)`` (roll, pitch, yaw) in rad."""
     rpy = np.asarray(rpy_rad, dtype=float)
-    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
-    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
-    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-            np.stack([-sp, cp * sr, cp * cr], -1),
-        ],
-        -2,
-    )
+    c, s = np.cos(rpy), np.sin(rpy)
+    cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
+    sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
+    R = np.empty((*rpy.shape[:-1], 3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
 
 
 def mat2euler_zyx(R: np.ndarray) -> np.ndarray:
@@ -132,16 +135,14 @@ def mat2euler_zyx(R: np.ndarray) -> np.ndarray:
 
 def euler_rates2body_rates(rpy_rad: np.ndarray, rpy_rate_rad_s: np.ndarray) -> np.ndarray:
     """Return the body rate ``w_B`` ``(..., 3)`` in rad/s of Z-Y-X Euler angles moving at the given rates."""
-    r, p = rpy_rad[..., 0], rpy_rad[..., 1]
+    c, s = np.cos(rpy_rad), np.sin(rpy_rad)
     dr, dp, dy = rpy_rate_rad_s[..., 0], rpy_rate_rad_s[..., 1], rpy_rate_rad_s[..., 2]
-    return np.stack(
-        [
-            dr - np.sin(p) * dy,
-            np.cos(r) * dp + np.sin(r) * np.cos(p) * dy,
-            -np.sin(r) * dp + np.cos(r) * np.cos(p) * dy,
-        ],
-        -1,
-    )
+    cp_dy = c[..., 1] * dy
+    w = np.empty(np.broadcast_shapes(np.shape(rpy_rad), np.shape(rpy_rate_rad_s)))
+    w[..., 0] = dr - s[..., 1] * dy
+    w[..., 1] = c[..., 0] * dp + s[..., 0] * cp_dy
+    w[..., 2] = c[..., 0] * cp_dy - s[..., 0] * dp
+    return w
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

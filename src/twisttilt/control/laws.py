@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from twisttilt.rotations import cross, vee
+from twisttilt.rotations import cross, skew
 from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
 
 
@@ -85,6 +85,10 @@ class ControllerModel:
     inertia_B_kg_m2: np.ndarray  # (3, 3) about the B origin
     com_B_m: np.ndarray  # (3,)
     gravity_m_s2: float
+    com_skew_T: np.ndarray = field(init=False, repr=False, compare=False)  # [c]×ᵀ: g @ com_skew_T = c × g
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "com_skew_T", skew(np.asarray(self.com_B_m, float)).T)
 
 
 def controller_model(vehicle: Vehicle, *, knows_offset_masses: bool = False) -> ControllerModel:
@@ -118,10 +122,18 @@ def position_law(
     return u_F_B, integral
 
 
+_VEE_PLUS = (np.array([2, 0, 1]), np.array([1, 2, 0]))
+_VEE_MINUS = (np.array([1, 2, 0]), np.array([2, 0, 1]))
+
+
+def _half_vee_antisym(M: np.ndarray) -> np.ndarray:
+    """Return ½ vee(M − Mᵀ) ``(..., 3)``."""
+    return 0.5 * (M[..., _VEE_PLUS[0], _VEE_PLUS[1]] - M[..., _VEE_MINUS[0], _VEE_MINUS[1]])
+
+
 def attitude_error(R_WB: np.ndarray, R_ref_WB: np.ndarray) -> np.ndarray:
     """Return e_R ``(..., 3)`` = ½ vee(R_dᵀR − RᵀR_d) (eq. 5.5 with Lee's ½; ≈ rotation vector, rad)."""
-    M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB
-    return 0.5 * vee(M - np.swapaxes(M, -1, -2))
+    return _half_vee_antisym(np.swapaxes(R_ref_WB, -1, -2) @ R_WB)
 
 
 def attitude_law(
@@ -133,13 +145,12 @@ def attitude_law(
     u_τ = h − τ_g − K_R e_R − K_i ∫e_R − K_Ω e_Ω with h = Ω × IΩ and τ_g the gravity moment about B of the
     controller's model (zero when it puts the centre of mass at B).
     """
-    e_R = attitude_error(R_WB, R_ref_WB)
-    M = np.swapaxes(R_WB, -1, -2) @ R_ref_WB
-    e_w = w_WB_B_rad_s - (M @ w_ref_B_rad_s[..., None])[..., 0]
+    M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB  # R_dᵀ R; its transpose RᵀR_d maps Ω_d into the current body frame
+    e_R = _half_vee_antisym(M)
+    e_w = w_WB_B_rad_s - (w_ref_B_rad_s[..., None, :] @ M)[..., 0, :]
     integral = _integrate(integral_rad_s, e_R, dt_s, gains)
     h = cross(w_WB_B_rad_s, w_WB_B_rad_s @ model.inertia_B_kg_m2.T)
-    # Gravity in B is Rᵀ(0, 0, −g): its z-column row, negated.
-    g_B = -model.gravity_m_s2 * R_WB[..., 2, :]
-    tau_g = model.mass_kg * cross(np.broadcast_to(model.com_B_m, g_B.shape), g_B)
+    # Gravity in B is Rᵀ(0, 0, −g), i.e. −g times the last row of R; τ_g = m c × g_B.
+    tau_g = (-model.gravity_m_s2 * model.mass_kg) * (R_WB[..., 2, :] @ model.com_skew_T)
     u_tau = h - tau_g - gains.kp * e_R - gains.ki * integral - gains.kd * e_w
     return u_tau, integral
