@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 import twisttilt
 from twisttilt.kinematics import (
+    LIMIT_TOL_RAD,
     LOCK_EPS_RAD,
     ik_supported,
     inverse_kinematics,
@@ -111,8 +112,12 @@ def test_ik_inverts_fk_on_random_directions(arms, v, log_mag, prev):
     # the direction error is below LOCK_EPS_RAD.
     a_p = prev[:, 0]
     snap = np.abs(np.cos(a_p) * q[:, 1] + np.sin(a_p) * q[:, 2]) <= 1.01 * LOCK_EPS_RAD * mag
+    # A candidate up to LIMIT_TOL_RAD outside a joint limit counts as inside and is clamped onto it, which
+    # turns the direction by at most that angle (e.g. β = −π − 1e-12 clamped to −π).
+    at_limit = np.any((joint == arms.lower_rad) | (joint == arms.upper_rad), axis=-1)
+    tol = np.where(snap, 1.01 * LOCK_EPS_RAD, np.where(at_limit, 1.01 * LIMIT_TOL_RAD, 1e-12))
     err = np.linalg.norm(q_fk - q, axis=-1)
-    assert np.all(err <= np.where(snap, 1.01 * LOCK_EPS_RAD, 1e-12) * mag)
+    assert np.all(err <= tol * mag)
     assert np.all(joint >= arms.lower_rad) and np.all(joint <= arms.upper_rad)
 
 
