@@ -184,13 +184,15 @@ def test_esc_cannot_brake_and_limits_current(vehicle):
     data = mujoco.MjData(model)
     pm = vehicle.arms[0].rotor.motor
     kt = pm.torque_constant_N_m_A
-    data.qvel[ix.prop_qvel] = [400.0, 0.0, 700.0, 780.0]
+    # Two speeds whose back-EMF leaves 80 % and 30 % of the current limit at 24 V, from the motor values.
+    w_hi, w_lo = ((24.0 - frac * pm.current_limit_A * pm.resistance_ohm) / kt for frac in (0.8, 0.3))
+    data.qvel[ix.prop_qvel] = [400.0, 0.0, w_hi, w_lo]
     data.ctrl[ix.prop_actuator] = [0.0, 26.4, 24.0, 24.0]
     mujoco.mj_forward(model, data)
     f = data.actuator_force[ix.prop_actuator]
     assert f[0] == 0.0  # back-EMF 12 V above a 0 V command: no braking
-    assert f[1] == pytest.approx(kt * pm.current_limit_A)  # stall at 26.4 V would draw 264 A: clamped to 40 A
-    for k, w in ((2, 700.0), (3, 780.0)):  # i = (V − k_e ω) / R below the limit (31 A, 7 A)
+    assert f[1] == pytest.approx(kt * pm.current_limit_A)  # a stall at 26.4 V would draw hundreds of A: clamped
+    for k, w in ((2, w_hi), (3, w_lo)):  # i = (V − k_e ω) / R below the limit
         assert 0 < (24.0 - kt * w) / pm.resistance_ohm < pm.current_limit_A
         assert f[k] == pytest.approx(kt * (24.0 - kt * w) / pm.resistance_ohm, rel=1e-12)
 
