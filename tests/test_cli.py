@@ -88,3 +88,35 @@ def test_diverging_run_exits_1_and_still_writes(tmp_path):
     metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert metrics["completed"] is False and metrics["failure"].startswith("diverged at t = ")
     assert len(pd.read_parquet(tmp_path / "o" / "log.parquet")) > 10
+
+
+def test_bench_run_writes_its_files(tmp_path):
+    from twisttilt.commands import BENCH_OUTPUT_FILES
+
+    scen = tmp_path / "bench.toml"
+    scen.write_text('schema = 1\nname = "b"\nkind = "single-arm"\nduration_s = 1.0\n[bench]\n'
+                    "propeller_speed_fraction = 0.5\n[[bench.setpoints]]\nt_s = 0.2\nalpha_deg = 10.0\n")
+    out = tmp_path / "o"
+    assert main(["fly", "--fidelity", "multibody", "--scenario", str(scen), "--out", str(out)]) == 0
+    for name in BENCH_OUTPUT_FILES:
+        assert (out / name).stat().st_size > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["rms_error"]) == {"alpha_deg", "beta_deg"}
+    log = pd.read_parquet(out / "log.parquet")
+    assert {"alpha_ref_rad_1", "alpha_rad_1", "omega_rad_s_1", "alpha_current_A_1", "supply_V"} <= set(log.columns)
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["--fidelity", "multibody", "--off", "noise"], "unknown effect 'noise' in --off"),
+        (["--fidelity", "multibody", "--on", "battery", "--off", "battery"], "both in --on and --off"),
+        (["--scenario", "single-arm-off"], "needs --fidelity multibody"),
+    ],
+)
+def test_bad_effect_options_give_one_line(tmp_path, args, expect):
+    r = _cli("fly", *args, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    assert not (tmp_path / "o").exists()

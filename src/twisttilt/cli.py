@@ -9,6 +9,7 @@ from pathlib import Path
 from twisttilt.commands import DEFAULT_SCENARIO, list_scenarios, run_fly, summary_table
 from twisttilt.control.schemes import Scheme
 from twisttilt.sim.backends import Fidelity
+from twisttilt.sim.effects import Effects
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     fly.add_argument("--seed", type=_non_negative_int, default=0)
     fly.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+    fly.add_argument("--off", default="", metavar="EFFECT,...",
+                     help=f"multibody effects to switch off, comma-separated: {', '.join(Effects.names())}")
+    fly.add_argument("--on", default="", metavar="EFFECT,...",
+                     help="multibody effects to switch on (battery and ideal_actuators are off by default)")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return parser
@@ -53,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         outcome = run_fly(
             scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
-            out=args.out, vehicle=args.vehicle,
+            out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
+            effects_on=tuple(e for e in args.on.split(",") if e),
         )
     except ValueError as e:  # every input error of twisttilt is a ValueError with a full sentence
         print(f"twisttilt: error: {e}", file=sys.stderr)

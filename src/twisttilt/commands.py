@@ -4,19 +4,22 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
-from twisttilt.analysis.metrics import METRIC_KEYS, tracking_metrics
-from twisttilt.analysis.plots import save_actuators, save_tracking
+from twisttilt.analysis.metrics import joint_tracking_metrics, tracking_metrics
+from twisttilt.analysis.plots import save_actuators, save_bench, save_tracking
 from twisttilt.scenarios import builtin_scenarios, load_scenario
+from twisttilt.sim.bench import fly_bench
+from twisttilt.sim.effects import Effects
 from twisttilt.sim.log import write_atomic
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import load_vehicle
 
 DEFAULT_SCENARIO = "composite-40s"
 OUTPUT_FILES = ("log.parquet", "metrics.json", "tracking.png", "actuators.png", "run.json")
+BENCH_OUTPUT_FILES = ("log.parquet", "metrics.json", "bench.png", "run.json")
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,8 +44,9 @@ def new_run_dir(root: Path, scenario: str, scheme: str) -> Path:
 
 
 def metrics_document(result: RunResult) -> dict:
-    """Return the ``metrics.json`` document of a run (issue 2 layout)."""
-    m = tracking_metrics(result.log.to_frame())
+    """Return the ``metrics.json`` document of a run (issue 2 layout; joint errors for a bench run)."""
+    frame = result.log.to_frame()
+    m = joint_tracking_metrics(frame) if result.scenario.kind == "single-arm" else tracking_metrics(frame)
     return {
         "scenario": result.scenario.name,
         "controller": str(result.config.scheme),
@@ -56,7 +60,7 @@ def metrics_document(result: RunResult) -> dict:
 def run_fly(
     *, scenario: str = DEFAULT_SCENARIO, controller: str = "12-input", fidelity: str = "design", seed: int = 0,
     out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
-    physics_hz: int | None = None,
+    physics_hz: int | None = None, effects_off: tuple[str, ...] = (), effects_on: tuple[str, ...] = (),
 ) -> FlyOutcome:
     """Fly a scenario and write log.parquet, metrics.json, tracking.png, actuators.png and run.json.
 
@@ -65,23 +69,37 @@ def run_fly(
     """
     veh = load_vehicle(vehicle)
     scen = load_scenario(scenario)
-    config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz)
+    for flag, names in (("--off", effects_off), ("--on", effects_on)):
+        unknown = sorted(set(names) - set(Effects.names()))
+        if unknown:
+            raise ValueError(f"unknown effect {unknown[0]!r} in {flag}; expected some of {list(Effects.names())}")
+    both = sorted(set(effects_off) & set(effects_on))
+    if both:
+        raise ValueError(f"effect {both[0]!r} is both in --on and --off")
+    effects = replace(Effects(), **dict.fromkeys(effects_off, False), **dict.fromkeys(effects_on, True))
+    config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz, effects=effects)
     config.rates  # noqa: B018 - validates the rates before the run starts
+    if scen.kind == "single-arm" and config.fidelity != "multibody":
+        raise ValueError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
     out_dir = Path(out) if out is not None else new_run_dir(runs_root, scen.name, controller)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     started = datetime.now(UTC)
     t0 = time.perf_counter()
-    result = fly(veh, scen, config)
+    bench = scen.kind == "single-arm"
+    result = fly_bench(veh, scen, config) if bench else fly(veh, scen, config)
     wall = time.perf_counter() - t0
 
     frame = result.log.to_frame()
     result.log.write_parquet(out_dir / "log.parquet")
     metrics = metrics_document(result)
     write_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
-    title = f"{scen.name} — {controller} scheme, {fidelity} model"
-    save_tracking({controller: frame}, out_dir / "tracking.png", title)
-    save_actuators(frame, out_dir / "actuators.png", title)
+    if bench:
+        save_bench(frame, out_dir / "bench.png", f"{scen.name} — single-arm bench, {fidelity} model")
+    else:
+        title = f"{scen.name} — {controller} scheme, {fidelity} model"
+        save_tracking({controller: frame}, out_dir / "tracking.png", title)
+        save_actuators(frame, out_dir / "actuators.png", title)
 
     from twisttilt import __version__
 
@@ -91,6 +109,7 @@ def run_fly(
         "controller": str(config.scheme),
         "fidelity": str(config.fidelity),
         "seed": config.seed,
+        "effects": {n: getattr(config.effects, n) for n in Effects.names()},
         "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
         "package_version": __version__,
         "started_utc": started.isoformat(),
@@ -106,7 +125,7 @@ def run_fly(
 def summary_table(metrics: dict) -> str:
     """Return a short plain-text table of RMS and maximum errors per degree of freedom."""
     lines = [f"{'DOF':<8}{'RMS':>12}{'max':>12}"]
-    for k in METRIC_KEYS:
+    for k in metrics["rms_error"]:
         name, unit = k.rsplit("_", 1)
         unit = "m" if unit == "m" else "deg"
         lines.append(f"{name:<8}{metrics['rms_error'][k]:>9.4f} {unit:<3}{metrics['max_error'][k]:>8.4f} {unit}")

@@ -81,6 +81,34 @@ def actuator_figure(frame: pd.DataFrame, title: str = ""):
     return fig
 
 
+def bench_figure(frame: pd.DataFrame, title: str = ""):
+    """Return a figure of a single-arm bench run: each joint against its reference (deg), and ω (Fig. 4.8/4.9)."""
+    joints = [m.group(1) for c in frame.columns if (m := re.fullmatch(r"([a-z]+)_ref_rad_1", c))]
+    fig, axes = plt.subplots(len(joints) + 1, 1, figsize=(10, 2.6 * (len(joints) + 1)), sharex=True, squeeze=False)
+    t = frame["time_s"]
+    for r, name in enumerate(joints):
+        ax = axes[r, 0]
+        ax.plot(t, np.degrees(frame[f"{name}_ref_rad_1"]), "k--", lw=1.2, label="reference")
+        ax.plot(t, np.degrees(frame[f"{name}_rad_1"]), lw=1.2, label="simulation")
+        ax.set_ylabel(f"{name} (deg)")
+        ax.grid(alpha=0.3)
+    ax = axes[-1, 0]
+    ax.plot(t, frame["omega_rad_s_1"], lw=1.2, label="actual")
+    ax.plot(t, frame["omega_cmd_rad_s_1"], "k--", lw=0.9, label="command")
+    ax.set_ylabel("ω (rad/s)")
+    ax.set_xlabel("time (s)")
+    ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Single-arm bench")
+    fig.tight_layout()
+    return fig
+
+
+def save_bench(frame: pd.DataFrame, path: Path, title: str = "") -> None:
+    """Write :func:`bench_figure` as PNG to ``path`` (atomically)."""
+    _save(bench_figure(frame, title), path)
+
+
 def save_tracking(frames: dict[str, pd.DataFrame], path: Path, title: str = "") -> None:
     """Write :func:`tracking_figure` as PNG to ``path`` (atomically)."""
     _save(tracking_figure(frames, title), path)

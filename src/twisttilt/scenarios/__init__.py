@@ -43,8 +43,35 @@ class Disturbance:
 
 
 @dataclass(frozen=True, slots=True)
+class JointSetpoint:
+    """Single-arm bench: from ``t_s`` on, the named joints aim at ``target_rad``."""
+
+    t_s: float
+    targets_rad: tuple[tuple[str, float], ...]  # (joint name, angle)
+
+
+@dataclass(frozen=True, slots=True)
+class BenchSpec:
+    """Single-arm bench run (section 4.3): joint references set by hand, propeller at a fixed speed."""
+
+    propeller_speed_fraction: float  # of the rotor's max speed
+    setpoints: tuple[JointSetpoint, ...]
+
+    def joint_reference(self, joint_names: tuple[str, ...], t_s: np.ndarray) -> np.ndarray:
+        """Return the ``(K, n_joints)`` piecewise-constant joint reference in rad at times ``t_s``."""
+        unknown = {n for sp in self.setpoints for n, _ in sp.targets_rad} - set(joint_names)
+        if unknown:
+            raise ScenarioError(f"bench setpoints name joints {sorted(unknown)}; this arm has {list(joint_names)}")
+        ref = np.zeros((len(t_s), len(joint_names)))
+        for sp in self.setpoints:
+            for name, target in sp.targets_rad:
+                ref[t_s >= sp.t_s - 1e-12, joint_names.index(name)] = target
+        return ref
+
+
+@dataclass(frozen=True, slots=True)
 class Scenario:
-    """A whole scenario, validated."""
+    """A whole scenario, validated. ``kind`` is "flight" (the high level flies the vehicle) or "single-arm"."""
 
     name: str
     description: str
@@ -54,6 +81,10 @@ class Scenario:
     setpoints: tuple[Setpoint, ...]
     disturbances: tuple[Disturbance, ...] = ()
     source: str = "<memory>"
+    kind: str = "flight"
+    bench: BenchSpec | None = None
+    platform: bool = False  # start on the takeoff platform (multibody only)
+    enclosure: bool = False  # safety enclosure: touching it fails the run (multibody only)
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
@@ -125,8 +156,16 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{path}: not a valid TOML file: {e}") from None
-    _only(doc, {"schema", "name", "description", "duration_s", "initial", "slew", "setpoints", "disturbances"},
-          "", path)
+    _only(doc, {"schema", "name", "description", "kind", "duration_s", "initial", "slew", "setpoints",
+                "disturbances", "bench", "environment"}, "", path)
+    env = doc.get("environment", {})
+    _only(env, {"platform", "enclosure"}, "environment.", path)
+    for key in ("platform", "enclosure"):
+        if key in env and not isinstance(env[key], bool):
+            raise ScenarioError(f"{path}: key 'environment.{key}': expected true or false, got {env[key]!r}")
+    kind = doc.get("kind", "flight")
+    if kind not in ("flight", "single-arm"):
+        raise ScenarioError(f"{path}: key 'kind': expected 'flight' or 'single-arm', got {kind!r}")
     if doc.get("schema") != 1:
         raise ScenarioError(f"{path}: key 'schema': expected 1, got {doc.get('schema')!r}")
     for key in ("name", "duration_s"):
@@ -183,11 +222,48 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         t1 = _number(d, "t_end_s", where, path, lo=t0, hi=1e9) if "t_end_s" in d else math.inf
         disturbances.append(Disturbance(t0, t1, _number(d, "force_N", where, path, size=3, lo=-1e3, hi=1e3)))
 
+    bench = None
+    if kind == "single-arm":
+        if "bench" not in doc or not isinstance(doc["bench"], dict):
+            raise ScenarioError(f"{path}: key 'bench': a single-arm scenario needs a [bench] table")
+        bench = _bench(doc["bench"], path, duration)
+    elif "bench" in doc:
+        raise ScenarioError(f"{path}: key 'bench': only a scenario with kind = \"single-arm\" has a [bench] table")
+
     return Scenario(
         name=str(doc["name"]), description=str(doc.get("description", "")), duration_s=duration,
         initial=tuple(p0) + tuple(math.radians(a) for a in rpy0), slew_rate=tuple(rates),
-        setpoints=tuple(setpoints), disturbances=tuple(disturbances), source=str(path),
+        setpoints=tuple(setpoints), disturbances=tuple(disturbances), source=str(path), kind=kind, bench=bench,
+        platform=bool(env.get("platform", False)), enclosure=bool(env.get("enclosure", False)),
     )
+
+
+def _bench(tbl: dict, path: Path, duration: float) -> BenchSpec:
+    _only(tbl, {"propeller_speed_fraction", "setpoints"}, "bench.", path)
+    if "propeller_speed_fraction" not in tbl:
+        raise ScenarioError(f"{path}: key 'bench.propeller_speed_fraction': missing; expected a number in [0, 1]")
+    frac = _number(tbl, "propeller_speed_fraction", "bench.", path, lo=0.0, hi=1.0)
+    setpoints = []
+    last_t = -math.inf
+    for k, sp in enumerate(tbl.get("setpoints", [])):
+        where = f"bench.setpoints[{k}]."
+        if "t_s" not in sp:
+            raise ScenarioError(f"{path}: key '{where}t_s': missing")
+        t = _number(sp, "t_s", where, path, lo=0, hi=duration)
+        if t < last_t:
+            raise ScenarioError(f"{path}: key '{where}t_s': {t} s comes before the previous setpoint ({last_t} s)")
+        last_t = t
+        targets = []
+        for key in sp:
+            if key == "t_s":
+                continue
+            if not key.endswith("_deg"):
+                raise ScenarioError(f"{path}: key '{where}{key}': expected t_s or <joint>_deg (e.g. alpha_deg)")
+            targets.append((key.removesuffix("_deg"), math.radians(_number(sp, key, where, path, lo=-720, hi=720))))
+        if not targets:
+            raise ScenarioError(f"{path}: key '{where[:-1]}': names no joint; expected e.g. alpha_deg")
+        setpoints.append(JointSetpoint(t, tuple(targets)))
+    return BenchSpec(frac, tuple(setpoints))
 
 
 def reference_trajectory(scenario: Scenario, *, dt_s: float) -> ReferenceTrajectory:

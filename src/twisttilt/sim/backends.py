@@ -23,6 +23,7 @@ class Fidelity(StrEnum):
     """Which plant model a run uses."""
 
     DESIGN = "design"
+    MULTIBODY = "multibody"
 
 
 class DesignBackend:
@@ -56,10 +57,20 @@ class DesignBackend:
     def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.joint_rad, self.omega_rad_s
 
+    def true_state(self) -> Measurement:
+        return self.observe()
+
+    def failure(self) -> str | None:
+        return None
+
+    def log_signals(self) -> dict[str, float]:
+        return {}
+
     def applied_wrench_B(self) -> np.ndarray:
         return self.wrench_B
 
 
 # Ideal actuators hold the wrench constant between control ticks, so RK4 at the control rate is exact to
 # ~3e-11 m against 1 kHz on composite-40s (tests/test_sim.py checks the step-halving bound).
-DEFAULT_PHYSICS_HZ = {Fidelity.DESIGN: 100}
+# The multibody model runs RK4 at 1 ms (tests/test_multibody_physics.py compares it with 0.1 ms).
+DEFAULT_PHYSICS_HZ = {Fidelity.DESIGN: 100, Fidelity.MULTIBODY: 1000}

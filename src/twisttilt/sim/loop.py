@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -11,6 +11,7 @@ from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import Scenario, reference_trajectory
 from twisttilt.sim.backends import DEFAULT_PHYSICS_HZ, DesignBackend, Fidelity
 from twisttilt.sim.clock import Rates
+from twisttilt.sim.effects import Effects
 from twisttilt.sim.log import Log
 from twisttilt.vehicle.params import Vehicle
 
@@ -28,7 +29,8 @@ class RunConfig:
     seed: int = 0
     physics_hz: int | None = None  # None: the fidelity's default
     control_hz: int = 100
-    offset_masses: bool = False  # plant keeps the MyRIO off centre (the controller never knows it)
+    offset_masses: bool = False  # design model: keep the MyRIO off centre (the controller never knows it)
+    effects: Effects = field(default_factory=Effects)  # multibody: which plant effects are on
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scheme", Scheme(self.scheme))
@@ -57,7 +59,12 @@ def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig):
     pose = np.array(scenario.initial, dtype=float)
     if config.fidelity is Fidelity.DESIGN:
         return DesignBackend(vehicle, rates=config.rates, initial_pose=pose, offset_masses=config.offset_masses)
-    raise ValueError(f"fidelity {config.fidelity!r} is not available")
+    from twisttilt.sim.multibody import MultibodyBackend
+
+    return MultibodyBackend(
+        vehicle, rates=config.rates, initial_pose=pose, effects=config.effects, seed=config.seed,
+        platform=scenario.platform, enclosure=scenario.enclosure,
+    )
 
 
 def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -> RunResult:
@@ -88,6 +95,9 @@ def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -
     omega_act = np.full((K, n_arms), np.nan)
     saturated = np.zeros(K, dtype=bool)
     singular = np.zeros(K, dtype=bool)
+    p_meas = np.full((K, 3), np.nan)
+    R_meas = np.full((K, 3, 3), np.nan)
+    extras: dict[str, np.ndarray] = {}
     failure: str | None = None
     k_done = 0
     for k in range(K):
@@ -96,14 +106,23 @@ def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -
         cmd, memory = controller_step(meas, reference, memory, params=params)
         backend.actuate(cmd)
         joint_act[k], omega_act[k] = backend.actuator_state()
-        p[k], v[k], R[k], w[k] = meas.p_WB_m, meas.v_WB_m_s, meas.R_WB, meas.w_WB_B_rad_s
+        truth = backend.true_state()
+        p[k], v[k], R[k], w[k] = truth.p_WB_m, truth.v_WB_m_s, truth.R_WB, truth.w_WB_B_rad_s
+        p_meas[k], R_meas[k] = meas.p_WB_m, meas.R_WB
+        for name, value in backend.log_signals().items():
+            if name not in extras:
+                extras[name] = np.full(K, np.nan)
+            extras[name][k] = value
         wrench_cmd[k], wrench_applied[k] = cmd.wrench_B, backend.applied_wrench_B()
         joint_cmd[k], omega_cmd[k] = cmd.joint_rad, cmd.omega_rad_s
         saturated[k], singular[k] = cmd.saturated, cmd.singular
         k_done = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
-        if not (np.abs(meas.p_WB_m).max() < MAX_DISTANCE_M and meas.R_WB[2, 2] > np.cos(MAX_TILT_RAD)):
-            failure = _divergence(meas, ref.t_s[k])
+        if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > np.cos(MAX_TILT_RAD)):
+            failure = _divergence(truth, ref.t_s[k])
+            break
+        failure = backend.failure()
+        if failure is not None:
             break
         if k < K - 1:
             backend.advance(rates.physics_per_control, ref.force_W_N[k])
@@ -136,6 +155,13 @@ def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -
             cols[f"{joint.name}_rad_{a + 1}"] = joint_act[s, a, j]
         cols[f"omega_cmd_rad_s_{a + 1}"] = omega_cmd[s, a]
         cols[f"omega_rad_s_{a + 1}"] = omega_act[s, a]
+    rpy_meas = mat2euler_zyx(R_meas[s])
+    for i, c in enumerate("xyz"):
+        cols[f"{c}_meas_m"] = p_meas[s, i]
+    for i, a in enumerate(("roll", "pitch", "yaw")):
+        cols[f"{a}_meas_rad"] = rpy_meas[:, i]
+    for name, arr in extras.items():
+        cols[name] = arr[s]
     cols["saturated"] = saturated[s]
     cols["singular"] = singular[s]
     return RunResult(

@@ -1,0 +1,92 @@
+"""The multibody plant in closed loop: parity with the design model, flights with every effect on, the bench."""
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from twisttilt.analysis.metrics import step_response, tracking_metrics
+from twisttilt.scenarios import load_scenario
+from twisttilt.sim.bench import fly_bench
+from twisttilt.sim.effects import Effects
+from twisttilt.sim.loop import RunConfig, fly
+
+POS = ["x_m", "y_m", "z_m"]
+ATT = ["roll_rad", "pitch_rad", "yaw_rad"]
+
+
+def test_ideal_multibody_follows_the_design_model(vehicle):
+    """Ideal actuators, ideal sensors, no MyRIO offset, no platform: the first 10 s of composite-40s.
+
+    Position agrees within 1 mm. Attitude agrees within 0.15°, not 0.05°: when a reference ramp starts, the
+    mappers step the joints by ~2° in one tick, and the body counter-rotates by J_joint Δq / I_body
+    (angular momentum is exchanged inside the vehicle) — physics the rigid design model does not have. The
+    difference does not shrink with a stiffer servo (checked at 600 and 1200 rad/s), and it vanishes when the
+    moving parts are made light (then roll and pitch agree to 0.006°).
+    """
+    s = dc.replace(load_scenario("composite-40s"), duration_s=10.0, platform=False)
+    fd = fly(vehicle, s, RunConfig(fidelity="design")).log.to_frame()
+    rm = fly(vehicle, s, RunConfig(fidelity="multibody", effects=Effects.ideal()))
+    assert rm.completed, rm.failure
+    fm = rm.log.to_frame()
+    assert np.abs(fm[POS].to_numpy() - fd[POS].to_numpy()).max() < 1e-3
+    assert np.degrees(np.abs(fm[ATT].to_numpy() - fd[ATT].to_numpy()).max()) < 0.15
+
+
+@pytest.mark.parametrize("scenario", ["hover", "composite-40s"])
+def test_six_input_flies_with_every_effect_on(vehicle, scenario):
+    r = fly(vehicle, load_scenario(scenario), RunConfig(fidelity="multibody", scheme="6-input", seed=1))
+    # failure is None also means: no MuJoCo warning, no enclosure contact, sensors never silent for long.
+    assert r.completed, r.failure
+    f = r.log.to_frame()
+    numeric = f.drop(columns=["saturated", "singular"]).to_numpy()
+    assert np.isfinite(numeric).all()
+    m = tracking_metrics(f)["rms_error"]
+    assert max(m["x_m"], m["y_m"], m["z_m"]) < 0.06
+    if scenario == "hover":
+        # The MyRIO biases roll (+) and pitch (−) as in section 6.4.1: no attitude integral removes it.
+        hold = f["time_s"] > 10
+        assert f.loc[hold, "roll_rad"].mean() > 0 and f.loc[hold, "pitch_rad"].mean() < 0
+    # Sensors are noisy: the controller's view differs from the truth by about the sensor noise.
+    assert 1e-4 < np.abs(f["x_meas_m"] - f["x_m"]).mean() < 5e-3
+
+
+@pytest.mark.xfail(strict=True, reason="Table 5.1's yaw loop (ζ ≈ 0.02) loses its damping to the lag of the "
+                   "assumed α gearmotor loops; the 12-input scheme yaws through α, so the yaw oscillation grows")
+def test_twelve_input_hovers_with_every_effect_on(vehicle):
+    r = fly(vehicle, load_scenario("hover"), RunConfig(fidelity="multibody", scheme="12-input", seed=1))
+    assert r.completed, r.failure
+    assert tracking_metrics(r.log.to_frame())["rms_error"]["yaw_deg"] < 5.0
+
+
+def test_enclosure_contact_fails_the_run_with_time_and_side(vehicle, tmp_path):
+    p = tmp_path / "push.toml"
+    p.write_text('schema = 1\nname = "push"\nduration_s = 6.0\n[environment]\nplatform = true\nenclosure = true\n'
+                 "[[setpoints]]\nt_s = 0.5\nz_m = 0.3\n[[disturbances]]\nt_start_s = 2.0\nforce_N = [15.0, 0.0, 0.0]\n")
+    r = fly(vehicle, load_scenario(p), RunConfig(fidelity="multibody", scheme="6-input"))
+    assert not r.completed
+    assert "touched the enclosure (x+)" in r.failure and "failed at t = " in r.failure
+    assert len(r.log) > 200
+
+
+def test_bench_joint_loops_rise_with_slight_overshoot(vehicle):
+    f = fly_bench(vehicle, load_scenario("single-arm-off"), RunConfig(fidelity="multibody")).log.to_frame()
+    t = f["time_s"].to_numpy()
+    a = step_response(t, f["alpha_rad_1"].to_numpy(), t_step_s=1.0, y0=0.0, y1=np.radians(30), t_end_s=4.0)
+    b = step_response(t, f["beta_rad_1"].to_numpy(), t_step_s=7.0, y0=0.0, y1=np.radians(30), t_end_s=10.0)
+    for r in (a, b):
+        assert 0.05 < r["rise_time_s"] < 0.6, r
+        assert 1.0 < r["overshoot_pct"] < 25.0, r
+        assert abs(r["final_error"]) < np.radians(1.0), r
+    # With the propeller off nothing couples the joints.
+    alpha_step = (t > 1.0) & (t < 4.0)
+    assert np.degrees(np.abs(f.loc[alpha_step, "beta_rad_1"]).max()) < 0.2
+
+
+def test_bench_precession_couples_the_joints_when_the_propeller_spins(vehicle):
+    f = fly_bench(vehicle, load_scenario("single-arm-75"), RunConfig(fidelity="multibody")).log.to_frame()
+    t = f["time_s"].to_numpy()
+    assert f["omega_rad_s_1"].iloc[-1] == pytest.approx(0.75 * 550.0, rel=0.02)
+    beta_moved = np.degrees(np.abs(f.loc[(t > 1.0) & (t < 4.0), "beta_rad_1"]).max())
+    alpha_moved = np.degrees(np.abs(f.loc[(t > 7.0) & (t < 10.0), "alpha_rad_1"]).max())
+    assert beta_moved > 0.5 and alpha_moved > 0.5, (beta_moved, alpha_moved)
