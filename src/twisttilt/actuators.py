@@ -42,6 +42,11 @@ DEFAULT_SUPPLY_V = 24.0
 _TWO_PI = 2.0 * math.pi
 
 
+def _clip(x, lo, hi) -> np.ndarray:
+    """Return x clipped to [lo, hi]; np.clip costs ~5× more on the small arrays of the 500 Hz loop."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def _f(x) -> np.ndarray:
     return np.asarray(x, dtype=float)
 
@@ -155,8 +160,8 @@ def joint_loop_step(
 
     pd = gains.kp * e - gains.kd * rate
     lim = gains.integral_limit_V
-    old = np.clip(state.integral_V, -lim, lim)
-    trial = np.clip(old + gains.ki * e * dt_s, -lim, lim)
+    old = _clip(state.integral_V, -lim, lim)
+    trial = _clip(old + gains.ki * e * dt_s, -lim, lim)
     # Clamping: the integral may grow toward a rail only until the output reaches it, never beyond; if the
     # proportional and derivative terms alone already pass the rail it is held.
     integral = np.where(
@@ -164,13 +169,18 @@ def joint_loop_step(
         np.maximum(old, vmax - pd),
         np.where((pd + trial < -vmax) & (trial < old), np.minimum(old, -vmax - pd), trial),
     )
-    volts = np.clip(pd + integral, -vmax, vmax)
+    volts = _clip(pd + integral, -vmax, vmax)
     new = JointLoopState(
-        integral_V=np.broadcast_to(integral, volts.shape).copy(),
-        previous_measured_rad=np.broadcast_to(y, volts.shape).copy(),
-        derivative_rad_s=np.broadcast_to(rate, volts.shape).copy(),
+        integral_V=_shaped(integral, volts.shape),
+        previous_measured_rad=_shaped(y, volts.shape),
+        derivative_rad_s=_shaped(rate, volts.shape),
     )
     return volts, new
+
+
+def _shaped(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Return ``a`` as an owned array of ``shape`` (copying only when it must be broadcast)."""
+    return a if a.shape == shape else np.broadcast_to(a, shape).copy()
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -181,8 +191,8 @@ def joint_loop_step(
 def _quantise_duty(duty, resolution: float) -> np.ndarray:
     if not resolution > 0:
         raise ValueError(f"PWM resolution must be > 0, got {resolution}")
-    d = np.clip(_f(duty), -1.0, 1.0)
-    return np.clip(np.round(d / resolution) * resolution, -1.0, 1.0)
+    d = _clip(_f(duty), -1.0, 1.0)
+    return _clip(np.round(d / resolution) * resolution, -1.0, 1.0)
 
 
 def duty_to_volts(duty, *, supply_V, resolution: float = PWM_RESOLUTION) -> np.ndarray:
@@ -204,6 +214,12 @@ def volts_to_duty(volts, *, supply_V, resolution: float = PWM_RESOLUTION) -> np.
     return _quantise_duty(_f(volts) / _f(supply_V), resolution)
 
 
+def quantised_volts(volts, *, supply_V, resolution: float = PWM_RESOLUTION) -> np.ndarray:
+    """Return ``duty_to_volts(volts_to_duty(volts))`` ``(...)`` V in one pass: what the H-bridge really applies."""
+    v_max = _f(supply_V)
+    return _clip(np.round(_f(volts) / (v_max * resolution)) * resolution, -1.0, 1.0) * v_max
+
+
 def encoder_counts(true_rad, *, counts_per_rev: int) -> np.ndarray:
     """Return the quadrature-counter reading ``(...)`` (integer-valued float) of an output-shaft angle.
 
@@ -211,7 +227,7 @@ def encoder_counts(true_rad, *, counts_per_rev: int) -> np.ndarray:
     edge, the count at angle θ is floor(θ · counts / 2π), for either sign of θ (a count is lost only after
     the shaft has passed the edge below it; edge hysteresis is ignored).
     """
-    if counts_per_rev < 1:
+    if np.any(np.asarray(counts_per_rev) < 1):
         raise ValueError(f"counts_per_rev must be ≥ 1, got {counts_per_rev}")
     return np.floor(_f(true_rad) * (counts_per_rev / _TWO_PI))
 
@@ -267,8 +283,14 @@ def stribeck_excess_torque(omega_rad_s, *, motor: GearMotor, smoothing_rad_s: fl
     eps = 0.1 * motor.stribeck_velocity_rad_s if smoothing_rad_s is None else float(smoothing_rad_s)
     if not eps > 0:
         raise ValueError(f"smoothing_rad_s must be > 0, got {smoothing_rad_s}")
+    return stribeck_excess(omega_rad_s, excess_N_m=motor.stribeck_N_m, velocity_rad_s=motor.stribeck_velocity_rad_s,
+                           smoothing_rad_s=eps)
+
+
+def stribeck_excess(omega_rad_s, *, excess_N_m, velocity_rad_s, smoothing_rad_s) -> np.ndarray:
+    """Return −ΔF·exp(−(ω/v_s)²)·tanh(ω/ε) ``(...)`` N·m with per-joint parameter arrays (see above)."""
     w = _f(omega_rad_s)
-    return -motor.stribeck_N_m * np.exp(-((w / motor.stribeck_velocity_rad_s) ** 2)) * np.tanh(w / eps)
+    return -excess_N_m * np.exp(-((w / velocity_rad_s) ** 2)) * np.tanh(w / smoothing_rad_s)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -290,7 +312,7 @@ def bldc_current(motor_V, omega_rad_s, *, motor: PropellerMotor) -> np.ndarray:
     part of it (spent on the no-load loss torque k_t I_0).
     """
     i = (_f(motor_V) - motor.torque_constant_N_m_A * _f(omega_rad_s)) / motor.resistance_ohm
-    return np.clip(i, 0.0, motor.current_limit_A)
+    return _clip(i, 0.0, motor.current_limit_A)
 
 
 def esc_supply_current(duty, motor_current_A) -> np.ndarray:
@@ -299,7 +321,7 @@ def esc_supply_current(duty, motor_current_A) -> np.ndarray:
     An ideal (lossless) ESC conserves power: V_supply · I_supply = V_motor · I_motor with
     V_motor = duty · V_supply, so I_supply = duty · I_motor. Switching and conduction losses are ignored.
     """
-    return np.clip(_f(duty), 0.0, 1.0) * _f(motor_current_A)
+    return _clip(_f(duty), 0.0, 1.0) * _f(motor_current_A)
 
 
 def bldc_steady_speed(motor_V, *, motor: PropellerMotor, drag_coefficient: float) -> np.ndarray:
@@ -350,7 +372,7 @@ def esc_duty_for_speed(
     if nominal_supply_V <= 0:
         raise ValueError(f"nominal supply must be > 0, got {nominal_supply_V}")
     v = bldc_steady_voltage(omega_rad_s, motor=motor, drag_coefficient=drag_coefficient)
-    return np.clip(v / nominal_supply_V, 0.0, 1.0)
+    return _clip(v / nominal_supply_V, 0.0, 1.0)
 
 
 def propeller_speed_derivative(
@@ -422,7 +444,7 @@ def supply_step(
         return v, SupplyState(state_of_charge=np.broadcast_to(soc, shape).copy(), charge_drawn_As=charge)
     v_oc = supply.empty_V + soc * (supply.nominal_V - supply.empty_V)
     v = np.broadcast_to(v_oc - supply.internal_resistance_ohm * i, shape).copy()
-    new_soc = np.clip(soc - i * dt_s / (3600.0 * supply.capacity_Ah), 0.0, 1.0)
+    new_soc = _clip(soc - i * dt_s / (3600.0 * supply.capacity_Ah), 0.0, 1.0)
     return v, SupplyState(state_of_charge=np.broadcast_to(new_soc, shape).copy(), charge_drawn_As=charge)
 
 

@@ -41,6 +41,8 @@ class _Motors:
     R: np.ndarray
     supply_V: np.ndarray
     counts: np.ndarray
+    stribeck_N_m: np.ndarray
+    stribeck_velocity_rad_s: np.ndarray
 
 
 class MultibodyBackend:
@@ -86,6 +88,8 @@ class MultibodyBackend:
             R=np.array([[mo.resistance_ohm for mo in row] for row in motors]),
             supply_V=np.array([[mo.supply_V for mo in row] for row in motors]),
             counts=np.array([[mo.encoder_counts_per_rev for mo in row] for row in motors]),
+            stribeck_N_m=np.array([[mo.stribeck_N_m for mo in row] for row in motors]),
+            stribeck_velocity_rad_s=np.array([[mo.stribeck_velocity_rad_s for mo in row] for row in motors]),
         )
         self.gearmotors = motors
         self.prop_motors = [a.rotor.motor for a in arms]
@@ -233,24 +237,20 @@ class MultibodyBackend:
             # Cancel gravity and velocity-product torques on the joints, so the servos hold the commands.
             d.qfrc_applied[ix.joint_qvel] = d.qfrc_bias[ix.joint_qvel]
         else:
-            measured = q
-            if e.encoder_quantization:
-                measured = np.stack([act.encoder_angle(q[:, j], counts_per_rev=int(self.motors.counts[0, j]))
-                                     for j in range(self.n_joints)], -1)
+            measured = act.encoder_angle(q, counts_per_rev=self.motors.counts) if e.encoder_quantization else q
             volts, self.loop_state = act.joint_loop_step(
                 self.joint_ref, measured, self.loop_state, gains=self.loop_gains, dt_s=self.low_dt_s,
                 supply_V=self.motors.supply_V,
             )
             # The MyRIO writes a quantised PWM duty; the H-bridge turns it into an average voltage.
-            volts = act.duty_to_volts(act.volts_to_duty(volts, supply_V=self.motors.supply_V),
-                                      supply_V=self.motors.supply_V)
+            volts = act.quantised_volts(volts, supply_V=self.motors.supply_V)
             self.joint_volts = volts
             d.ctrl[ix.joint_actuator] = volts
             if e.friction:
-                d.qfrc_applied[ix.joint_qvel] = np.stack([
-                    act.stribeck_excess_torque(qd[:, j], motor=self.gearmotors[0][j],
-                                               smoothing_rad_s=float(self.stribeck_eps[0, j]))
-                    for j in range(self.n_joints)], -1)
+                d.qfrc_applied[ix.joint_qvel] = act.stribeck_excess(
+                    qd, excess_N_m=self.motors.stribeck_N_m, velocity_rad_s=self.motors.stribeck_velocity_rad_s,
+                    smoothing_rad_s=self.stribeck_eps,
+                )
 
         motor_V = self.duty * self.terminal_V
         omega = self.rotor_speeds()

@@ -1,0 +1,66 @@
+"""Real-time factor of `composite-40s` on the multibody model, next to MuJoCo's bare stepping of the same model.
+
+Run: `.venv/bin/python bench/bench_multibody.py [--repeats N]`. Medians over repeats. The baseline is
+`mujoco.mj_step` on the same compiled model (RK4, 1 ms, with hover thrust and no Python in the loop), in
+the same process; the ratio says what the 500 Hz Python side (joint loops, ESC, thrust update), the
+100 Hz sensors and controller and the logging cost on top of the physics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import mujoco
+
+from twisttilt import load_vehicle
+from twisttilt.scenarios import load_scenario
+from twisttilt.sim.loop import RunConfig, fly
+from twisttilt.vehicle.builder import MultibodyOptions, build_model
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+
+    vehicle = load_vehicle()
+    scenario = load_scenario("composite-40s")
+    sim_s = scenario.duration_s
+    model, ix = build_model(vehicle, MultibodyOptions(platform=True))
+    n_steps = round(sim_s / model.opt.timestep)
+
+    def bare():
+        data = mujoco.MjData(model)
+        data.qvel[ix.prop_qvel] = 410.0
+        data.ctrl[ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
+        mujoco.mj_step(model, data, nstep=n_steps)
+
+    bare_s = _median_time(bare, args.repeats)
+    rows = [("bare mj_step, same model (baseline)", bare_s)]
+    for scheme in ("6-input", "12-input"):
+        wall = _median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
+                            args.repeats)
+        rows.append((f"{scheme} closed loop, every effect on", wall))
+
+    print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {1 / model.opt.timestep:.0f} Hz, "
+          f"nv = {model.nv}), median of {args.repeats}")
+    print()
+    print("| what | wall s | real-time factor | wall / baseline |")
+    print("|---|---:|---:|---:|")
+    for name, wall in rows:
+        print(f"| {name} | {wall:.3f} | {sim_s / wall:.1f}× | {wall / bare_s:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
