@@ -86,3 +86,10 @@ def test_disturbance_window(tmp_path):
     on = (ref.t_s >= 2.0) & (ref.t_s < 3.0)
     np.testing.assert_allclose(ref.force_W_N[on], [[1, 2, 0]] * on.sum())
     np.testing.assert_allclose(ref.force_W_N[~on], 0)
+
+
+def test_disturbance_ramp(tmp_path):
+    p = _write(tmp_path, GOOD + "[[disturbances]]\nt_start_s = 1.0\nramp_s = 2.0\nforce_N = [4.0, 0.0, 0.0]\n")
+    ref = reference_trajectory(load_scenario(p), dt_s=0.01)
+    at = {t: ref.force_W_N[round(t / 0.01), 0] for t in (0.99, 1.0, 2.0, 3.0, 4.5)}
+    assert at == pytest.approx({0.99: 0.0, 1.0: 0.0, 2.0: 2.0, 3.0: 4.0, 4.5: 4.0})

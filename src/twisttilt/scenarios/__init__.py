@@ -35,11 +35,13 @@ class Setpoint:
 
 @dataclass(frozen=True, slots=True)
 class Disturbance:
-    """A constant external force in W, through the centre of mass, on ``[t_start_s, t_end_s)``."""
+    """An external force in W, through the centre of mass, on ``[t_start_s, t_end_s)``; it rises linearly to
+    ``force_W_N`` over the first ``ramp_s`` (a pulley mass lowered until the line is taut)."""
 
     t_start_s: float
     t_end_s: float
     force_W_N: tuple[float, float, float]
+    ramp_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,13 +216,14 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     disturbances = []
     for k, d in enumerate(doc.get("disturbances", [])):
         where = f"disturbances[{k}]."
-        _only(d, {"t_start_s", "t_end_s", "force_N"}, where, path)
+        _only(d, {"t_start_s", "t_end_s", "force_N", "ramp_s"}, where, path)
         for key in ("t_start_s", "force_N"):
             if key not in d:
                 raise ScenarioError(f"{path}: key '{where}{key}': missing")
         t0 = _number(d, "t_start_s", where, path, lo=0, hi=duration)
         t1 = _number(d, "t_end_s", where, path, lo=t0, hi=1e9) if "t_end_s" in d else math.inf
-        disturbances.append(Disturbance(t0, t1, _number(d, "force_N", where, path, size=3, lo=-1e3, hi=1e3)))
+        ramp = _number(d, "ramp_s", where, path, lo=0, hi=1e4) if "ramp_s" in d else 0.0
+        disturbances.append(Disturbance(t0, t1, _number(d, "force_N", where, path, size=3, lo=-1e3, hi=1e3), ramp))
 
     bench = None
     if kind == "single-arm":
@@ -294,7 +297,9 @@ def reference_trajectory(scenario: Scenario, *, dt_s: float) -> ReferenceTraject
 
     force = np.zeros((n, 3))
     for d in scenario.disturbances:
-        force[(t >= d.t_start_s) & (t < d.t_end_s)] += d.force_W_N
+        on = (t >= d.t_start_s) & (t < d.t_end_s)
+        scale = np.clip((t - d.t_start_s) / d.ramp_s, 0.0, 1.0) if d.ramp_s > 0 else np.ones_like(t)
+        force[on] += np.outer(scale[on], d.force_W_N)
     return ReferenceTrajectory(
         t_s=t, p_W_m=ref[:, :3], v_W_m_s=rate[:, :3], rpy_rad=ref[:, 3:], rpy_rate_rad_s=rate[:, 3:],
         force_W_N=force,
