@@ -1,0 +1,49 @@
+"""What chapter 6 shows, checked on the logs of the built-in scenarios."""
+
+import numpy as np
+import pytest
+
+from twisttilt.scenarios import builtin_scenarios, load_scenario
+from twisttilt.sim.loop import RunConfig, fly
+
+ARMS = range(1, 5)
+
+
+def _window(frame, t0, t1):
+    return frame[(frame["time_s"] > t0) & (frame["time_s"] < t1)]
+
+
+def test_pure_yaw_twelve_input_yaws_with_alpha_at_equal_speeds(vehicle):
+    """Fig. 6.4, left: tangential thrust from the α arms; the four propeller speeds stay together."""
+    f = _window(fly(vehicle, load_scenario("pure-yaw"), RunConfig(scheme="12-input")).log.to_frame(), 2.5, 8.0)
+    alpha = np.degrees(f[[f"alpha_rad_{i}" for i in ARMS]].to_numpy())
+    omega = f[[f"omega_rad_s_{i}" for i in ARMS]].to_numpy()
+    assert np.abs(alpha).max() > 0.3  # α does the yawing
+    assert (np.ptp(omega, axis=1) / omega.mean(axis=1)).max() < 0.03  # speeds within a few percent
+    # All α arms tilt the same way about their own radial axes: the tangential thrusts add up to yaw.
+    tilted = alpha[np.abs(alpha).max(axis=1) > 0.1]
+    assert len(tilted) > 0 and np.all(np.sign(tilted) == np.sign(tilted[:, :1]))
+
+
+@pytest.mark.parametrize("fidelity", ["design", "multibody"])
+def test_pure_yaw_six_input_yaws_with_a_speed_difference(vehicle, fidelity):
+    """Fig. 6.4, right: thrusts stay (nearly) vertical; +yaw speeds up the clockwise pair 2, 4."""
+    f = _window(fly(vehicle, load_scenario("pure-yaw"), RunConfig(scheme="6-input", fidelity=fidelity)).log.to_frame(),
+                2.5, 8.0)
+    joints = np.degrees(f[[f"{j}_rad_{i}" for j in ("alpha", "beta") for i in ARMS]].to_numpy())
+    omega = f[[f"omega_rad_s_{i}" for i in ARMS]].to_numpy()
+    cw_minus_ccw = omega[:, [1, 3]].mean(axis=1) - omega[:, [0, 2]].mean(axis=1)
+    # Near zero: only the small tilt that holds the MyRIO bias on the multibody model (< 5°).
+    assert np.abs(joints).max() < (0.01 if fidelity == "design" else 5.0)
+    assert cw_minus_ccw.max() > 20.0  # rad/s: the yaw torque comes from the drag difference
+    yaw_rate = np.gradient(f["yaw_rad"].to_numpy(), f["time_s"].to_numpy())
+    accelerating = np.gradient(yaw_rate, f["time_s"].to_numpy()) > 0.05
+    assert np.mean(cw_minus_ccw[accelerating] > 0) > 0.9
+
+
+@pytest.mark.parametrize("name", [n for n in builtin_scenarios() if load_scenario(n).kind == "flight"])
+def test_every_flight_scenario_flies_the_design_model_with_both_schemes(vehicle, name):
+    s = load_scenario(name)
+    for scheme in ("12-input", "6-input"):
+        r = fly(vehicle, s, RunConfig(scheme=scheme))
+        assert r.completed, (name, scheme, r.failure)
