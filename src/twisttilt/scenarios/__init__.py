@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from twisttilt.datafiles import builtin_names, resolve
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 _SETPOINT_KEYS = {"x_m": 0, "y_m": 1, "z_m": 2, "roll_deg": 3, "pitch_deg": 4, "yaw_deg": 5}
@@ -112,22 +113,11 @@ class ReferenceTrajectory:
 
 def builtin_scenarios() -> list[str]:
     """Return the names of the scenario files shipped with twisttilt."""
-    data = resources.files("twisttilt.scenarios") / "data"
-    return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+    return builtin_names("twisttilt.scenarios")
 
 
 def _scenario_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise ScenarioError(f"{p}: no such scenario file")
-        return p
-    candidate = resources.files("twisttilt.scenarios") / "data" / f"{name_or_path}.toml"
-    if not candidate.is_file():
-        raise ScenarioError(
-            f"unknown scenario {str(name_or_path)!r}: expected one of {builtin_scenarios()} or a .toml path"
-        )
-    return Path(str(candidate))
+    return resolve(name_or_path, package="twisttilt.scenarios", kind="scenario", error=ScenarioError)
 
 
 def _number(tbl: dict, key: str, where: str, path: Path, *, lo: float = -math.inf, hi: float = math.inf,

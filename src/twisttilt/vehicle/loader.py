@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import math
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from twisttilt.datafiles import builtin_names, resolve
 from twisttilt.rotations import AXIS_INDEX
 from twisttilt.vehicle.params import (
     Arm,
@@ -35,23 +35,12 @@ class VehicleFileError(VehicleError):
 
 def builtin_vehicles() -> list[str]:
     """Return the names of the vehicle files shipped with twisttilt."""
-    data = resources.files("twisttilt.vehicle") / "data"
-    return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+    return builtin_names("twisttilt.vehicle")
 
 
 def vehicle_path(name_or_path: str | Path) -> Path:
     """Return the path of a built-in vehicle name or of an existing file."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise VehicleFileError(f"{p}: no such vehicle file")
-        return p
-    candidate = resources.files("twisttilt.vehicle") / "data" / f"{name_or_path}.toml"
-    if not candidate.is_file():
-        raise VehicleFileError(
-            f"unknown vehicle {str(name_or_path)!r}: expected one of {builtin_vehicles()} or a .toml path"
-        )
-    return Path(str(candidate))
+    return resolve(name_or_path, package="twisttilt.vehicle", kind="vehicle", error=VehicleFileError)
 
 
 class _Reader:
