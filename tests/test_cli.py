@@ -28,7 +28,8 @@ def test_fly_writes_every_file_with_the_documented_layout(tmp_path, capsys):
     for name in OUTPUT_FILES:
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"scenario", "controller", "fidelity", "completed", "failure", "rms_error", "max_error"}
+    assert {"scenario", "controller", "fidelity", "completed", "failure", "rms_error", "max_error"} <= set(metrics)
+    assert {"mean_offset", "oscillation_range", "settling_time_s", "phases", "first_contact"} <= set(metrics)
     assert metrics["controller"] == "6-input" and metrics["fidelity"] == "design" and metrics["completed"]
     keys = {"x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"}
     assert set(metrics["rms_error"]) == keys == set(metrics["max_error"])

@@ -8,7 +8,8 @@ from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
-from twisttilt.analysis.metrics import joint_tracking_metrics, tracking_metrics
+from twisttilt.analysis.charge import charge_table
+from twisttilt.analysis.metrics import joint_tracking_metrics, json_safe, run_metrics
 from twisttilt.analysis.plots import save_actuators, save_bench, save_tracking
 from twisttilt.scenarios import builtin_scenarios, load_scenario
 from twisttilt.sim.bench import fly_bench
@@ -44,17 +45,27 @@ def new_run_dir(root: Path, scenario: str, scheme: str) -> Path:
 
 
 def metrics_document(result: RunResult) -> dict:
-    """Return the ``metrics.json`` document of a run (issue 2 layout; joint errors for a bench run)."""
+    """Return the ``metrics.json`` document of a run.
+
+    Always ``scenario, controller, fidelity, completed, failure, rms_error, max_error`` (issue 2 layout); a
+    flight run adds ``mean_offset, oscillation_range, settling_time_s, settle_band, first_contact, phases``
+    (:func:`~twisttilt.analysis.metrics.run_metrics`) and, on the multibody model, the ``charge`` table.
+    A bench run has joint errors instead.
+    """
     frame = result.log.to_frame()
-    m = joint_tracking_metrics(frame) if result.scenario.kind == "single-arm" else tracking_metrics(frame)
-    return {
+    head = {
         "scenario": result.scenario.name,
         "controller": str(result.config.scheme),
         "fidelity": str(result.config.fidelity),
         "completed": result.completed,
         "failure": result.failure,
-        **m,
     }
+    if result.scenario.kind == "single-arm":
+        return head | joint_tracking_metrics(frame)
+    doc = head | run_metrics(frame, result.scenario, failure=result.failure)
+    if "prop_charge_As_1" in frame.columns:
+        doc["charge"] = charge_table(frame).to_dict()
+    return json_safe(doc)
 
 
 def run_fly(
