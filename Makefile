@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/twisttilt fly --out runs/demo
+	$(BIN)/twisttilt compare --scenario composite-40s --out runs/demo-compare
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests bench

@@ -121,3 +121,28 @@ def test_bad_effect_options_give_one_line(tmp_path, args, expect):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and expect in lines[0], r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_compare_writes_a_report_and_experiments_an_index(tmp_path, capsys):
+    scen = tmp_path / "short.toml"
+    scen.write_text(SHORT)
+    out = tmp_path / "cmp"
+    assert main(["compare", "--scenario", str(scen), "--out", str(out)]) == 0
+    assert (out / "report.html").stat().st_size > 0 and (out / "report.md").stat().st_size > 0
+    assert "2 runs, all completed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["compare", "--scenario", "nope"], "unknown scenario 'nope'"),
+        (["compare", "--seeds", "0"], "expected a positive integer"),
+        (["experiments", "--fidelity", "quantum"], "invalid choice: 'quantum'"),
+    ],
+)
+def test_bad_compare_options_give_one_line(tmp_path, args, expect):
+    r = _cli(*args, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    assert not (tmp_path / "o").exists()

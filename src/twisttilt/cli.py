@@ -6,8 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from twisttilt.commands import DEFAULT_SCENARIO, list_scenarios, run_fly, summary_table
+from twisttilt.commands import DEFAULT_SCENARIO, charge_section, list_scenarios, new_run_dir, run_fly, summary_table
 from twisttilt.control.schemes import Scheme
+from twisttilt.experiments import run_compare, run_experiments
 from twisttilt.sim.backends import Fidelity
 from twisttilt.sim.effects import Effects
 
@@ -29,6 +30,13 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
+def _positive_int(text: str) -> int:
+    v = _non_negative_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -45,6 +53,19 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--on", default="", metavar="EFFECT,...",
                      help="multibody effects to switch on (battery and ideal_actuators are off by default)")
 
+    cmp = sub.add_parser("compare", help="fly both schemes on one scenario and write report.html / report.md")
+    cmp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
+    cmp.add_argument("--seeds", type=_positive_int, default=1, help="noise seeds per scheme (mean ± std)")
+    cmp.add_argument("--fidelity", default="design", choices=[f.value for f in Fidelity])
+    cmp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
+    cmp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+
+    exp = sub.add_parser("experiments", help="run the chapter 6 set for both schemes; one report with an index")
+    exp.add_argument("--seeds", type=_positive_int, default=1)
+    exp.add_argument("--fidelity", default="design", choices=[f.value for f in Fidelity])
+    exp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
+    exp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return parser
 
@@ -56,6 +77,19 @@ def main(argv: list[str] | None = None) -> int:
             for name, description in list_scenarios():
                 print(f"{name:<16} {description}")
             return 0
+        if args.command == "compare":
+            out = args.out or new_run_dir(Path("runs"), args.scenario, "compare")
+            c = run_compare(scenario=args.scenario, seeds=args.seeds, out=out, fidelity=args.fidelity,
+                            vehicle=args.vehicle, progress=True, charge=charge_section)
+            print(f"{c.n_runs} runs, {'all completed' if c.completed else f'{c.failures} FAILED'}")
+            print(f"wrote {c.html_path} and {c.md_path}")
+            return 0 if c.completed else 1
+        if args.command == "experiments":
+            out = args.out or new_run_dir(Path("runs"), "experiments", args.fidelity)
+            e = run_experiments(out=out, fidelity=args.fidelity, seeds=args.seeds, vehicle=args.vehicle,
+                                progress=True, charge=charge_section)
+            print(f"{len(e.reports)} scenario reports; index: {e.index_html}")
+            return 0 if e.completed else 1
         outcome = run_fly(
             scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
             out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
-from twisttilt.analysis.charge import charge_table
+from twisttilt.analysis.charge import charge_table, compare_charge_tables
 from twisttilt.analysis.metrics import joint_tracking_metrics, json_safe, run_metrics
 from twisttilt.analysis.plots import save_actuators, save_bench, save_tracking
 from twisttilt.scenarios import builtin_scenarios, load_scenario
@@ -146,3 +146,10 @@ def summary_table(metrics: dict) -> str:
 def list_scenarios() -> list[tuple[str, str]]:
     """Return (name, description) of every built-in scenario."""
     return [(n, load_scenario(n).description) for n in builtin_scenarios()]
+
+
+def charge_section(frames) -> str | None:
+    """Return the Table 6.1-style charge comparison of the schemes' logs (Markdown), or None on the design model."""
+    if not all("prop_charge_As_1" in f.columns for f in frames.values()):
+        return None
+    return compare_charge_tables({label: charge_table(f) for label, f in frames.items()})

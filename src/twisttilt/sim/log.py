@@ -20,10 +20,18 @@ def write_atomic(path: Path, data: bytes | str) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)
+        _readable(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _readable(path: str) -> None:
+    """Give a temporary file the mode a plain ``open`` would (mkstemp makes it owner-only)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,6 +62,7 @@ class Log:
         os.close(fd)
         try:
             self.to_frame().to_parquet(tmp, index=False)
+            _readable(tmp)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,378 @@
+"""The functions behind ``twisttilt compare`` and ``twisttilt experiments`` (the CLI only parses and prints).
+
+``run_compare`` flies one scenario with every scheme on the same reference and the same seeds and writes::
+
+    OUT/report.html            self-contained (figures embedded as data: URIs)
+    OUT/report.md              references the PNG files beside it
+    OUT/tracking.png           tracking of all schemes overlaid (Fig. 6.3)
+    OUT/actuators-<scheme>.png the 12 actuators of each scheme (Fig. 6.4)
+    OUT/compare.json           every run's metrics, by scheme, one entry per seed
+    OUT/runs/<scheme>/seed-<s>/{log.parquet, metrics.json, run.json}
+
+A single-arm bench scenario (multibody only) has no high-level control, so the scheme does not matter:
+it is flown once per seed under the label ``bench`` and the report shows the bench figure instead.
+
+``run_experiments`` does that for every built-in flight scenario (the chapter 6 set) into
+``OUT/<scenario>/`` and writes ``OUT/index.html`` and ``OUT/index.md`` linking each report.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import pandas as pd
+
+from twisttilt.analysis.report import larger_than_spread_count, slug, write_index, write_report
+from twisttilt.commands import metrics_document
+from twisttilt.control.schemes import Scheme
+from twisttilt.scenarios import Scenario, builtin_scenarios, load_scenario
+from twisttilt.sim.backends import Fidelity
+from twisttilt.sim.log import write_atomic
+from twisttilt.sim.loop import RunConfig, RunResult, fly
+from twisttilt.vehicle import Vehicle, load_vehicle
+
+DEFAULT_SCHEMES = ("12-input", "6-input")
+BENCH_LABEL = "bench"
+COMPARE_FILES = ("report.html", "report.md", "tracking.png", "compare.json")
+RUN_FILES = ("log.parquet", "metrics.json", "run.json")
+
+# A charge section: called with the seed-0 log of every scheme, returns Markdown (or None for no section).
+ChargeSection = Callable[[Mapping[str, pd.DataFrame]], str | None]
+
+
+# ---------------------------------------------------------------------------------------------- progress
+
+
+class Progress:
+    """A plain-text progress bar of runs done out of ``total``, on ``stream`` (default stderr).
+
+    On a terminal one line is redrawn in place (``\\r``); otherwise (a pipe, a log file, a CI job) one line is
+    printed per finished run, so nothing depends on terminal control characters.
+    """
+
+    def __init__(self, total: int, *, stream: TextIO | None = None, width: int = 28) -> None:
+        self.total, self.done, self.width = int(total), 0, int(width)
+        self.stream = stream if stream is not None else sys.stderr
+        try:
+            self.tty = bool(self.stream.isatty())
+        except (AttributeError, ValueError):  # no isatty, or a closed stream
+            self.tty = False
+        self._t0 = time.perf_counter()
+        self._drawn = 0
+        self._closed = False
+        if self.tty:
+            self._draw("")
+
+    def line(self, what: str = "") -> str:
+        """Return the text of the bar now."""
+        frac = self.done / self.total if self.total else 1.0
+        fill = round(self.width * min(1.0, frac))
+        elapsed = time.perf_counter() - self._t0
+        eta = f", ~{elapsed / self.done * (self.total - self.done):.0f} s left" if 0 < self.done < self.total else ""
+        bar = "#" * fill + "-" * (self.width - fill)
+        return f"[{bar}] {self.done}/{self.total} runs ({100 * frac:.0f} %, {elapsed:.0f} s{eta}) {what}".rstrip()
+
+    def _write(self, text: str) -> None:
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError):  # a closed or broken stream must not stop the experiments
+            pass
+
+    def _draw(self, what: str) -> None:
+        text = self.line(what)
+        self._write("\r" + text + " " * max(0, self._drawn - len(text)))
+        self._drawn = len(text)
+
+    def advance(self, what: str = "") -> None:
+        """Count one more run done; ``what`` names it."""
+        self.done += 1
+        if self.tty:
+            self._draw(what)
+        else:
+            self._write(self.line(what) + "\n")
+
+    def close(self) -> None:
+        """End the bar (a newline on a terminal)."""
+        if self.tty and not self._closed:
+            self._write("\n")
+        self._closed = True
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _progress(progress: bool | Progress | None, total: int) -> tuple[Progress | None, bool]:
+    """Return (bar, owned): a new stderr bar for True, the caller's bar as is, or None."""
+    if isinstance(progress, Progress):
+        return progress, False
+    return (Progress(total), True) if progress else (None, False)
+
+
+# ---------------------------------------------------------------------------------------------- compare
+
+
+@dataclass(frozen=True, slots=True)
+class CompareOutcome:
+    """Where ``run_compare`` wrote its report and runs, and every run's metrics (by scheme, one per seed)."""
+
+    out_dir: Path
+    html_path: Path
+    md_path: Path
+    scenario: str
+    description: str
+    metrics: dict[str, list[dict]]
+    run_dirs: dict[str, list[Path]] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    @property
+    def n_runs(self) -> int:
+        return sum(len(v) for v in self.metrics.values())
+
+    @property
+    def failures(self) -> int:
+        return sum(not m["completed"] for v in self.metrics.values() for m in v)
+
+    @property
+    def completed(self) -> bool:
+        """Whether every run completed."""
+        return self.failures == 0
+
+
+def _check_choice(kind: str, value: str, enum) -> str:
+    try:
+        return str(enum(value))
+    except ValueError:
+        raise ValueError(f"unknown {kind} {value!r}; expected one of {[e.value for e in enum]}") from None
+
+
+def _check_seeds(seeds) -> int:
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+    return seeds
+
+
+def _check_schemes(schemes: Sequence[str]) -> tuple[str, ...]:
+    if isinstance(schemes, str):
+        schemes = (schemes,)
+    out = tuple(_check_choice("scheme", s, Scheme) for s in schemes)
+    if not out:
+        raise ValueError("schemes must name at least one scheme")
+    if len(set(out)) != len(out):
+        raise ValueError(f"schemes must not repeat, got {list(out)}")
+    return out
+
+
+def _labels(scen: Scenario, fidelity: str, schemes: tuple[str, ...]) -> tuple[str, ...]:
+    if scen.kind == "single-arm":
+        if fidelity != Fidelity.MULTIBODY:
+            raise ValueError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
+        return (BENCH_LABEL,)
+    return schemes
+
+
+def runs_in(scen: Scenario, *, seeds: int, schemes: Sequence[str] = DEFAULT_SCHEMES) -> int:
+    """Return how many runs ``run_compare`` flies for ``scen`` (1 per seed for a bench scenario)."""
+    return seeds * (1 if scen.kind == "single-arm" else len(schemes))
+
+
+def run_compare(
+    *, scenario: str | Path | Scenario, seeds: int = 1, out: Path, fidelity: str = "design",
+    vehicle: str | Path | Vehicle = "twist-tilt-quad", schemes: Sequence[str] = DEFAULT_SCHEMES,
+    progress: bool | Progress | None = None, charge: ChargeSection | str | None = None,
+    metrics_fn: Callable[[RunResult], dict] = metrics_document, physics_hz: int | None = None,
+) -> CompareOutcome:
+    """Fly ``scenario`` with every scheme for seeds 0 … seeds−1 and write the comparison report into ``out``.
+
+    Every scheme flies the same reference with the same seed (sensor noise, dropouts: multibody only; the
+    design model is deterministic, so its seeds agree). Input errors raise ``ValueError`` before anything is
+    written. ``progress``: True draws a bar on stderr, a :class:`Progress` is advanced (and left open),
+    None/False is silent. ``charge``: Markdown, or a callable given the seed-0 log of every scheme that returns
+    Markdown (or None), added to the report as the "Charge consumption" section. ``metrics_fn`` makes each
+    run's ``metrics.json`` (default: :func:`twisttilt.commands.metrics_document`); the report tabulates
+    whatever sections of numbers it holds.
+    """
+    seeds = _check_seeds(seeds)
+    fidelity = _check_choice("fidelity", fidelity, Fidelity)
+    schemes = _check_schemes(schemes)
+    veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
+    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    labels = _labels(scen, fidelity, schemes)
+    RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
+    out_dir = Path(out)
+    bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes))
+    bench = scen.kind == "single-arm"
+
+    t_start = time.perf_counter()
+    metrics: dict[str, list[dict]] = {label: [] for label in labels}
+    run_dirs: dict[str, list[Path]] = {label: [] for label in labels}
+    frames: dict[str, pd.DataFrame] = {}
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for seed in range(seeds):
+            for label in labels:
+                config = RunConfig(scheme=schemes[0] if bench else label, fidelity=fidelity, seed=seed,
+                                   physics_hz=physics_hz)
+                run_dir = out_dir / "runs" / slug(label) / f"seed-{seed}"
+                doc, frame = _fly_one(veh, scen, config, run_dir, label=label, bench=bench, metrics_fn=metrics_fn)
+                metrics[label].append(doc)
+                run_dirs[label].append(run_dir)
+                if seed == 0:
+                    frames[label] = frame
+                if bar is not None:
+                    status = "" if doc["completed"] else " FAILED"
+                    bar.advance(f"{scen.name} {label} seed {seed}{status}")
+    finally:
+        if owned and bar is not None:
+            bar.close()
+
+    extra = charge(frames) if callable(charge) else charge
+    what = " vs ".join(labels) if not bench else "single-arm bench"
+    html_path, md_path = write_report(
+        out_dir, title=f"{scen.name}: {what} ({fidelity} model)", scenario=scen.name, frames=frames,
+        metrics=metrics, extra_markdown=extra, description=scen.description,
+        details={"fidelity": fidelity, "vehicle": veh.name, "scenario file": scen.source,
+                 "simulated": f"{scen.duration_s:g} s per run"},
+    )
+    wall = time.perf_counter() - t_start
+    summary = {"scenario": scen.name, "description": scen.description, "fidelity": fidelity, "vehicle": veh.name,
+               "seeds": seeds, "schemes": list(labels), "wall_time_s": wall, "metrics": metrics,
+               "runs": {k: [str(p.relative_to(out_dir)) for p in v] for k, v in run_dirs.items()}}
+    write_atomic(out_dir / "compare.json", json.dumps(summary, indent=2) + "\n")
+    return CompareOutcome(out_dir=out_dir, html_path=html_path, md_path=md_path, scenario=scen.name,
+                          description=scen.description, metrics=metrics, run_dirs=run_dirs, wall_s=wall)
+
+
+def _fly_one(veh: Vehicle, scen: Scenario, config: RunConfig, run_dir: Path, *, label: str, bench: bool,
+             metrics_fn: Callable[[RunResult], dict]) -> tuple[dict, pd.DataFrame]:
+    """Fly one run, write its folder, return (metrics document, log frame)."""
+    from twisttilt import __version__
+
+    t0 = time.perf_counter()
+    if bench:
+        from twisttilt.sim.bench import fly_bench
+
+        result = fly_bench(veh, scen, config)
+    else:
+        result = fly(veh, scen, config)
+    wall = time.perf_counter() - t0
+    frame = result.log.to_frame()
+    result.log.write_parquet(run_dir / "log.parquet")
+    doc = {**metrics_fn(result), "seed": config.seed}
+    if bench:
+        doc["controller"] = "none (single-arm bench)"
+    doc.setdefault("completed", result.completed)
+    doc.setdefault("failure", result.failure)
+    write_atomic(run_dir / "metrics.json", json.dumps(doc, indent=2) + "\n")
+    run_doc = {
+        "vehicle": {"name": veh.name, "source": veh.source},
+        "scenario": {"name": scen.name, "source": scen.source},
+        "controller": label, "fidelity": str(config.fidelity), "seed": config.seed,
+        "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
+        "package_version": __version__, "wall_time_s": wall,
+        "simulated_s": float(frame["time_s"].iloc[-1]) if len(frame) else 0.0,
+        "completed": result.completed, "failure": result.failure,
+    }
+    write_atomic(run_dir / "run.json", json.dumps(run_doc, indent=2) + "\n")
+    return doc, frame
+
+
+# ---------------------------------------------------------------------------------------------- experiments
+
+
+@dataclass(frozen=True, slots=True)
+class ExperimentsOutcome:
+    """Where ``run_experiments`` wrote its index, each scenario's outcome, and the scenarios it skipped."""
+
+    out_dir: Path
+    index_html: Path
+    index_md: Path
+    reports: dict[str, CompareOutcome]
+    skipped: dict[str, str]
+
+    @property
+    def completed(self) -> bool:
+        return all(r.completed for r in self.reports.values())
+
+
+def experiment_scenarios(fidelity: str = "design") -> tuple[list[str], dict[str, str]]:
+    """Return the built-in scenarios ``run_experiments`` flies by default and those it skips (with why)."""
+    names, skipped = [], {}
+    for name in builtin_scenarios():
+        if load_scenario(name).kind == "single-arm" and fidelity != Fidelity.MULTIBODY:
+            skipped[name] = "single-arm bench: needs the multibody fidelity"
+        else:
+            names.append(name)
+    return names, skipped
+
+
+def run_experiments(
+    *, out: Path, scenarios: Sequence[str | Path] | None = None, fidelity: str = "design", seeds: int = 1,
+    progress: bool | Progress | None = True, vehicle: str | Path | Vehicle = "twist-tilt-quad",
+    schemes: Sequence[str] = DEFAULT_SCHEMES, charge: ChargeSection | str | None = None,
+    physics_hz: int | None = None,
+) -> ExperimentsOutcome:
+    """Run :func:`run_compare` for every scenario into ``out/<scenario>/`` and write ``out/index.{html,md}``.
+
+    ``scenarios`` defaults to every built-in scenario, less the single-arm bench ones unless ``fidelity`` is
+    multibody (listed as skipped in the index); an explicit single-arm scenario at design fidelity is an error.
+    Every scenario is loaded and checked before the first run. One progress bar counts all runs.
+    """
+    seeds = _check_seeds(seeds)
+    fidelity = _check_choice("fidelity", fidelity, Fidelity)
+    schemes = _check_schemes(schemes)
+    skipped: dict[str, str] = {}
+    if scenarios is None:
+        scenarios, skipped = experiment_scenarios(fidelity)
+    loaded = [load_scenario(s) for s in scenarios]
+    if not loaded:
+        raise ValueError("no scenario to run")
+    for scen in loaded:
+        _labels(scen, fidelity, schemes)
+    veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
+    out_dir = Path(out)
+    total = sum(runs_in(s, seeds=seeds, schemes=schemes) for s in loaded)
+    bar, owned = _progress(progress, total)
+
+    reports: dict[str, CompareOutcome] = {}
+    folders: dict[str, str] = {}
+    try:
+        for scen in loaded:
+            folder, n = slug(scen.name), 1
+            while folder in folders.values():
+                n += 1
+                folder = f"{slug(scen.name)}-{n}"
+            key = scen.name if scen.name not in reports else folder
+            folders[key] = folder
+            reports[key] = run_compare(scenario=scen, seeds=seeds, out=out_dir / folder, fidelity=fidelity,
+                                       vehicle=veh, schemes=schemes, progress=bar, charge=charge,
+                                       physics_hz=physics_hz)
+    finally:
+        if owned and bar is not None:
+            bar.close()
+
+    entries = []
+    for key, r in reports.items():
+        failed = r.failures
+        runs = f"{r.n_runs - failed}/{r.n_runs} completed" + (f" — {failed} FAILED" if failed else "")
+        yes, decided = larger_than_spread_count(r.metrics)
+        diff = ("n/a (one scheme)" if len(r.metrics) < 2 else "n/a (1 seed)" if seeds < 2
+                else f"{yes} of {decided} metrics")
+        entries.append({"name": key, "description": r.description, "runs": runs, "differences": diff,
+                        "html": f"{folders[key]}/{r.html_path.name}", "md": f"{folders[key]}/{r.md_path.name}"})
+    details = {"fidelity": fidelity, "seeds": str(seeds), "schemes": ", ".join(schemes), "vehicle": veh.name}
+    if skipped:
+        details["skipped"] = "; ".join(f"{k} ({v})" for k, v in skipped.items())
+    index_html, index_md = write_index(out_dir, title=f"twisttilt experiments ({fidelity} model)", entries=entries,
+                                       details=details)
+    return ExperimentsOutcome(out_dir=out_dir, index_html=index_html, index_md=index_md, reports=reports,
+                              skipped=skipped)
