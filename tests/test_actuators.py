@@ -46,10 +46,18 @@ ALPHA_GRAVITY_N_M = 0.251 * 9.81 * 0.06  # α arm mass × g × 6 cm offset of th
 
 
 @pytest.fixture(scope="module")
-def gearmotor(vehicle):
-    motors = {j.motor for j in vehicle.arms[0].joints}
-    assert len(motors) == 1
-    return motors.pop()
+def joint_motors(vehicle):
+    """Return {joint kind: GearMotor} of arm 1, ordered as JOINT_KINDS (alpha and beta have their own)."""
+    motors = {j.name: j.motor for j in vehicle.arms[0].joints}
+    assert tuple(motors) == JOINT_KINDS
+    assert len({m.supply_V for m in motors.values()}) == 1  # one H-bridge rail
+    return motors
+
+
+@pytest.fixture(scope="module")
+def gearmotor(joint_motors):
+    """The alpha gearmotor, for the checks of a single motor's models."""
+    return joint_motors["alpha"]
 
 
 @pytest.fixture(scope="module")
@@ -202,11 +210,11 @@ def test_esc_spin_down_is_passive_and_slower_than_spin_up(rotor, hover_speed):
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _plant(motor):
-    """Return (J, B, K, load) per joint kind, ordered as JOINT_KINDS."""
-    J = np.array([OUTPUT_INERTIA[k] + motor.armature_kg_m2 for k in JOINT_KINDS])
-    B = np.full(2, motor.back_emf_damping_N_m_s_rad + motor.viscous_N_m_s_rad)
-    K = np.full(2, motor.torque_per_volt_N_m_V)
+def _plant(motors):
+    """Return (J, B, K, load) per joint kind, ordered as JOINT_KINDS, from {kind: GearMotor}."""
+    J = np.array([OUTPUT_INERTIA[k] + motors[k].armature_kg_m2 for k in JOINT_KINDS])
+    B = np.array([motors[k].back_emf_damping_N_m_s_rad + motors[k].viscous_N_m_s_rad for k in JOINT_KINDS])
+    K = np.array([motors[k].torque_per_volt_N_m_V for k in JOINT_KINDS])
     load = np.array([ALPHA_GRAVITY_N_M if k == "alpha" else 0.0 for k in JOINT_KINDS])
     return J, B, K, load
 
@@ -225,7 +233,7 @@ def _zoh(J, B, dt):
     return Phi, Gam
 
 
-def _simulate(motor, *, ref, T, gains=None, hold_until=0.0, sensor=None, actuator=None, controller=None):
+def _simulate(motors, *, ref, T, gains=None, hold_until=0.0, sensor=None, actuator=None, controller=None):
     """Simulate both joints (α, β) from rest at 0 under the 500 Hz loop; return (t, θ, volts).
 
     The plant is eq. 4.15–4.16 (J_tot θ̈ = N k_t/R V − (N² k_t k_e/R + b_out) θ̇ − τ_g), integrated exactly
@@ -233,14 +241,15 @@ def _simulate(motor, *, ref, T, gains=None, hold_until=0.0, sensor=None, actuato
     preloaded with the holding voltage). Before ``hold_until`` the joints are blocked at 0.
     """
     gains = gains or JointLoopGains.table_5_2()
-    J, B, K, load = _plant(motor)
+    J, B, K, load = _plant(motors)
+    rail = motors["alpha"].supply_V
     Phi, Gam = _zoh(J, B, DT)
     n = round(T / DT)
     x = np.zeros((2, 2))
     state = JointLoopState.initial(np.zeros(2), integral_V=load / K)
     sensor = sensor or (lambda th: th)
     actuator = actuator or (lambda v: v)
-    step = controller or (lambda r, y, s: joint_loop_step(r, y, s, gains=gains, dt_s=DT, supply_V=motor.supply_V))
+    step = controller or (lambda r, y, s: joint_loop_step(r, y, s, gains=gains, dt_s=DT, supply_V=rail))
     t = np.arange(n + 1) * DT
     theta = np.empty((n + 1, 2))
     volts = np.empty((n, 2))
@@ -263,9 +272,9 @@ def _metrics(t, y, y0, y1):
     return overshoot, rise
 
 
-def _continuous_step(motor, kind, T):
+def _continuous_step(motors, kind, T):
     """Reference: eq. 4.16 with the continuous PID (derivative on the measurement), scipy's step response."""
-    J, B, K, _ = _plant(motor)
+    J, B, K, _ = _plant(motors)
     i = JOINT_KINDS.index(kind)
     g = JointLoopGains.table_5_2(kind)
     num = [K[i] * g.kp, K[i] * g.ki]
@@ -275,14 +284,14 @@ def _continuous_step(motor, kind, T):
     return t, y
 
 
-def test_joint_loops_rise_with_slight_overshoot_like_fig_4_8(gearmotor):
+def test_joint_loops_rise_with_slight_overshoot_like_fig_4_8(joint_motors):
     T = 30.0  # β's PI zero (−ki/kp = −0.22 /s) nearly cancels a slow closed-loop pole: a long, tiny tail
-    t, th, v = _simulate(gearmotor, ref=STEP, T=T)
-    assert np.all(np.abs(v) <= gearmotor.supply_V)
+    t, th, v = _simulate(joint_motors, ref=STEP, T=T)
+    assert np.all(np.abs(v) <= joint_motors["alpha"].supply_V)
     report = []
     for i, kind in enumerate(JOINT_KINDS):
         os_, rise = _metrics(t, th[:, i], 0.0, STEP)
-        tc, yc = _continuous_step(gearmotor, kind, T)
+        tc, yc = _continuous_step(joint_motors, kind, T)
         os_c, rise_c = _metrics(tc, yc, 0.0, 1.0)
         report.append(f"{kind}: overshoot {os_:.1f} % rise {1e3 * rise:.0f} ms (continuous eq. 4.16: "
                       f"{os_c:.1f} %, {1e3 * rise_c:.0f} ms), peak {np.degrees(th[:, i].max()):.2f}°, "
@@ -298,36 +307,37 @@ def test_joint_loops_rise_with_slight_overshoot_like_fig_4_8(gearmotor):
     print("\n" + "\n".join(report))
 
 
-def test_joint_loops_with_encoder_and_pwm_quantisation(gearmotor):
+def test_joint_loops_with_encoder_and_pwm_quantisation(joint_motors):
     """The full 500 Hz pipeline (encoder floor, duty rounding) keeps the Fig. 4.8 shape."""
-    cpr = gearmotor.encoder_counts_per_rev
+    cpr = np.array([joint_motors[k].encoder_counts_per_rev for k in JOINT_KINDS])
     q = 2 * math.pi / cpr
-    rail = gearmotor.supply_V
+    rail = joint_motors["alpha"].supply_V
 
     def actuator(v):
         return duty_to_volts(volts_to_duty(v, supply_V=rail), supply_V=rail)
 
-    t, th, v = _simulate(gearmotor, ref=STEP, T=8.0,
+    t, th, v = _simulate(joint_motors, ref=STEP, T=8.0,
                          sensor=lambda th: encoder_angle(th, counts_per_rev=cpr), actuator=actuator)
-    t0, th0, _ = _simulate(gearmotor, ref=STEP, T=8.0)
+    t0, th0, _ = _simulate(joint_motors, ref=STEP, T=8.0)
     for i in range(2):
         os_, rise = _metrics(t, th[:, i], 0.0, STEP)
         os0, rise0 = _metrics(t0, th0[:, i], 0.0, STEP)
         assert os_ == pytest.approx(os0, abs=2.0)
         assert rise == pytest.approx(rise0, rel=0.1)
-        assert abs(th[-1, i] - STEP) <= 2 * q  # within the encoder's resolution (reading lags by < 1 count)
+        assert abs(th[-1, i] - STEP) <= 2 * q[i]  # within the encoder's resolution (reading lags by < 1 count)
     np.testing.assert_allclose(np.round(v / (rail * PWM_RESOLUTION)) * rail * PWM_RESOLUTION, v, atol=1e-12)
 
 
-def test_anti_windup_after_a_long_saturation(gearmotor):
+def test_anti_windup_after_a_long_saturation(joint_motors):
     """Blocked for 2 s at a 60° error, the loop saturates; released, it overshoots about as a fresh step."""
     big = math.radians(60.0)
     T, hold = 8.0, 2.0
-    t_free, th_free, _ = _simulate(gearmotor, ref=big, T=T - hold)
-    t_blk, th_blk, v_blk = _simulate(gearmotor, ref=big, T=T, hold_until=hold)
-    assert np.all(np.abs(v_blk) <= gearmotor.supply_V + 1e-12)
+    t_free, th_free, _ = _simulate(joint_motors, ref=big, T=T - hold)
+    t_blk, th_blk, v_blk = _simulate(joint_motors, ref=big, T=T, hold_until=hold)
+    assert np.all(np.abs(v_blk) <= joint_motors["alpha"].supply_V + 1e-12)
     k0 = int(hold / DT)
-    np.testing.assert_allclose(np.abs(v_blk[k0 - 250 : k0 - 1]), gearmotor.supply_V)  # saturated while blocked
+    rail = joint_motors["alpha"].supply_V
+    np.testing.assert_allclose(np.abs(v_blk[k0 - 250 : k0 - 1]), rail)  # saturated while blocked
 
     # a windup-prone reference controller: the same PID, saturated output, but an unclamped integral
     g = JointLoopGains.table_5_2()
@@ -336,10 +346,10 @@ def test_anti_windup_after_a_long_saturation(gearmotor):
         e = r - y
         integral = s.integral_V + g.ki * e * DT
         rate = (y - s.previous_measured_rad) / DT
-        u = np.clip(g.kp * e + integral - g.kd * rate, -gearmotor.supply_V, gearmotor.supply_V)
+        u = np.clip(g.kp * e + integral - g.kd * rate, -joint_motors["alpha"].supply_V, joint_motors["alpha"].supply_V)
         return u, JointLoopState(integral, y.copy(), rate)
 
-    t_nv, th_nv, _ = _simulate(gearmotor, ref=big, T=T, hold_until=hold, controller=naive)
+    t_nv, th_nv, _ = _simulate(joint_motors, ref=big, T=T, hold_until=hold, controller=naive)
     lines = []
     for i, kind in enumerate(JOINT_KINDS):
         os_free, _ = _metrics(t_free, th_free[:, i], 0.0, big)
