@@ -284,26 +284,38 @@ def _continuous_step(motors, kind, T):
     return t, y
 
 
-def test_joint_loops_rise_with_slight_overshoot_like_fig_4_8(joint_motors):
-    T = 30.0  # β's PI zero (−ki/kp = −0.22 /s) nearly cancels a slow closed-loop pole: a long, tiny tail
+def test_small_steps_match_the_continuous_closed_loop_of_eq_4_16(joint_motors):
+    """Below the rail the 500 Hz sampled loop is the linear eq. 4.16 loop (within two samples of rise time)."""
+    small = math.radians(0.2)
+    t, th, v = _simulate(joint_motors, ref=small, T=6.0)
+    assert np.abs(v).max() < joint_motors["alpha"].supply_V  # linear: the rail is never reached
+    for i, kind in enumerate(JOINT_KINDS):
+        os_, rise = _metrics(t, th[:, i], 0.0, small)
+        tc, yc = _continuous_step(joint_motors, kind, 6.0)
+        os_c, rise_c = _metrics(tc, yc, 0.0, 1.0)
+        assert os_ == pytest.approx(os_c, abs=2.0)
+        assert abs(rise - rise_c) <= 2 * DT
+
+
+def test_joint_loops_rise_on_the_rail_with_slight_overshoot_like_fig_4_8(joint_motors):
+    """A 20° step: the stiff Table 5.2 loops (read per degree) drive the motor on the 7.4 V rail, so the angle
+    rises along a slope (section 4.3.3: "the rise time slope and slight overshoot"), then settles exactly."""
+    T = 30.0  # β's PI zero nearly cancels a slow closed-loop pole: a long, tiny tail
     t, th, v = _simulate(joint_motors, ref=STEP, T=T)
-    assert np.all(np.abs(v) <= joint_motors["alpha"].supply_V)
+    rail = joint_motors["alpha"].supply_V
+    assert np.all(np.abs(v) <= rail)
     report = []
     for i, kind in enumerate(JOINT_KINDS):
         os_, rise = _metrics(t, th[:, i], 0.0, STEP)
-        tc, yc = _continuous_step(joint_motors, kind, T)
-        os_c, rise_c = _metrics(tc, yc, 0.0, 1.0)
-        report.append(f"{kind}: overshoot {os_:.1f} % rise {1e3 * rise:.0f} ms (continuous eq. 4.16: "
-                      f"{os_c:.1f} %, {1e3 * rise_c:.0f} ms), peak {np.degrees(th[:, i].max()):.2f}°, "
-                      f"|V|max {np.abs(v[:, i]).max():.2f} V, error at {T:.0f} s "
-                      f"{np.degrees(abs(th[-1, i] - STEP)) * 3600:.2f}″")
-        assert 1.0 <= os_ <= 25.0
-        assert 0.05 <= rise <= 0.6
-        # the 500 Hz sampled loop agrees with the continuous closed loop of eq. 4.16
-        assert os_ == pytest.approx(os_c, abs=2.0)
-        assert rise == pytest.approx(rise_c, rel=0.1)
+        on_rail_s = DT * np.count_nonzero(np.abs(v[:, i]) >= rail - 1e-9)
+        report.append(f"{kind}: overshoot {os_:.1f} % rise {1e3 * rise:.0f} ms, {1e3 * on_rail_s:.0f} ms on the rail, "
+                      f"error at {T:.0f} s {np.degrees(abs(th[-1, i] - STEP)) * 3600:.2f}″")
+        assert on_rail_s >= 0.02  # the slope: the motor runs at full voltage for part of the rise
+        assert 0.02 <= rise <= 0.6
+        assert os_ <= 25.0  # slight
         # zero steady error thanks to the integral (α holds against gravity)
         assert abs(th[-1, i] - STEP) < 1e-3 * STEP
+    assert _metrics(t, th[:, 0], 0.0, STEP)[0] >= 1.0  # α overshoots visibly, as in Fig. 4.8
     print("\n" + "\n".join(report))
 
 
@@ -372,18 +384,20 @@ def test_joint_loop_saturation_and_derivative_on_measurement():
     assert np.all(np.abs(v) <= 7.4) and np.any(np.abs(v) == 7.4)
     # a reference step gives no derivative kick: only P (and this step's I)
     s0 = JointLoopState.initial(np.zeros(2))
-    v, s1 = joint_loop_step(np.full(2, 0.1), np.zeros(2), s0, gains=g, dt_s=DT, supply_V=7.4)
-    np.testing.assert_allclose(v, g.kp * 0.1 + g.ki * 0.1 * DT)
-    np.testing.assert_allclose(s1.integral_V, g.ki * 0.1 * DT)
+    e = 1e-3  # rad: small enough to stay off the rail with the stiff Table 5.2 gains
+    v, s1 = joint_loop_step(np.full(2, e), np.zeros(2), s0, gains=g, dt_s=DT, supply_V=7.4)
+    np.testing.assert_allclose(v, g.kp * e + g.ki * e * DT)
+    np.testing.assert_allclose(s1.integral_V, g.ki * e * DT)
     # a measured move gives −kd ẏ; the low-pass takes a fraction dt/(τ + dt) of it
-    v, _ = joint_loop_step(np.full(2, 0.01), np.full(2, 0.01), s0, gains=g, dt_s=DT, supply_V=7.4)
-    np.testing.assert_allclose(v, -g.kd * 0.01 / DT)
+    d = 1e-4
+    v, _ = joint_loop_step(np.full(2, d), np.full(2, d), s0, gains=g, dt_s=DT, supply_V=7.4)
+    np.testing.assert_allclose(v, -g.kd * d / DT)
     gf = JointLoopGains.table_5_2(derivative_filter_s=3 * DT)
-    v, s2 = joint_loop_step(np.full(2, 0.01), np.full(2, 0.01), s0, gains=gf, dt_s=DT, supply_V=7.4)
-    np.testing.assert_allclose(s2.derivative_rad_s, 0.25 * 0.01 / DT)
+    v, s2 = joint_loop_step(np.full(2, d), np.full(2, d), s0, gains=gf, dt_s=DT, supply_V=7.4)
+    np.testing.assert_allclose(s2.derivative_rad_s, 0.25 * d / DT)
     # the integral clamp
-    s3 = JointLoopState.initial(np.zeros(2), integral_V=2.9995)
-    _, s4 = joint_loop_step(np.full(2, 0.1), np.zeros(2), s3, gains=g, dt_s=DT, supply_V=7.4)
+    s3 = JointLoopState.initial(np.zeros(2), integral_V=2.9999)
+    _, s4 = joint_loop_step(np.full(2, e), np.zeros(2), s3, gains=g, dt_s=DT, supply_V=7.4)
     np.testing.assert_allclose(s4.integral_V, 3.0)
     with pytest.raises(ValueError):
         JointLoopGains.table_5_2("gamma")

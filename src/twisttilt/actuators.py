@@ -55,10 +55,18 @@ def _f(x) -> np.ndarray:
 # Joint position loops (Table 5.2)
 # ----------------------------------------------------------------------------------------------------------
 
-_TABLE_5_2 = {  # P in V/rad, I in V/(rad·s), D in V·s/rad (section 5.1: output in volts, errors in rad)
+_TABLE_5_2 = {  # (P, I, D) as printed; output in volts, angles in degrees (see TABLE_5_2_PER_RAD)
     "alpha": (6.5, 6.5, 0.09),
     "beta": (18.0, 4.0, 0.3),
 }
+TABLE_5_2_PER_RAD = 180.0 / math.pi
+"""Factor from Table 5.2's gains to SI (V/rad): the table gives no units, and they are read per degree.
+
+Per radian, the α loop (back-EMF N k_e ≈ 1 V·s/rad against k_p = 6.5 V/rad) lags 18° at Table 5.1's yaw
+frequency (2.1 rad/s, ζ ≈ 0.02), and the 12-input scheme, which yaws through α, cannot hover the multibody
+model — the hardware flew it (section 6.4). Per degree the loops are stiff, an α step rises on the 7.4 V
+rail (the "rise time slope" of section 4.3.3) with slight overshoot, and both schemes fly.
+(tests/test_multibody_flight.py, tests/test_actuators.py)"""
 JOINT_KINDS = ("alpha", "beta")
 """Order of the joint kinds along the last axis of :meth:`JointLoopGains.table_5_2` (the chain order)."""
 
@@ -104,7 +112,9 @@ class JointLoopGains:
             kp, ki, kd = _TABLE_5_2[joint]
         else:
             raise ValueError(f"joint must be one of {list(_TABLE_5_2)} or None, got {joint!r}")
-        return cls(kp=kp, ki=ki, kd=kd, integral_limit_V=integral_limit_V, derivative_filter_s=derivative_filter_s)
+        u = TABLE_5_2_PER_RAD
+        return cls(kp=kp * u, ki=ki * u, kd=kd * u, integral_limit_V=integral_limit_V,
+                   derivative_filter_s=derivative_filter_s)
 
 
 @dataclass(frozen=True, slots=True)

@@ -29,6 +29,10 @@ MAX_STALE_TICKS = 50
 """A run fails when both pose sensors have been silent this many 100 Hz ticks (0.5 s)."""
 
 IDEAL_SERVO_BANDWIDTH_RAD_S = 600.0
+
+DERIVATIVE_FILTER_S = 0.004
+"""Low-pass on the joint loops' measured rate (assumed): one encoder count per 2 ms tick would otherwise kick
+the stiff Table 5.2 D term by volts."""
 """Ideal-actuator ablation: joints follow their commands through critically damped servos this fast."""
 
 
@@ -51,6 +55,7 @@ class MultibodyBackend:
     def __init__(
         self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
         platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
+        derivative_filter_s: float | None = None,
     ) -> None:
         if rates.physics_hz % low_level_hz or low_level_hz % rates.control_hz:
             raise ValueError(
@@ -113,12 +118,14 @@ class MultibodyBackend:
             m.actuator_forcerange[ix.prop_actuator, 0] = -lim
 
         # Table 5.2 gains by joint name, stacked to the (n_arms, n_joints) joint batch.
-        per_joint = [[act.JointLoopGains.table_5_2(j.name) for j in a.joints] for a in arms]
+        filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
+        per_joint = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
         self.loop_gains = act.JointLoopGains(
             kp=np.array([[g.kp for g in row] for row in per_joint]),
             ki=np.array([[g.ki for g in row] for row in per_joint]),
             kd=np.array([[g.kd for g in row] for row in per_joint]),
             integral_limit_V=np.array([[g.integral_limit_V for g in row] for row in per_joint]),
+            derivative_filter_s=np.array([[g.derivative_filter_s for g in row] for row in per_joint]),
         )
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
