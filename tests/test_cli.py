@@ -30,7 +30,7 @@ def test_fly_writes_every_file_with_the_documented_layout(tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     assert {"scenario", "controller", "fidelity", "completed", "failure", "rms_error", "max_error"} <= set(metrics)
     assert {"mean_offset", "oscillation_range", "settling_time_s", "phases", "first_contact"} <= set(metrics)
-    assert metrics["controller"] == "6-input" and metrics["fidelity"] == "design" and metrics["completed"]
+    assert metrics["controller"] == "6-input" and metrics["fidelity"] == "multibody" and metrics["completed"]
     keys = {"x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"}
     assert set(metrics["rms_error"]) == keys == set(metrics["max_error"])
     run = json.loads((out / "run.json").read_text())
@@ -112,7 +112,7 @@ def test_bench_run_writes_its_files(tmp_path):
     [
         (["--fidelity", "multibody", "--off", "noise"], "unknown effect 'noise' in --off"),
         (["--fidelity", "multibody", "--on", "battery", "--off", "battery"], "both in --on and --off"),
-        (["--scenario", "single-arm-off"], "needs --fidelity multibody"),
+        (["--scenario", "single-arm-off", "--fidelity", "design"], "needs --fidelity multibody"),
     ],
 )
 def test_bad_effect_options_give_one_line(tmp_path, args, expect):

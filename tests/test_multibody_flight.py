@@ -105,3 +105,13 @@ def test_bench_precession_couples_the_joints_when_the_propeller_spins(vehicle):
     # tens of times more with the propeller spinning, and an α step moves β more than without spin.
     assert a75 > 0.1 and a75 > 10 * a0, (a75, a0)
     assert b75 > b0, (b75, b0)
+
+
+def test_halving_the_physics_step_changes_composite_by_less_than_1mm_and_0p1deg(vehicle):
+    """6-input, every effect on, same seed. (The 12-input run differs by 0.29 mm and 0.20°: its yaw rings at
+    ζ ≈ 0.02 and magnifies the differences; see the README.)"""
+    s = load_scenario("composite-40s")
+    f1 = fly(vehicle, s, RunConfig(fidelity="multibody", scheme="6-input", physics_hz=1000)).log.to_frame()
+    f2 = fly(vehicle, s, RunConfig(fidelity="multibody", scheme="6-input", physics_hz=2000)).log.to_frame()
+    assert np.abs(f1[POS].to_numpy() - f2[POS].to_numpy()).max() < 1e-3
+    assert np.degrees(np.abs(f1[ATT].to_numpy() - f2[ATT].to_numpy()).max()) < 0.1

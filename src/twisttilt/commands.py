@@ -69,7 +69,7 @@ def metrics_document(result: RunResult) -> dict:
 
 
 def run_fly(
-    *, scenario: str = DEFAULT_SCENARIO, controller: str = "12-input", fidelity: str = "design", seed: int = 0,
+    *, scenario: str = DEFAULT_SCENARIO, controller: str = "12-input", fidelity: str = "multibody", seed: int = 0,
     out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
     physics_hz: int | None = None, effects_off: tuple[str, ...] = (), effects_on: tuple[str, ...] = (),
 ) -> FlyOutcome:
