@@ -13,16 +13,22 @@ def _window(frame, t0, t1):
     return frame[(frame["time_s"] > t0) & (frame["time_s"] < t1)]
 
 
-def test_pure_yaw_twelve_input_yaws_with_alpha_at_equal_speeds(vehicle):
+@pytest.mark.parametrize("fidelity", ["design", "multibody"])
+def test_pure_yaw_twelve_input_yaws_with_alpha_at_equal_speeds(vehicle, fidelity):
     """Fig. 6.4, left: tangential thrust from the α arms; the four propeller speeds stay together."""
-    f = _window(fly(vehicle, load_scenario("pure-yaw"), RunConfig(scheme="12-input")).log.to_frame(), 2.5, 8.0)
+    run = fly(vehicle, load_scenario("pure-yaw"), RunConfig(scheme="12-input", fidelity=fidelity))
+    f = _window(run.log.to_frame(), 2.5, 8.0)
     alpha = np.degrees(f[[f"alpha_rad_{i}" for i in ARMS]].to_numpy())
     omega = f[[f"omega_rad_s_{i}" for i in ARMS]].to_numpy()
     assert np.abs(alpha).max() > 0.3  # α does the yawing
     assert (np.ptp(omega, axis=1) / omega.mean(axis=1)).max() < 0.03  # speeds within a few percent
-    # All α arms tilt the same way about their own radial axes: the tangential thrusts add up to yaw.
-    tilted = alpha[np.abs(alpha).max(axis=1) > 0.1]
-    assert len(tilted) > 0 and np.all(np.sign(tilted) == np.sign(tilted[:, :1]))
+    # All α arms tilt the same way about their own radial axes: the tangential thrusts add up to yaw. (On the
+    # multibody model the α arms also hold the MyRIO bias, so the yawing part is the common one.)
+    common = alpha.mean(axis=1)
+    assert np.abs(common).max() > 0.3
+    if fidelity == "design":
+        tilted = alpha[np.abs(alpha).max(axis=1) > 0.1]
+        assert len(tilted) > 0 and np.all(np.sign(tilted) == np.sign(tilted[:, :1]))
 
 
 @pytest.mark.parametrize("fidelity", ["design", "multibody"])
