@@ -24,6 +24,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_design.py
+	$(BIN)/python bench/bench_multibody.py
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info src/*.egg-info

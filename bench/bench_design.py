@@ -9,25 +9,15 @@ RotorPy's loop ≈ 3.5× real time and crazyflow's Python loop ≈ 27× on this 
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 
+from _common import median_time, print_table
 from twisttilt import load_vehicle
 from twisttilt.control import Measurement, Reference, controller_params, controller_step, initial_memory
 from twisttilt.dynamics import design_plant, rk4_step, state_at_rest
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -51,7 +41,7 @@ def main() -> None:
         for _ in range(n_steps):
             x = rk4_step(x, U, F, rates.physics_dt_s, plant=plant)
 
-    bare_s = _median_time(bare, args.repeats)
+    bare_s = median_time(bare, args.repeats)
     rows = [("bare RK4 stepping (baseline)", bare_s)]
 
     for scheme in ("12-input", "6-input"):
@@ -65,17 +55,14 @@ def main() -> None:
             for _ in range(n):
                 controller_step(meas, ref, mem, params=params)
 
-        rows.append((f"{scheme} controller_step alone", _median_time(ctl, args.repeats)))
-        run_s = _median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(scheme=s)), args.repeats)
+        rows.append((f"{scheme} controller_step alone", median_time(ctl, args.repeats)))
+        run_s = median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(scheme=s)), args.repeats)
         rows.append((f"{scheme} closed loop (fly)", run_s))
 
     print(f"# design model, composite-40s ({sim_s:.0f} s simulated, physics {rates.physics_hz} Hz, "
           f"control {rates.control_hz} Hz), median of {args.repeats}")
     print()
-    print("| what | wall s | real-time factor | wall / baseline |")
-    print("|---|---:|---:|---:|")
-    for name, wall in rows:
-        print(f"| {name} | {wall:.3f} | {sim_s / wall:.1f}× | {wall / bare_s:.2f} |")
+    print_table(rows, simulated_s=sim_s)
 
 
 if __name__ == "__main__":

@@ -9,24 +9,14 @@ the same process; the ratio says what the 500 Hz Python side (joint loops, ESC, 
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import mujoco
 
+from _common import median_time, print_table
 from twisttilt import load_vehicle
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.vehicle.builder import MultibodyOptions, build_model
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -46,20 +36,17 @@ def main() -> None:
         data.ctrl[ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
         mujoco.mj_step(model, data, nstep=n_steps)
 
-    bare_s = _median_time(bare, args.repeats)
+    bare_s = median_time(bare, args.repeats)
     rows = [("bare mj_step, same model (baseline)", bare_s)]
     for scheme in ("6-input", "12-input"):
-        wall = _median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
+        wall = median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
                             args.repeats)
         rows.append((f"{scheme} closed loop, every effect on", wall))
 
     print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {1 / model.opt.timestep:.0f} Hz, "
           f"nv = {model.nv}), median of {args.repeats}")
     print()
-    print("| what | wall s | real-time factor | wall / baseline |")
-    print("|---|---:|---:|---:|")
-    for name, wall in rows:
-        print(f"| {name} | {wall:.3f} | {sim_s / wall:.1f}× | {wall / bare_s:.2f} |")
+    print_table(rows, simulated_s=sim_s)
 
 
 if __name__ == "__main__":

@@ -141,6 +141,16 @@ def _only(tbl: dict, allowed: set[str], where: str, path: Path) -> None:
         raise ScenarioError(f"{path}: key '{where}{extra[0]}': unknown key; expected one of {sorted(allowed)}")
 
 
+def _setpoint_time(sp: dict, where: str, path: Path, *, duration: float, previous_s: float) -> float:
+    """Return a setpoint's ``t_s``, checked to lie in [0, duration] and not before the previous one."""
+    if "t_s" not in sp:
+        raise ScenarioError(f"{path}: key '{where}t_s': missing")
+    t = _number(sp, "t_s", where, path, lo=0, hi=duration)
+    if t < previous_s:
+        raise ScenarioError(f"{path}: key '{where}t_s': {t} s comes before the previous setpoint ({previous_s} s)")
+    return t
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Return the :class:`Scenario` of a built-in name (see :func:`builtin_scenarios`) or a TOML path."""
     path = _scenario_path(name_or_path)
@@ -185,12 +195,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     for k, sp in enumerate(doc.get("setpoints", [])):
         where = f"setpoints[{k}]."
         _only(sp, {"t_s", *_SETPOINT_KEYS}, where, path)
-        if "t_s" not in sp:
-            raise ScenarioError(f"{path}: key '{where}t_s': missing")
-        t = _number(sp, "t_s", where, path, lo=0, hi=duration)
-        if t < last_t:
-            raise ScenarioError(f"{path}: key '{where}t_s': {t} s comes before the previous setpoint ({last_t} s)")
-        last_t = t
+        t = last_t = _setpoint_time(sp, where, path, duration=duration, previous_s=last_t)
         mask, target = [False] * 6, [0.0] * 6
         for key, i in _SETPOINT_KEYS.items():
             if key in sp:
@@ -240,12 +245,7 @@ def _bench(tbl: dict, path: Path, duration: float) -> BenchSpec:
     last_t = -math.inf
     for k, sp in enumerate(tbl.get("setpoints", [])):
         where = f"bench.setpoints[{k}]."
-        if "t_s" not in sp:
-            raise ScenarioError(f"{path}: key '{where}t_s': missing")
-        t = _number(sp, "t_s", where, path, lo=0, hi=duration)
-        if t < last_t:
-            raise ScenarioError(f"{path}: key '{where}t_s': {t} s comes before the previous setpoint ({last_t} s)")
-        last_t = t
+        t = last_t = _setpoint_time(sp, where, path, duration=duration, previous_s=last_t)
         targets = []
         for key in sp:
             if key == "t_s":
