@@ -53,3 +53,11 @@ def test_every_flight_scenario_flies_the_design_model_with_both_schemes(vehicle,
     for scheme in ("12-input", "6-input"):
         r = fly(vehicle, s, RunConfig(scheme=scheme))
         assert r.completed, (name, scheme, r.failure)
+
+
+@pytest.mark.parametrize("name", ["yaw", "roll", "pitch", "rpy", "xy-disturbance", "pure-yaw"])
+@pytest.mark.parametrize("scheme", ["12-input", "6-input"])
+def test_chapter6_scenarios_fly_the_multibody_model_with_every_effect_on(vehicle, name, scheme):
+    """(hover and composite-40s are flown in test_multibody_flight.py.)"""
+    r = fly(vehicle, load_scenario(name), RunConfig(fidelity="multibody", scheme=scheme))
+    assert r.completed, (name, scheme, r.failure)
