@@ -59,3 +59,13 @@ def test_euler_rates_to_body_rates_matches_finite_difference():
     # Ṙ = R [w]× → [w]× = Rᵀ Ṙ
     W = euler_zyx2mat(rpy).T @ (R1 - R0) / (2 * h)
     np.testing.assert_allclose(euler_rates2body_rates(rpy, rate), vee(W), atol=1e-8)
+
+
+def test_mat2quat_handles_half_turns_and_returns_w_non_negative():
+    rots = [Rotation.random(500, random_state=5),
+            Rotation.from_rotvec(np.pi * Rotation.random(100, random_state=6).apply([1.0, 0, 0]))]
+    for rot in rots:
+        q = mat2quat_wxyz(rot.as_matrix())
+        assert np.all(q[..., 0] >= 0)
+        np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-14)
+        np.testing.assert_allclose(quat_wxyz2mat(q), rot.as_matrix(), atol=1e-14)

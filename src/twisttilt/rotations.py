@@ -84,26 +84,40 @@ def quat_wxyz2mat(q_wxyz: np.ndarray) -> np.ndarray:
     return (outer @ _QUAT_TO_MAT).reshape(*q.shape[:-1], 3, 3)
 
 
+def _shepperd_tables() -> tuple[np.ndarray, np.ndarray]:
+    """Return (A ``(9, 16)``, b ``(16,)``) with ``4 q qᵀ = (R.ravel() @ A + b).reshape(4, 4)`` (q w-first)."""
+    A = np.zeros((3, 3, 4, 4))
+    signs = ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))  # diagonal: 1 + tr, 1 + 2 r_kk − tr
+    for k in range(4):
+        for i in range(3):
+            A[i, i, k, k] = signs[k][i]
+    # off-diagonal (row, col) of 4qqᵀ: r_ij ± r_ji, given as (i, j, sign of r_ji)
+    for (a, c), (i, j, sgn) in {
+        (0, 1): (2, 1, -1), (0, 2): (0, 2, -1), (0, 3): (1, 0, -1),
+        (1, 2): (0, 1, 1), (1, 3): (0, 2, 1), (2, 3): (1, 2, 1),
+    }.items():
+        A[i, j, a, c] = A[i, j, c, a] = 1.0
+        A[j, i, a, c] = A[j, i, c, a] = sgn
+    return A.reshape(9, 16), np.eye(4).reshape(16)
+
+
+_R9_TO_4QQT, _4QQT_CONST = _shepperd_tables()
+_AR4 = np.arange(4)
+
+
 def mat2quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Return the ``(..., 4)`` unit quaternion (w first, w ≥ 0) of a rotation matrix ``(..., 3, 3)``."""
+    """Return the ``(..., 4)`` unit quaternion (w first, w ≥ 0) of a rotation matrix ``(..., 3, 3)``.
+
+    4 q qᵀ is an affine function of R; its row with the largest diagonal, normalised, is ±q without
+    cancellation (Shepperd's method in a few whole-array operations).
+    """
     R = np.asarray(R, dtype=float)
-    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
-    # Shepperd's method: pick the largest of 4|q_k|² for numerical safety.
-    cand = np.stack(
-        [1 + tr, 1 + 2 * R[..., 0, 0] - tr, 1 + 2 * R[..., 1, 1] - tr, 1 + 2 * R[..., 2, 2] - tr], -1
-    )
-    k = np.argmax(cand, axis=-1)
-    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 1e-300))
-    r21, r12 = R[..., 2, 1], R[..., 1, 2]
-    r02, r20 = R[..., 0, 2], R[..., 2, 0]
-    r10, r01 = R[..., 1, 0], R[..., 0, 1]
-    q0 = np.stack([s / 2, (r21 - r12) / (2 * s), (r02 - r20) / (2 * s), (r10 - r01) / (2 * s)], -1)
-    q1 = np.stack([(r21 - r12) / (2 * s), s / 2, (r01 + r10) / (2 * s), (r02 + r20) / (2 * s)], -1)
-    q2 = np.stack([(r02 - r20) / (2 * s), (r01 + r10) / (2 * s), s / 2, (r12 + r21) / (2 * s)], -1)
-    q3 = np.stack([(r10 - r01) / (2 * s), (r02 + r20) / (2 * s), (r12 + r21) / (2 * s), s / 2], -1)
-    q = np.choose(k[..., None], [q0, q1, q2, q3])
-    q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    batch = R.shape[:-2]
+    K = (R.reshape(*batch, 9) @ _R9_TO_4QQT + _4QQT_CONST).reshape(*batch, 4, 4)
+    onehot = K[..., _AR4, _AR4].argmax(-1)[..., None] == _AR4
+    row = (onehot[..., None, :] @ K)[..., 0, :]
+    q = row / np.sqrt((row * row).sum(-1, keepdims=True))
+    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
 
 
 def euler_zyx2mat(rpy_rad: np.ndarray) -> np.ndarray:

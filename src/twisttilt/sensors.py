@@ -49,7 +49,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from twisttilt.control.schemes import Measurement
-from twisttilt.rotations import quat_wxyz2mat
+from twisttilt.rotations import mat2quat_wxyz, quat_wxyz2mat
 
 # Layout of one packed sample (last axis): position, quaternion, velocity, gyro, valid flag.
 _P, _Q, _V, _W, _OK = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), 13
@@ -293,44 +293,17 @@ def _hamilton(a, b):
     )
 
 
-def _tables():
+def _tables() -> np.ndarray:
+    """Return QLT ``(4, 16)``: ``(q @ QLT).reshape(4, 4) = L(q)ᵀ`` with q ⊗ p = L(q) p, so p @ L(q)ᵀ = q ⊗ p."""
     eye4 = np.eye(4)
-    # L(q)ᵀ as a linear map of q: (q @ QLT).reshape(4, 4) = L(q)ᵀ with q ⊗ p = L(q) p, so p @ L(q)ᵀ = q ⊗ p.
     qlt = np.zeros((4, 4, 4))
     for k in range(4):
         for j in range(4):
             qlt[k, j, :] = _hamilton(eye4[k], eye4[j])  # row j of L(e_k)ᵀ = e_k ⊗ e_j
-    # 4 q qᵀ as an affine map of R (Bar-Itzhack / Shepperd): K16 = R9 @ A + b.
-    A = np.zeros((3, 3, 4, 4))
-    signs = ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))  # 1 + tr, 1 + 2 r_kk − tr
-    for k in range(4):
-        for i in range(3):
-            A[i, i, k, k] = signs[k][i]
-    # (row, col): (i, j, sign of r_ji) for the off-diagonal entries r_ij ± r_ji
-    for (a, c), (i, j, s) in {
-        (0, 1): (2, 1, -1), (0, 2): (0, 2, -1), (0, 3): (1, 0, -1),
-        (1, 2): (0, 1, 1), (1, 3): (0, 2, 1), (2, 3): (1, 2, 1),
-    }.items():
-        A[i, j, a, c] = A[i, j, c, a] = 1.0
-        A[j, i, a, c] = A[j, i, c, a] = s
-    return qlt.reshape(4, 16), A.reshape(9, 16), np.eye(4).reshape(16)
+    return qlt.reshape(4, 16)
 
 
-_QLT, _R9_TO_K16, _K16_CONST = _tables()
-_AR4 = np.arange(4)
-
-
-def _mat2quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Return unit quaternions (w first, sign arbitrary) of rotation matrices ``(..., 3, 3)``.
-
-    4 q qᵀ is an affine function of R; its row with the largest diagonal, normalised, is ±q with no
-    cancellation (Shepperd's method in a few array operations).
-    """
-    batch = R.shape[:-2]
-    K = (R.reshape(*batch, 9) @ _R9_TO_K16 + _K16_CONST).reshape(*batch, 4, 4)
-    onehot = K[..., _AR4, _AR4].argmax(-1)[..., None] == _AR4
-    row = (onehot[..., None, :] @ K)[..., 0, :]
-    return row / np.sqrt((row * row).sum(-1, keepdims=True))
+_QLT = _tables()
 
 
 def _skew_rows(mount: np.ndarray) -> np.ndarray:
@@ -347,7 +320,7 @@ def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams) -
     RT = R_WB.swapaxes(-1, -2)
     s = np.empty((*batch, n, _SAMPLE))
     s[..., _P] = p_WB_m[..., None, :] + params._mount @ RT
-    s[..., _Q] = _mat2quat_wxyz(R_WB)[..., None, :]
+    s[..., _Q] = mat2quat_wxyz(R_WB)[..., None, :]
     wxr = (w_WB_B_rad_s @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
     s[..., _V] = v_WB_m_s[..., None, :] + wxr @ RT
     s[..., _W] = w_WB_B_rad_s[..., None, :]
