@@ -1,0 +1,81 @@
+"""Many design-model vehicles in one run: the same controller and plant functions on ``(n, ...)`` arrays.
+
+Batch = single: :func:`fly_design_batch` calls exactly the functions that :func:`twisttilt.sim.loop.fly`
+calls for one vehicle, with a leading vehicle axis. Vehicles differ by their initial pose and by a scale on
+the scenario's disturbance force (per-vehicle plant parameters are the next step of issue 6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from twisttilt.control.schemes import Measurement, Reference, controller_params, controller_step, initial_memory
+from twisttilt.dynamics import body_origin_kinematics, design_plant, rk4_step, rotor_wrench_B
+from twisttilt.rotations import euler_zyx2mat, mat2euler_zyx, mat2quat_wxyz
+from twisttilt.scenarios import Scenario, reference_trajectory
+from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig
+from twisttilt.vehicle.params import Vehicle
+
+
+@dataclass(frozen=True, slots=True)
+class BatchResult:
+    """Pose histories of n vehicles sampled at the control rate, and which ones completed."""
+
+    t_s: np.ndarray  # (K,)
+    p_WB_m: np.ndarray  # (K, n, 3)
+    rpy_rad: np.ndarray  # (K, n, 3)
+    completed: np.ndarray  # (n,) bool: False once a vehicle left the bounds (its rows are then NaN)
+
+
+def fly_design_batch(
+    vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, n: int,
+    initial_offset_m: np.ndarray | None = None, force_scale: np.ndarray | None = None,
+) -> BatchResult:
+    """Return the :class:`BatchResult` of ``n`` design-model vehicles flying ``scenario`` at once.
+
+    ``initial_offset_m`` ``(n, 3)`` shifts each vehicle's start (its reference is the scenario's); ``force_scale``
+    ``(n,)`` scales the scenario's disturbance force per vehicle. A vehicle that diverges is frozen and
+    reported in ``completed``; the others go on.
+    """
+    config = config or RunConfig()
+    if str(config.fidelity) != "design":
+        raise ValueError(f"fly_design_batch flies the design model, got fidelity {config.fidelity}")
+    if n < 1:
+        raise ValueError(f"n must be ≥ 1, got {n}")
+    rates = config.rates
+    plant = design_plant(vehicle, offset_masses=config.offset_masses)
+    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s)
+    ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    offset = np.zeros((n, 3)) if initial_offset_m is None else np.asarray(initial_offset_m, float).reshape(n, 3)
+    scale = np.ones(n) if force_scale is None else np.asarray(force_scale, float).reshape(n)
+
+    pose = np.array(scenario.initial, dtype=float)
+    x = np.zeros((n, 13))
+    x[:, 0:3] = pose[:3] + offset + plant.com_B_m
+    x[:, 6:10] = mat2quat_wxyz(euler_zyx2mat(pose[3:]))
+    memory = initial_memory(params, (n,))
+
+    K = len(ref.t_s)
+    p_log = np.full((K, n, 3), np.nan)
+    R_log = np.full((K, n, 3, 3), np.nan)
+    alive = np.ones(n, dtype=bool)
+    for k in range(K):
+        p, v, R = body_origin_kinematics(x, plant=plant)
+        p_log[k, alive], R_log[k, alive] = p[alive], R[alive]
+        alive &= (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > np.cos(MAX_TILT_RAD))
+        if k == K - 1 or not alive.any():
+            break
+        meas = Measurement(p, v, R, x[:, 10:13])
+        reference = Reference(
+            np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
+            np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
+        )
+        cmd, memory = controller_step(meas, reference, memory, params=params)
+        U = rotor_wrench_B(cmd.joint_rad, cmd.omega_rad_s, plant=plant)
+        force = scale[:, None] * ref.force_W_N[k]
+        for _ in range(rates.physics_per_control):
+            x_next = rk4_step(x, U, force, rates.physics_dt_s, plant=plant)
+            x = np.where(alive[:, None], x_next, x)
+    return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=mat2euler_zyx(R_log), completed=alive)
