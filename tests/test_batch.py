@@ -57,3 +57,28 @@ def test_a_diverging_vehicle_is_frozen_and_the_others_go_on(vehicle, tmp_path):
     batch = fly_design_batch(vehicle, load_scenario(p), RunConfig(), n=2, force_scale=np.array([0.0, 1.0]))
     assert batch.completed.tolist() == [True, False]
     assert np.isfinite(batch.p_WB_m[:, 0]).all()
+
+
+def test_randomised_plants_in_a_batch_equal_single_runs_with_those_plants(vehicle):
+    """Domain randomisation: per-vehicle body mass and rotor coefficients, the controller keeps its nominal model."""
+    from twisttilt.vehicle.variations import scaled_vehicle
+
+    scenario = dc.replace(load_scenario("composite-40s"), duration_s=6.0)
+    plants = [scaled_vehicle(vehicle, body_mass=m, thrust_coefficient=cp, drag_coefficient=ct)
+              for m, cp, ct in ((1.0, 1.0, 1.0), (1.05, 0.97, 1.1), (0.95, 1.03, 0.9))]
+    batch = fly_design_batch(vehicle, scenario, RunConfig(), n=3, plant_vehicles=plants)
+    for i, plant in enumerate(plants):
+        f = fly(vehicle, scenario, RunConfig(), plant_vehicle=plant).log.to_frame()
+        np.testing.assert_allclose(batch.p_WB_m[:, i], f[["x_m", "y_m", "z_m"]].to_numpy(), rtol=0, atol=1e-12)
+    # A heavier plant than the controller believes sags below the reference until the integral catches up.
+    k = np.searchsorted(batch.t_s, 5.0)
+    assert batch.p_WB_m[k, 1, 2] < batch.p_WB_m[k, 0, 2] < batch.p_WB_m[k, 2, 2]
+
+
+def test_batch_rejects_plants_with_another_geometry(vehicle):
+    from twisttilt.vehicle.variations import scaled_vehicle
+
+    other = dc.replace(vehicle, arms=tuple(dc.replace(a, distance_m=0.7) for a in vehicle.arms))
+    with pytest.raises(ValueError, match="another arm geometry"):
+        fly_design_batch(vehicle, load_scenario("hover"), RunConfig(), n=2,
+                         plant_vehicles=[scaled_vehicle(vehicle), other])

@@ -43,15 +43,20 @@ class RigidBodyState:
 
 @dataclass(frozen=True, slots=True)
 class DesignPlant:
-    """Constants of the design model, computed once from a Vehicle."""
+    """Constants of the design model, computed once from a Vehicle (or stacked from n vehicles).
+
+    For one vehicle the fields have the shapes noted; for a batch of n vehicles that share a geometry
+    (:func:`design_plant_batch`) every mass-property and wrench field gains a leading ``(n,)`` axis
+    (``mass_kg`` becomes ``(n, 1)``), so that the same functions step per-vehicle plants.
+    """
 
     arms: ArmArrays
-    mass_kg: float
+    mass_kg: float | np.ndarray  # scalar, or (n, 1)
     com_B_m: np.ndarray  # (3,)
     inertia_com_B_kg_m2: np.ndarray  # (3, 3)
     inverse_inertia_com_B: np.ndarray  # (3, 3)
     gravity_W_m_s2: np.ndarray  # (3,)
-    wrench_matrix: np.ndarray  # (6, 3n), eq. 5.8 about the B origin
+    wrench_matrix: np.ndarray  # (6, 3n_arms), eq. 5.8 about the B origin
     com_skew_T: np.ndarray  # (3, 3) transpose of [c]×, so that u @ com_skew_T = c × u
 
 
@@ -73,11 +78,43 @@ def design_plant(vehicle: Vehicle, *, offset_masses: bool = False) -> DesignPlan
     )
 
 
+def design_plant_batch(vehicles, *, offset_masses: bool = False) -> DesignPlant:
+    """Return one :class:`DesignPlant` whose mass properties and wrench maps are stacked over ``vehicles``.
+
+    The vehicles may differ in masses, inertias, centre of mass and rotor coefficients (domain randomisation);
+    they must share the arm geometry and joint chain, which the kinematics take as one set of arrays.
+    """
+    plants = [design_plant(v, offset_masses=offset_masses) for v in vehicles]
+    if not plants:
+        raise ValueError("design_plant_batch needs at least one vehicle")
+    ref = plants[0].arms
+    for k, pl in enumerate(plants[1:], start=1):
+        if pl.arms.joint_axes != ref.joint_axes or not (
+            np.allclose(pl.arms.R_BA, ref.R_BA) and np.allclose(pl.arms.p_BA_m, ref.p_BA_m)
+        ):
+            raise ValueError(f"vehicle {k} of the batch has another arm geometry than vehicle 0")
+    return DesignPlant(
+        arms=ref,
+        mass_kg=np.array([[pl.mass_kg] for pl in plants]),
+        com_B_m=np.stack([pl.com_B_m for pl in plants]),
+        inertia_com_B_kg_m2=np.stack([pl.inertia_com_B_kg_m2 for pl in plants]),
+        inverse_inertia_com_B=np.stack([pl.inverse_inertia_com_B for pl in plants]),
+        gravity_W_m_s2=plants[0].gravity_W_m_s2,
+        wrench_matrix=np.stack([pl.wrench_matrix for pl in plants]),
+        com_skew_T=np.stack([pl.com_skew_T for pl in plants]),
+    )
+
+
+def _apply(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Return ``M v`` over the last axis for M ``(k, m)`` shared or ``(..., k, m)`` per batch element."""
+    return (M @ v[..., None])[..., 0]
+
+
 def rotor_wrench_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, plant: DesignPlant) -> np.ndarray:
     """Return the ``(..., 6)`` wrench (u_F in N, u_τ in N·m about B, both in B) of the rotors (eq. 4.7–4.9)."""
     q_B = thrust_vectors_B(joint_rad, omega_rad_s, arms=plant.arms)
     flat = q_B.reshape(*q_B.shape[:-2], -1)
-    return flat @ plant.wrench_matrix.T
+    return _apply(plant.wrench_matrix, flat)
 
 
 def _quat_rate_form() -> np.ndarray:
@@ -118,8 +155,8 @@ def state_derivative(
         plant.gravity_W_m_s2 + F_ext_W * (1.0 / plant.mass_kg)
     )
     # Moment about C of a wrench given about B: τ_C = τ_B + (B − C) × F = τ_B − [c]× F.
-    tau_C = U_B[..., 3:] - u_F @ plant.com_skew_T
-    out[..., 10:13] = (tau_C - cross(w, w @ plant.inertia_com_B_kg_m2.T)) @ plant.inverse_inertia_com_B.T
+    tau_C = U_B[..., 3:] - (u_F[..., None, :] @ plant.com_skew_T)[..., 0, :]
+    out[..., 10:13] = _apply(plant.inverse_inertia_com_B, tau_C - cross(w, _apply(plant.inertia_com_B_kg_m2, w)))
     out[..., 6:10] = (q[..., :, None] * w[..., None, :]).reshape(*q.shape[:-1], 12) @ _QUAT_RATE
     return out
 

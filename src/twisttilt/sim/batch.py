@@ -1,18 +1,21 @@
 """Many design-model vehicles in one run: the same controller and plant functions on ``(n, ...)`` arrays.
 
 Batch = single: :func:`fly_design_batch` calls exactly the functions that :func:`twisttilt.sim.loop.fly`
-calls for one vehicle, with a leading vehicle axis. Vehicles differ by their initial pose and by a scale on
-the scenario's disturbance force (per-vehicle plant parameters are the next step of issue 6).
+calls for one vehicle, with a leading vehicle axis. Vehicles differ by their initial pose, by a scale on the
+scenario's disturbance force and, for domain randomisation, by their plant (mass properties and rotor
+coefficients, see :func:`twisttilt.vehicle.variations.scaled_vehicle`); the controller always models the
+nominal vehicle.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from twisttilt.control.schemes import Measurement, Reference, controller_params, controller_step, initial_memory
-from twisttilt.dynamics import body_origin_kinematics, design_plant, rk4_step, rotor_wrench_B
+from twisttilt.dynamics import body_origin_kinematics, design_plant, design_plant_batch, rk4_step, rotor_wrench_B
 from twisttilt.rotations import euler_zyx2mat, mat2euler_zyx, mat2quat_wxyz
 from twisttilt.scenarios import Scenario, reference_trajectory
 from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig
@@ -32,12 +35,14 @@ class BatchResult:
 def fly_design_batch(
     vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, n: int,
     initial_offset_m: np.ndarray | None = None, force_scale: np.ndarray | None = None,
+    plant_vehicles: Sequence[Vehicle] | None = None,
 ) -> BatchResult:
     """Return the :class:`BatchResult` of ``n`` design-model vehicles flying ``scenario`` at once.
 
     ``initial_offset_m`` ``(n, 3)`` shifts each vehicle's start (its reference is the scenario's); ``force_scale``
     ``(n,)`` scales the scenario's disturbance force per vehicle. A vehicle that diverges is frozen and
-    reported in ``completed``; the others go on.
+    reported in ``completed``; the others go on. ``plant_vehicles`` (n of them, one arm geometry) are the
+    plants; the controller models ``vehicle``.
     """
     config = config or RunConfig()
     if str(config.fidelity) != "design":
@@ -45,7 +50,12 @@ def fly_design_batch(
     if n < 1:
         raise ValueError(f"n must be ≥ 1, got {n}")
     rates = config.rates
-    plant = design_plant(vehicle, offset_masses=config.offset_masses)
+    if plant_vehicles is None:
+        plant = design_plant(vehicle, offset_masses=config.offset_masses)
+    else:
+        if len(plant_vehicles) != n:
+            raise ValueError(f"expected {n} plant vehicles, got {len(plant_vehicles)}")
+        plant = design_plant_batch(plant_vehicles, offset_masses=config.offset_masses)
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
     offset = np.zeros((n, 3)) if initial_offset_m is None else np.asarray(initial_offset_m, float).reshape(n, 3)

@@ -67,8 +67,13 @@ def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig):
     )
 
 
-def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -> RunResult:
+def fly(
+    vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, plant_vehicle: Vehicle | None = None
+) -> RunResult:
     """Return the :class:`RunResult` of flying ``scenario`` with ``vehicle`` under ``config``.
+
+    The controller always models ``vehicle``; the plant is ``plant_vehicle`` when given (a vehicle that
+    differs from the controller's model: a heavier body, other rotor coefficients …).
 
     The high level runs every ``physics_hz / control_hz`` physics ticks; commands are held in between.
     A run that diverges stops at once and keeps the rows logged so far, with the reason in ``failure``.
@@ -77,7 +82,7 @@ def fly(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None) -
     rates = config.rates
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
-    backend = _backend(vehicle, scenario, config)
+    backend = _backend(plant_vehicle or vehicle, scenario, config)
     memory = initial_memory(params)
 
     K = len(ref.t_s)
