@@ -42,7 +42,7 @@ def test_schemes_differ_in_how_not_in_what(composite_runs):
     np.testing.assert_allclose(f12["x_m"], f6["x_m"], atol=1e-6)
     np.testing.assert_allclose(f12["yaw_rad"], f6["yaw_rad"], atol=1e-6)
     yawing = (f12["time_s"] > 7.5) & (f12["time_s"] < 12)
-    # 12-input yaws with alpha (tangential thrust); 6-input keeps every alpha equal-and-opposite pattern.
+    # 12-input yaws with alpha (tangential thrust); 6-input yaws with a CW/CCW speed difference.
     a12 = np.abs(f12.loc[yawing, [f"alpha_rad_{i}" for i in range(1, 5)]]).max().min()
     assert a12 > np.radians(0.2)
     w6 = f6.loc[yawing, [f"omega_rad_s_{i}" for i in range(1, 5)]].to_numpy()

@@ -1,8 +1,9 @@
 """Design model (the dissertation's "old simulation"): one rigid body, ideal actuators, fixed-step RK4.
 
 The body moves under the wrench of eq. 4.7–4.9 computed from the rotor states, with constant lumped inertia
-(eq. 4.5–4.6). The state is integrated at the centre of mass C, so that an offset centre of mass (the MyRIO)
-produces the gravity torque τ_g of eq. 4.6 by itself; the regulated point is the body origin B.
+(eq. 4.5–4.6). The state ``x`` ``(..., 13)`` is (p_WC, v_WC, q_WB_wxyz, w_WB_B), integrated at the centre
+of mass C, so that an offset centre of mass (the MyRIO) produces the gravity torque τ_g of eq. 4.6 by
+itself; the regulated point is the body origin B.
 """
 
 from __future__ import annotations
@@ -14,31 +15,6 @@ import numpy as np
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.rotations import cross, quat_wxyz2mat, skew
 from twisttilt.vehicle.params import ArmArrays, Vehicle, lumped_mass_properties
-
-
-@dataclass(frozen=True, slots=True)
-class RigidBodyState:
-    """Pose and twist of the body, integrated at the centre of mass; arrays with leading batch axes."""
-
-    p_WC_m: np.ndarray  # (..., 3) centre of mass in W
-    v_WC_m_s: np.ndarray  # (..., 3)
-    q_WB_wxyz: np.ndarray  # (..., 4) body attitude, scalar first
-    w_WB_B_rad_s: np.ndarray  # (..., 3) body rate in B
-
-    def __post_init__(self) -> None:
-        for name in ("p_WC_m", "v_WC_m_s", "w_WB_B_rad_s"):
-            if np.shape(getattr(self, name))[-1:] != (3,):
-                raise ValueError(f"{name} must have a last axis of 3")
-        if np.shape(self.q_WB_wxyz)[-1:] != (4,):
-            raise ValueError("q_WB_wxyz must have a last axis of 4")
-
-    def as_array(self) -> np.ndarray:
-        """Return the ``(..., 13)`` stacked state (p, v, q_wxyz, w)."""
-        return np.concatenate([self.p_WC_m, self.v_WC_m_s, self.q_WB_wxyz, self.w_WB_B_rad_s], axis=-1)
-
-    @classmethod
-    def from_array(cls, x: np.ndarray) -> RigidBodyState:
-        return cls(x[..., 0:3], x[..., 3:6], x[..., 6:10], x[..., 10:13])
 
 
 @dataclass(frozen=True, slots=True)

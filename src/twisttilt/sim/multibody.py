@@ -102,7 +102,6 @@ class MultibodyBackend:
         self.C_tau = np.array([a.rotor.drag_coefficient_N_m_s2 for a in arms])
         self.prop_kt = np.array([pm.torque_constant_N_m_A for pm in self.prop_motors])
         self.prop_R = np.array([pm.resistance_ohm for pm in self.prop_motors])
-        self.prop_I0 = np.array([pm.no_load_current_A for pm in self.prop_motors])
         self.prop_Imax = np.array([pm.current_limit_A for pm in self.prop_motors])
         # Spinning inertia about the spin axis (propeller + motor bell) for the welded-propeller ablation.
         self.prop_inertia = np.array([a.rotor.link.inertia_kg_m2[2] + a.rotor.motor.rotor_inertia_kg_m2 for a in arms])
