@@ -33,6 +33,52 @@ def test_ideal_multibody_follows_the_design_model(vehicle):
     assert np.degrees(np.abs(fm[ATT].to_numpy() - fd[ATT].to_numpy()).max()) < 0.15
 
 
+def _light_moving_parts(vehicle, k):
+    """Return ``vehicle`` with every joint link and propeller ``k`` times as heavy, the mass moved to the body."""
+
+    def lighter(link):
+        return dc.replace(link, mass_kg=link.mass_kg * k, inertia_kg_m2=tuple(i * k for i in link.inertia_kg_m2))
+
+    moved = sum((1 - k) * p.mass_kg for a in vehicle.arms for p in [*(j.link for j in a.joints), a.rotor.link])
+    arms = tuple(
+        dc.replace(a, joints=tuple(dc.replace(j, link=lighter(j.link)) for j in a.joints),
+                   rotor=dc.replace(a.rotor, link=lighter(a.rotor.link)))
+        for a in vehicle.arms
+    )
+    return dc.replace(vehicle, arms=arms, body=dc.replace(vehicle.body, mass_kg=vehicle.body.mass_kg + moved))
+
+
+def test_ideal_multibody_converges_to_the_design_model_under_its_assumptions(vehicle, monkeypatch):
+    """Parity within 1 mm and 0.05°, once the multibody model makes the design model's two idealisations.
+
+    The design model (a) has joints that carry no angular momentum of their own and (b) moves them with no lag.
+    With the moving parts at 1 % of their mass (the mass moved into the frame) the pitch gap of the test above
+    falls from 0.13° to 0.008° — that gap was (a). What is left shrinks in proportion to the ideal servo's lag
+    2/ω_s: doubling the servo bandwidth (and the physics rate, which the explicit servo needs) halves the
+    position gap and the 12-input yaw gap (its ζ ≈ 0.02 yaw loop amplifies any lag in the α joints that yaw it).
+    At ω_s = 2400 rad/s and 4 kHz both gaps are inside the issue's bound.
+    """
+    import twisttilt.sim.multibody as mb
+
+    light = _light_moving_parts(vehicle, 0.01)
+    s = dc.replace(load_scenario("composite-40s"), duration_s=10.0, platform=False)
+    fd = fly(light, s, RunConfig(fidelity="design")).log.to_frame()
+    gaps = {}
+    for bandwidth_rad_s, physics_hz in ((1200.0, 2000), (2400.0, 4000)):
+        monkeypatch.setattr(mb, "IDEAL_SERVO_BANDWIDTH_RAD_S", bandwidth_rad_s)
+        r = fly(light, s, RunConfig(fidelity="multibody", physics_hz=physics_hz, effects=Effects.ideal()))
+        assert r.completed, r.failure
+        fm = r.log.to_frame()
+        gaps[bandwidth_rad_s] = (
+            np.abs(fm[POS].to_numpy() - fd[POS].to_numpy()).max(),
+            np.degrees(np.abs(fm[ATT].to_numpy() - fd[ATT].to_numpy()).max()),
+        )
+    (p1, a1), (p2, a2) = gaps[1200.0], gaps[2400.0]
+    assert p2 < 1e-3 and a2 < 0.05, gaps
+    # First order in the servo lag: halving the lag halves both gaps (measured ratios 0.51 and 0.54).
+    assert 0.4 < p2 / p1 < 0.65 and 0.4 < a2 / a1 < 0.65, gaps
+
+
 @pytest.mark.parametrize("scenario", ["hover", "composite-40s"])
 def test_six_input_flies_with_every_effect_on(vehicle, scenario):
     r = fly(vehicle, load_scenario(scenario), RunConfig(fidelity="multibody", scheme="6-input", seed=1))
