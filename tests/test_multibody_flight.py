@@ -153,11 +153,24 @@ def test_bench_precession_couples_the_joints_when_the_propeller_spins(vehicle):
     assert b75 > b0, (b75, b0)
 
 
-def test_halving_the_physics_step_changes_composite_by_less_than_1mm_and_0p1deg(vehicle):
-    """6-input, every effect on, same seed. (The 12-input run differs by 0.29 mm and 0.20°: its yaw rings at
-    ζ ≈ 0.02 and magnifies the differences; see the README.)"""
+@pytest.mark.parametrize(
+    ("scheme", "effects"),
+    [("6-input", Effects()), ("12-input", dc.replace(Effects(), encoder_quantization=False))],
+    ids=["6-input-every-effect", "12-input-no-quantization"],
+)
+def test_halving_the_physics_step_changes_composite_by_less_than_1mm_and_0p1deg(vehicle, scheme, effects):
+    """Same seed, 1 ms vs 0.5 ms. The 6-input run has every effect on (0.25 mm, 0.017°).
+
+    The 12-input run with every effect on differs by 0.29 mm and 0.17°, and 1 vs 4 kHz by 0.11°, so it is
+    not a step-size error that halves: with encoder quantization off the same pair agrees to 0.04 mm and
+    0.012° (friction off instead: 0.05°; inductance off instead: 0.12°). A count boundary crossed a fraction
+    of a step earlier kicks the stiff Table 5.2 D term one step earlier, and the ζ ≈ 0.02 yaw loop that the
+    12-input scheme closes through α rings on the difference — the quantized loop is not a smooth ODE, and
+    no step size makes it converge in that sense.
+    """
     s = load_scenario("composite-40s")
-    f1 = fly(vehicle, s, RunConfig(fidelity="multibody", scheme="6-input", physics_hz=1000)).log.to_frame()
-    f2 = fly(vehicle, s, RunConfig(fidelity="multibody", scheme="6-input", physics_hz=2000)).log.to_frame()
+    f1 = fly(vehicle, s, RunConfig(fidelity="multibody", scheme=scheme, physics_hz=1000, effects=effects))
+    f2 = fly(vehicle, s, RunConfig(fidelity="multibody", scheme=scheme, physics_hz=2000, effects=effects))
+    f1, f2 = f1.log.to_frame(), f2.log.to_frame()
     assert np.abs(f1[POS].to_numpy() - f2[POS].to_numpy()).max() < 1e-3
     assert np.degrees(np.abs(f1[ATT].to_numpy() - f2[ATT].to_numpy()).max()) < 0.1
