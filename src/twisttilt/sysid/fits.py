@@ -1,0 +1,702 @@
+"""Fits of the section 4.2 experiments, with standard errors, goodness of fit and outlier rejection.
+
+Each ``fit_*`` function reads one bench file (formats in :mod:`twisttilt.sysid.formats`) and returns
+:class:`~twisttilt.sysid.result.FittedParameter` values named by their vehicle-file key. The regression is
+robust: a soft-L1 least-squares pass finds the bulk of the data, points further than ``REJECT_SIGMA``
+robust standard deviations (1.4826·MAD) are rejected as outliers, and an ordinary least-squares refit of the
+inliers gives the value and its standard error from the residual variance, s²(XᵀX)⁻¹ (or s²(JᵀJ)⁻¹ for a
+nonlinear model). A fit whose data cannot determine a parameter (collinear regressors, relative standard
+error above ``MAX_RELATIVE_STDERR``) raises :class:`~twisttilt.sysid.result.IllConditionedFit`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter, savgol_filter
+
+from twisttilt.actuators import bldc_steady_speed, propeller_speed_derivative
+from twisttilt.sysid.formats import DRAG, ENCODER, ESC, GEARMOTOR, INDUCTANCE, THRUST
+from twisttilt.sysid.result import BenchDataError, FittedParameter, IllConditionedFit
+from twisttilt.vehicle.params import PropellerMotor
+
+REJECT_SIGMA = 4.0
+"""Points whose residual exceeds this many robust standard deviations are outliers (Gaussian: 6e-5 false)."""
+MAX_RELATIVE_STDERR = 0.10
+"""A parameter known to worse than 10 % (1σ) is not returned: the fit raises IllConditionedFit."""
+MAX_CONDITION = 1e8
+"""Condition number of the column-normalised regressor (Jacobian) above which a fit is refused."""
+
+
+@dataclass(frozen=True, slots=True)
+class RegressionFit:
+    """Coefficients ``(p,)``, covariance ``(p, p)``, inlier mask ``(n,)``, RMSE and R² of a robust fit."""
+
+    coef: np.ndarray
+    cov: np.ndarray
+    inliers: np.ndarray
+    rmse: float
+    r2: float
+
+    @property
+    def stderr(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov))
+
+    @property
+    def n_points(self) -> int:
+        return int(self.inliers.sum())
+
+    @property
+    def n_outliers(self) -> int:
+        return int((~self.inliers).sum())
+
+
+def _robust_sigma(r: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
+def _check_condition(J: np.ndarray, what: str, names: tuple[str, ...]) -> None:
+    norms = np.linalg.norm(J, axis=0)
+    if np.any(norms == 0):
+        bad = names[int(np.flatnonzero(norms == 0)[0])]
+        raise IllConditionedFit(f"{what}: the data carry no information on {bad} (its regressor is zero)")
+    s = np.linalg.svd(J / norms, compute_uv=False)
+    cond = s[0] / s[-1] if s[-1] > 0 else math.inf
+    if cond > MAX_CONDITION:
+        raise IllConditionedFit(
+            f"{what}: badly conditioned (condition number {cond:.3g} > {MAX_CONDITION:.0e}); the regressors "
+            f"{list(names)} are (nearly) collinear, e.g. all points at one speed"
+        )
+
+
+def robust_fit(
+    residual: Callable[[np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    *,
+    what: str,
+    names: tuple[str, ...],
+    y: np.ndarray,
+    x_scale: np.ndarray | None = None,
+) -> RegressionFit:
+    """Return the robust least-squares fit of ``residual(x)`` ``(n,)`` (model − data) started at ``x0``.
+
+    Soft-L1 pass → reject |r| > REJECT_SIGMA·σ_robust → plain least squares on the inliers; the covariance is
+    s²(JᵀJ)⁻¹ with s² = SSR/(n − p) at the solution (J the Jacobian of the residuals). ``y`` (the measured
+    quantity) only serves R². Raises IllConditionedFit when JᵀJ is near singular or too few inliers remain.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    p = x0.size
+    n = y.size
+    if n <= p + 1:
+        raise IllConditionedFit(f"{what}: {n} points cannot determine {p} parameters {list(names)} with a residual")
+    xs = "jac" if x_scale is None else x_scale
+    r0 = residual(x0)
+    f_scale = max(_robust_sigma(r0), 1e-12 * max(float(np.max(np.abs(y))), 1e-300))
+    first = least_squares(residual, x0, loss="soft_l1", f_scale=f_scale, x_scale=xs, method="trf")
+    r = first.fun
+    sigma = _robust_sigma(r)
+    inliers = np.abs(r - np.median(r)) <= REJECT_SIGMA * sigma if sigma > 0 else np.ones(n, dtype=bool)
+    if inliers.sum() <= p + 1:
+        raise IllConditionedFit(f"{what}: only {int(inliers.sum())} inliers for {p} parameters {list(names)}")
+
+    def res_in(x: np.ndarray) -> np.ndarray:
+        return residual(x)[inliers]
+
+    final = least_squares(res_in, first.x, x_scale=xs, method="trf")
+    J = final.jac
+    _check_condition(J, what, names)
+    dof = int(inliers.sum()) - p
+    ssr = float(final.fun @ final.fun)
+    s2 = ssr / dof
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        raise IllConditionedFit(f"{what}: singular normal matrix for {list(names)}") from None
+    yi = y[inliers]
+    sst = float(((yi - yi.mean()) ** 2).sum())
+    r2 = 1.0 - ssr / sst if sst > 0 else 0.0
+    return RegressionFit(coef=final.x, cov=cov, inliers=inliers, rmse=math.sqrt(ssr / inliers.sum()), r2=r2)
+
+
+def linear_fit(X: np.ndarray, y: np.ndarray, *, what: str, names: tuple[str, ...]) -> RegressionFit:
+    """Return the robust fit of y ≈ X·c for ``X`` ``(n, p)`` (see :func:`robust_fit`), started at OLS."""
+    X = np.asarray(X, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if X.shape[0] <= X.shape[1] + 1:
+        raise IllConditionedFit(f"{what}: {X.shape[0]} points cannot determine {list(names)} with a residual")
+    _check_condition(X, what, names)
+    c0, *_ = np.linalg.lstsq(X, y, rcond=None)
+    scale = np.where(c0 != 0, np.abs(c0), 1.0)
+    return robust_fit(lambda c: X @ c - y, c0, what=what, names=names, y=y, x_scale=scale)
+
+
+def _param(
+    name: str,
+    value: float,
+    stderr: float,
+    unit: str,
+    path: Path,
+    fit: RegressionFit | None,
+    *,
+    n: int = 0,
+    rmse: float = 0.0,
+    r2: float | None = None,
+    note: str = "",
+    check: bool = True,
+) -> FittedParameter:
+    """Return a FittedParameter, refusing (IllConditionedFit) one whose relative stderr is too large."""
+    if fit is not None:
+        n, rmse, r2 = fit.n_points, fit.rmse, fit.r2
+        if fit.n_outliers:
+            note = (note + "; " if note else "") + f"{fit.n_outliers} outlier(s) rejected"
+    if not (math.isfinite(value) and math.isfinite(stderr)):
+        raise IllConditionedFit(f"{path.name}: {name} came out as {value} ± {stderr}")
+    if check and (value == 0 or stderr / abs(value) > MAX_RELATIVE_STDERR):
+        raise IllConditionedFit(
+            f"{path.name}: {name} = {value:.4g} ± {stderr:.2g} {unit} is not determined by the data "
+            f"(relative standard error above {MAX_RELATIVE_STDERR:.0%}); add points over a wider range"
+        )
+    return FittedParameter(
+        name=name,
+        value=float(value),
+        stderr=float(stderr),
+        unit=unit,
+        source_file=path.name,
+        n_points=int(n),
+        rmse=float(rmse),
+        r2=r2,
+        note=note,
+    )
+
+
+def _spread_check(x: np.ndarray, path: Path, column: str, what: str, *, min_distinct: int = 3) -> None:
+    distinct = np.unique(np.round(x, 9)).size
+    if distinct < min_distinct:
+        raise IllConditionedFit(
+            f"{path.name}: {what} needs {column} at ≥ {min_distinct} distinct values, the file has {distinct}"
+        )
+
+
+# ------------------------------------------------------------------------------------------------------------
+# High level (section 4.2.1)
+# ------------------------------------------------------------------------------------------------------------
+
+
+def fit_thrust(path: str | Path, *, arm_type: str) -> list[FittedParameter]:
+    """Return [C_p] in N·s² from the fulcrum (Fig. 4.2): F = C_p ω² + F_0 (eq. 4.1, with a tare intercept).
+
+    F = scale·g·lever_arm_scale / lever_arm_propeller (moment balance about the fulcrum).
+    """
+    path = Path(path)
+    t = THRUST.read(path)
+    w = t.columns["omega"]
+    g, ls, lp = t.constants["gravity"], t.constants["lever_arm_scale"], t.constants["lever_arm_propeller"]
+    for name, v in (("gravity", g), ("lever_arm_scale", ls), ("lever_arm_propeller", lp)):
+        if v <= 0:
+            raise BenchDataError(path, f"constant {name} = {v} must be > 0", line=t.constant_lines[name])
+    force = t.columns["scale"] * g * ls / lp
+    _spread_check(w, path, "omega", "the thrust fit")
+    fit = linear_fit(np.column_stack([w**2, np.ones_like(w)]), force, what=path.name, names=("C_p", "tare"))
+    return [
+        _param(
+            f"arm_types.{arm_type}.rotor.thrust_coefficient_N_s2",
+            fit.coef[0],
+            fit.stderr[0],
+            "N*s^2",
+            path,
+            fit,
+            note=f"tare {fit.coef[1]:.3g} N",
+        )
+    ]
+
+
+def fit_drag(path: str | Path, *, arm_type: str) -> list[FittedParameter]:
+    """Return [C_τ] in N·m·s² from the α-motor current (eq. 4.17–4.19): K (I − I_bias) = C_τ ω² over all speeds.
+
+    The bias current (propeller off) carries the gravity moment M L g of eq. 4.18 (= −K I_bias); the slope of
+    the moment balance through the origin over every speed is eq. 4.19's k_r. Joint friction is ignored, as
+    in the dissertation.
+    """
+    path = Path(path)
+    t = DRAG.read(path)
+    w = t.columns["omega"]
+    K = t.constants["motor_constant"]
+    if K <= 0:
+        raise BenchDataError(
+            path, f"constant motor_constant = {K} must be > 0", line=t.constant_lines["motor_constant"]
+        )
+    torque = K * (t.columns["current"] - t.constants["bias_current"])
+    _spread_check(w[w > 0], path, "omega", "the drag fit", min_distinct=2)
+    fit = linear_fit((w**2)[:, None], torque, what=path.name, names=("C_tau",))
+    return [
+        _param(f"arm_types.{arm_type}.rotor.drag_coefficient_N_m_s2", fit.coef[0], fit.stderr[0], "N*m*s^2", path, fit)
+    ]
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Low level (section 4.2.2)
+# ------------------------------------------------------------------------------------------------------------
+
+
+def fit_gearmotor(path: str | Path, *, motor: str) -> list[FittedParameter]:
+    """Return [k_t] in N·m/A (= k_e in V·s/rad) from steady unloaded speeds: slope N k_e of V against ω.
+
+    With a ``current`` column the resistive drop is removed, V − R i = N k_e ω (exact for the model of
+    eq. 4.10–4.14, whatever the friction); without it V = N k_e ω + c·sgn ω, whose slope also holds the
+    viscous friction R b/(N k_t) (a bias of order b_out / (N² k_t²/R), noted in the provenance).
+    """
+    path = Path(path)
+    t = GEARMOTOR.read(path)
+    w, v = t.columns["omega"], t.columns["voltage"]
+    N = t.constants["gear_ratio"]
+    if N <= 0:
+        raise BenchDataError(path, f"constant gear_ratio = {N} must be > 0", line=t.constant_lines["gear_ratio"])
+    _spread_check(w, path, "omega", "the motor-constant fit")
+    if "current" in t.columns:
+        y = v - t.constants["resistance"] * t.columns["current"]
+        fit = linear_fit(w[:, None], y, what=path.name, names=("N k_e",))
+        note = "V − R·i against ω"
+    else:
+        fit = linear_fit(np.column_stack([w, np.sign(w)]), v, what=path.name, names=("N k_e", "friction volts"))
+        note = "V against ω without current: slope includes viscous friction"
+    return [
+        _param(
+            f"motors.{motor}.torque_constant_N_m_A", fit.coef[0] / N, fit.stderr[0] / N, "N*m/A", path, fit, note=note
+        )
+    ]
+
+
+def first_order_response(u: np.ndarray, *, dt_s: float, tau_s: float, gain: float, y0: float) -> np.ndarray:
+    """Return y ``(n,)`` of τ ẏ = gain·u − y sampled exactly with u held between samples (ZOH), y[0] = y0."""
+    a = math.exp(-dt_s / tau_s)
+    zi = np.array([a * y0])
+    y_next, _ = lfilter([0.0, (1.0 - a) * gain], [1.0, -a], u, zi=zi)
+    y = y_next.copy()
+    y[0] = y0
+    return y
+
+
+def fit_inductance(path: str | Path, *, motor: str) -> list[FittedParameter]:
+    """Return [L] in H from the square-wave response (Fig. 4.4): L = τ (R1 + R_m) (eq. 4.20, → eq. 4.23 as R_m→0).
+
+    The voltage across R1 obeys τ V̇1 = R1/(R1 + R_m) V_in − V1 (eq. 4.20), fitted (τ, gain, offset) to the
+    whole record by simulating it exactly on the sample grid; uniform sampling is required.
+    """
+    path = Path(path)
+    t = INDUCTANCE.read(path)
+    time, u, y = t.columns["time"], t.columns["v_in"], t.columns["v_r1"]
+    dts = np.diff(time)
+    dt = float(np.median(dts))
+    k = int(np.argmax(np.abs(dts - dt)))
+    if abs(dts[k] - dt) > 0.01 * dt:
+        raise BenchDataError(
+            path,
+            f"sample spacing {dts[k]:.3g} s differs from {dt:.3g} s; expected uniform sampling",
+            line=int(t.lines[k + 1]),
+            column="time",
+        )
+    r1, rm = t.constants["r1"], t.constants["motor_resistance"]
+    if r1 <= 0 or rm < 0:
+        raise BenchDataError(path, "constants r1 must be > 0 and motor_resistance ≥ 0", line=t.constant_lines["r1"])
+    if np.ptp(u) <= 0:
+        raise IllConditionedFit(f"{path.name}: v_in never changes; the inductance needs a square wave")
+    n_edges = int(np.count_nonzero(np.abs(np.diff(u)) > 0.5 * np.ptp(u)))
+    if n_edges < 1:
+        raise IllConditionedFit(f"{path.name}: no edge in v_in; the inductance needs a square wave")
+    gain0 = r1 / (r1 + rm)
+    # Starting τ: the 63 % point after the first edge (eq. 4.22's reading of the scope).
+    e = int(np.flatnonzero(np.abs(np.diff(u)) > 0.5 * np.ptp(u))[0]) + 1
+    target = y[e - 1] + 0.632 * (gain0 * u[e] - y[e - 1])
+    after = np.flatnonzero((y[e:] - target) * np.sign(u[e] - u[e - 1]) >= 0)
+    tau0 = max(float(after[0]) * dt if after.size else 10 * dt, dt)
+
+    def model(x: np.ndarray) -> np.ndarray:
+        tau = math.exp(x[0])
+        return first_order_response(u, dt_s=dt, tau_s=tau, gain=x[1], y0=y[0]) + x[2]
+
+    fit = robust_fit(
+        lambda x: model(x) - y,
+        np.array([math.log(tau0), gain0, 0.0]),
+        what=path.name,
+        names=("log tau", "gain", "offset"),
+        y=y,
+        x_scale=np.array([1.0, 0.1, 0.1]),
+    )
+    tau = math.exp(fit.coef[0])
+    if tau < 0.5 * dt:
+        raise IllConditionedFit(f"{path.name}: time constant {tau:.3g} s is below the sample spacing {dt:.3g} s")
+    L = tau * (r1 + rm)
+    return [
+        _param(
+            f"motors.{motor}.inductance_H",
+            L,
+            L * fit.stderr[0],
+            "H",
+            path,
+            fit,
+            note=f"τ = {tau:.4g} s, R1 = {r1:g} Ω, R_m = {rm:g} Ω",
+        )
+    ]
+
+
+def fit_encoder(path: str | Path, *, motor: str) -> list[FittedParameter]:
+    """Return [counts per revolution] (a whole number): slope of counts against turns through the origin."""
+    path = Path(path)
+    t = ENCODER.read(path)
+    turns, counts = t.columns["turns"], t.columns["counts"]
+    if np.all(turns == 0):
+        raise IllConditionedFit(f"{path.name}: every row has 0 turns; counts per revolution need turns ≠ 0")
+    fit = linear_fit(turns[:, None], counts, what=path.name, names=("counts/rev",))
+    cpr = float(np.round(fit.coef[0]))
+    if fit.stderr[0] > 0.5 or cpr < 1:
+        raise IllConditionedFit(
+            f"{path.name}: counts per revolution {fit.coef[0]:.2f} ± {fit.stderr[0]:.2f} is not determined to one "
+            "count; turn the shaft more revolutions"
+        )
+    return [
+        _param(
+            f"motors.{motor}.encoder_counts_per_rev",
+            cpr,
+            float(fit.stderr[0]),
+            "count/rev",
+            path,
+            fit,
+            r2=None,
+            note=f"slope {fit.coef[0]:.2f}, rounded",
+        )
+    ]
+
+
+# ------------------------------------------------------------------------------------------------------------
+# ESC + brushless motor (section 4.3.1, Fig. 4.6)
+# ------------------------------------------------------------------------------------------------------------
+
+SETTLE_FRACTION = 0.4
+"""The last 40 % of each duty hold is taken as the steady plateau of the PWM→speed map."""
+
+
+@dataclass(frozen=True, slots=True)
+class EscRecord:
+    """One ESC step file: time ``(n,)`` s, duty ``(n,)``, speed ``(n,)`` rad/s, supply V, step sample indices."""
+
+    path: Path
+    time_s: np.ndarray
+    duty: np.ndarray
+    omega_rad_s: np.ndarray
+    supply_V: float
+    steps: np.ndarray  # indices where a new duty hold starts (0 first)
+    lines: np.ndarray
+
+    @classmethod
+    def read(cls, path: str | Path) -> EscRecord:
+        path = Path(path)
+        t = ESC.read(path)
+        duty = t.columns["duty"]
+        bad = np.flatnonzero((duty < 0) | (duty > 1))
+        if bad.size:
+            raise BenchDataError(path, f"duty {duty[bad[0]]} outside [0, 1]", line=int(t.lines[bad[0]]), column="duty")
+        vs = t.constants["supply"]
+        if vs <= 0:
+            raise BenchDataError(path, f"constant supply = {vs} must be > 0", line=t.constant_lines["supply"])
+        steps = np.concatenate([[0], np.flatnonzero(np.diff(duty) != 0) + 1])
+        return cls(path, t.columns["time"], duty, t.columns["omega"], vs, steps, t.lines)
+
+    def holds(self) -> list[tuple[int, int]]:
+        """Return the [start, stop) sample ranges of the duty holds."""
+        ends = np.concatenate([self.steps[1:], [len(self.duty)]])
+        return [(int(a), int(b)) for a, b in zip(self.steps, ends, strict=True)]
+
+
+@dataclass(frozen=True, slots=True)
+class Plateau:
+    """Steady speed of one duty hold: motor volts, mean speed (rad/s), its standard error, and the file."""
+
+    supply_V: float
+    duty: float
+    motor_V: float
+    omega_rad_s: float
+    stderr_rad_s: float
+    path: Path
+
+
+def esc_plateaus(records: list[EscRecord], *, min_samples: int = 8) -> list[Plateau]:
+    """Return the steady plateaus (last SETTLE_FRACTION of each hold, median-robust mean) of all records."""
+    out = []
+    for rec in records:
+        for a, b in rec.holds():
+            s = a + math.ceil((1 - SETTLE_FRACTION) * (b - a))
+            w = rec.omega_rad_s[s:b]
+            if w.size < min_samples:
+                continue
+            sig = _robust_sigma(w)
+            keep = np.abs(w - np.median(w)) <= REJECT_SIGMA * sig if sig > 0 else np.ones(w.size, bool)
+            w = w[keep]
+            se = float(np.std(w, ddof=1) / math.sqrt(w.size)) if w.size > 1 else 0.0
+            out.append(
+                Plateau(
+                    rec.supply_V, float(rec.duty[a]), float(rec.duty[a] * rec.supply_V), float(w.mean()), se, rec.path
+                )
+            )
+    return out
+
+
+def simulate_esc(
+    duty: np.ndarray,
+    time_s: np.ndarray,
+    *,
+    supply_V: np.ndarray,
+    motor: PropellerMotor,
+    drag_coefficient: float,
+    inertia_kg_m2: float,
+    omega0_rad_s: np.ndarray,
+    substep_s: float = 1e-3,
+) -> np.ndarray:
+    """Return ω ``(n, m)`` rad/s of m propellers driven by duty ``(n, m)`` (held between samples) at supply ``(m,)``.
+
+    RK4 of :func:`twisttilt.actuators.propeller_speed_derivative` (the simulator's ESC/BLDC physics) with at
+    most ``substep_s`` steps; ω is clipped at 0 (the ESC cannot reverse). Batch = the m files at once.
+    """
+    duty = np.atleast_2d(np.asarray(duty, float).T).T if duty.ndim == 1 else np.asarray(duty, float)
+    n, m = duty.shape
+    out = np.empty((n, m))
+    w = np.broadcast_to(np.asarray(omega0_rad_s, float), (m,)).copy()
+    out[0] = w
+    vs = np.asarray(supply_V, float)
+
+    def f(omega: np.ndarray, volts: np.ndarray) -> np.ndarray:
+        return propeller_speed_derivative(
+            omega, volts, inertia_kg_m2=inertia_kg_m2, motor=motor, drag_coefficient=drag_coefficient
+        )
+
+    for k in range(n - 1):
+        dt = float(time_s[k + 1] - time_s[k])
+        nsub = max(1, math.ceil(dt / substep_s - 1e-9))
+        h = dt / nsub
+        v = duty[k] * vs
+        for _ in range(nsub):
+            k1 = f(w, v)
+            k2 = f(np.maximum(w + 0.5 * h * k1, 0), v)
+            k3 = f(np.maximum(w + 0.5 * h * k2, 0), v)
+            k4 = f(np.maximum(w + h * k3, 0), v)
+            w = np.maximum(w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), 0.0)
+        out[k + 1] = w
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class EscResult:
+    """ESC fit: the motor parameters, the PWM→speed map per supply and the spin-up/down time constants."""
+
+    parameters: list[FittedParameter]
+    map_rows: list[dict]  # per plateau: supply, duty, measured and fitted speed
+    time_constants: list[dict]  # per supply and direction: median 63 % time, stderr, n steps
+    motor: PropellerMotor
+    inertia_kg_m2: float
+    rmse_rad_s: float
+
+
+def step_time_constants(records: list[EscRecord], *, min_change_rad_s: float = 30.0) -> list[dict]:
+    """Return per supply voltage and direction the 63 % time of the duty steps (Fig. 4.6's ramp up / down).
+
+    For each step the speed goes from the previous plateau to the new one; the time constant is the first
+    time it has covered 63.2 % of that change (interpolated between samples). Median and its standard error
+    (1.25·σ/√n) over the steps of one direction.
+    """
+    rows = []
+    for rec in records:
+        plateaus = [
+            (a, b, float(np.median(rec.omega_rad_s[a + int((1 - SETTLE_FRACTION) * (b - a)) : b])))
+            for a, b in rec.holds()
+        ]
+        taus: dict[str, list[float]] = {"up": [], "down": []}
+        for (_, _, w_prev), (a, b, w_new) in itertools.pairwise(plateaus):
+            change = w_new - w_prev
+            if abs(change) < min_change_rad_s:
+                continue
+            target = w_prev + 0.632 * change
+            seg = (rec.omega_rad_s[a:b] - target) * np.sign(change)
+            hit = np.flatnonzero(seg >= 0)
+            if not hit.size or hit[0] == 0:
+                continue
+            j = a + int(hit[0])
+            w0, w1 = rec.omega_rad_s[j - 1], rec.omega_rad_s[j]
+            frac = (target - w0) / (w1 - w0) if w1 != w0 else 1.0
+            t_hit = rec.time_s[j - 1] + frac * (rec.time_s[j] - rec.time_s[j - 1])
+            taus["up" if change > 0 else "down"].append(float(t_hit - rec.time_s[a - 1]) if a > 0 else float(t_hit))
+        for direction, vals in taus.items():
+            if vals:
+                v = np.asarray(vals)
+                se = 1.25 * float(np.std(v, ddof=1)) / math.sqrt(v.size) if v.size > 1 else float("nan")
+                rows.append(
+                    {
+                        "supply_V": rec.supply_V,
+                        "direction": direction,
+                        "tau_63_s": float(np.median(v)),
+                        "stderr_s": se,
+                        "n_steps": int(v.size),
+                        "file": rec.path.name,
+                    }
+                )
+    return rows
+
+
+def fit_esc(
+    paths: list[Path], *, motor_name: str, drag_coefficient: float, drag_stderr: float, propeller_inertia_kg_m2: float
+) -> EscResult:
+    """Return the ESC/BLDC fit from the step files at several supply voltages (section 4.3.1, Fig. 4.6).
+
+    1. PWM→speed map: on every plateau duty·V_s = k_e ω + (R C_τ/k_t) ω² + R I_0 (the steady state of
+       :func:`~twisttilt.actuators.bldc_steady_speed`), linear in (k_e, R C_τ/k_t, R I_0) over all supplies;
+       k_e gives Kv, the drag coefficient (from drag.csv) separates R, then I_0.
+    2. Spin-down while coasting (ESC current 0): J ω̇ = −C_τ ω² − k_t I_0 gives the spin inertia J (slope of
+       the Savitzky–Golay derivative against the loss torque); the bell inertia is J − the propeller's.
+    3. Spin-up while current-limited: J ω̇ = k_t (I_max − I_0) − C_τ ω² gives I_max.
+    The fitted model is then simulated over every file (the simulator's ODE) for the RMSE.
+    """
+    if not paths:
+        raise IllConditionedFit("ESC fit: no esc_*.csv files")
+    records = [EscRecord.read(p) for p in paths]
+    label = ", ".join(p.name for p in paths) if len(paths) <= 3 else f"{paths[0].name} … ({len(paths)} files)"
+    src = Path(label)
+    plats = [p for p in esc_plateaus(records) if p.omega_rad_s > 20.0]
+    if len({round(p.motor_V, 6) for p in plats}) < 3:
+        raise IllConditionedFit(f"{label}: the PWM→speed map needs plateaus at ≥ 3 distinct motor voltages")
+    w = np.array([p.omega_rad_s for p in plats])
+    V = np.array([p.motor_V for p in plats])
+    mfit = linear_fit(
+        np.column_stack([w, w**2, np.ones_like(w)]),
+        V,
+        what=f"{label} (PWM→speed map)",
+        names=("k_e", "R C_tau / k_t", "R I_0"),
+    )
+    ke, b2, c = mfit.coef
+    se_ke, se_b2, se_c = mfit.stderr
+    if ke <= 0 or b2 <= 0:
+        raise IllConditionedFit(f"{label}: PWM→speed map gives k_e = {ke:.3g}, R C_τ/k_t = {b2:.3g}; both must be > 0")
+    kv = 60.0 / (2 * math.pi * ke)
+    R = b2 * ke / drag_coefficient
+    rel_R = math.hypot(se_b2 / b2, drag_stderr / drag_coefficient, se_ke / ke)
+    I0 = max(c / R, 0.0)
+    se_I0 = abs(I0) * math.hypot(se_c / c if c else 0.0, rel_R) if c > 0 else se_c / R
+    kt = ke
+
+    # Dynamics from the Savitzky–Golay derivative inside each hold, away from its edges.
+    coast_x, coast_y, lim_i = [], [], []
+    for rec in records:
+        dt = float(np.median(np.diff(rec.time_s)))
+        for a, b in rec.holds():
+            win = 11
+            if b - a < 3 * win:
+                continue
+            seg_w = rec.omega_rad_s[a:b]
+            sm = savgol_filter(seg_w, win, 2)
+            dw = savgol_filter(seg_w, win, 2, deriv=1, delta=dt)
+            sl = slice(win, b - a - win)
+            sm, dw = sm[sl], dw[sl]
+            v = rec.duty[a] * rec.supply_V
+            i_ohm = (v - ke * sm) / R
+            coasting = (i_ohm < -0.5) & (sm > 30.0) & (dw < 0)
+            coast_x.append(-(drag_coefficient * sm[coasting] ** 2 + kt * I0))
+            coast_y.append(dw[coasting])
+            lim_i.append(np.column_stack([sm, dw, i_ohm]))
+    cx, cy = np.concatenate(coast_x), np.concatenate(coast_y)
+    if cx.size < 10:
+        raise IllConditionedFit(f"{label}: fewer than 10 coasting samples; the spin inertia needs downward duty steps")
+    jfit = linear_fit(cx[:, None], cy, what=f"{label} (spin-down inertia)", names=("1/J",))
+    J = 1.0 / jfit.coef[0]
+    se_J = J * jfit.stderr[0] / jfit.coef[0]
+    samples = np.concatenate(lim_i)
+    sm, dw, i_ohm = samples.T
+    i_req = (J * dw + drag_coefficient * sm**2) / kt + I0
+    limited = (i_ohm > 1.5 * i_req) & (dw > 0) & (i_req > 0)
+    if limited.sum() < 10:
+        raise IllConditionedFit(
+            f"{label}: no spin-up reaches the ESC current limit (fewer than 10 current-limited samples); "
+            "use larger upward duty steps"
+        )
+    il = i_req[limited]
+    sig = _robust_sigma(il)
+    il = il[np.abs(il - np.median(il)) <= REJECT_SIGMA * max(sig, 1e-12)]
+    i_max = float(il.mean())
+    se_imax = math.hypot(float(il.std(ddof=1)) / math.sqrt(il.size), i_max * se_J / J)
+
+    bell = J - propeller_inertia_kg_m2
+    motor = PropellerMotor(
+        name=motor_name,
+        kv_rpm_V=kv,
+        resistance_ohm=R,
+        no_load_current_A=I0,
+        rotor_inertia_kg_m2=max(bell, 0.0),
+        current_limit_A=i_max,
+    )
+    # Forward simulation of every file with the fitted model: the goodness of fit of the whole ESC model.
+    sq, n_all = 0.0, 0
+    for rec in records:
+        sim = simulate_esc(
+            rec.duty[:, None],
+            rec.time_s,
+            supply_V=np.array([rec.supply_V]),
+            motor=motor,
+            drag_coefficient=drag_coefficient,
+            inertia_kg_m2=J,
+            omega0_rad_s=np.array([max(rec.omega_rad_s[0], 0.0)]),
+        )[:, 0]
+        r = sim - rec.omega_rad_s
+        r = r[np.abs(r) <= REJECT_SIGMA * max(_robust_sigma(r), 1e-9) + np.median(np.abs(r))]
+        sq += float(r @ r)
+        n_all += r.size
+    rmse = math.sqrt(sq / max(n_all, 1))
+    plat_fit = bldc_steady_speed(V, motor=motor, drag_coefficient=drag_coefficient)
+    map_rows = [
+        {
+            "file": p.path.name,
+            "supply_V": p.supply_V,
+            "duty": p.duty,
+            "omega_measured_rad_s": p.omega_rad_s,
+            "omega_fitted_rad_s": float(wf),
+        }
+        for p, wf in zip(plats, plat_fit, strict=True)
+    ]
+    map_note = f"PWM→speed map over {len(plats)} plateaus, RMSE {mfit.rmse:.3g} V"
+    m = f"motors.{motor_name}."
+    params = [
+        _param(m + "kv_rpm_V", kv, kv * se_ke / ke, "rpm/V", src, mfit, note=map_note),
+        _param(m + "resistance_ohm", R, R * rel_R, "ohm", src, mfit, note=map_note + ", with C_τ from drag.csv"),
+        _param(m + "no_load_current_A", I0, se_I0, "A", src, mfit, note=map_note, check=False),
+        _param(
+            m + "rotor_inertia_kg_m2",
+            max(bell, 0.0),
+            se_J,
+            "kg*m^2",
+            src,
+            jfit,
+            check=False,
+            note=f"spin inertia J = {J:.4g} kg·m² from coasting, minus the propeller's {propeller_inertia_kg_m2:.4g}",
+        ),
+        _param(
+            m + "current_limit_A",
+            i_max,
+            se_imax,
+            "A",
+            src,
+            None,
+            n=int(il.size),
+            rmse=float(il.std()),
+            r2=None,
+            note=f"current-limited spin-up; whole-record simulation RMSE {rmse:.3g} rad/s",
+        ),
+    ]
+    return EscResult(
+        parameters=params,
+        map_rows=map_rows,
+        time_constants=step_time_constants(records),
+        motor=motor,
+        inertia_kg_m2=J,
+        rmse_rad_s=rmse,
+    )
