@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import lfilter, savgol_filter
+from scipy.signal import lfilter
 
 from twisttilt.actuators import bldc_steady_speed, propeller_speed_derivative
 from twisttilt.sysid.formats import DRAG, ENCODER, ESC, GEARMOTOR, INDUCTANCE, THRUST
@@ -553,11 +553,14 @@ def fit_esc(
 
     1. PWM→speed map: on every plateau duty·V_s = k_e ω + (R C_τ/k_t) ω² + R I_0 (the steady state of
        :func:`~twisttilt.actuators.bldc_steady_speed`), linear in (k_e, R C_τ/k_t, R I_0) over all supplies;
-       k_e gives Kv, the drag coefficient (from drag.csv) separates R, then I_0.
-    2. Spin-down while coasting (ESC current 0): J ω̇ = −C_τ ω² − k_t I_0 gives the spin inertia J (slope of
-       the Savitzky–Golay derivative against the loss torque); the bell inertia is J − the propeller's.
-    3. Spin-up while current-limited: J ω̇ = k_t (I_max − I_0) − C_τ ω² gives I_max.
-    The fitted model is then simulated over every file (the simulator's ODE) for the RMSE.
+       k_e gives Kv, and with the drag coefficient (from drag.csv) the ω² term gives R.
+    2. Spin-down while coasting (ESC current 0 while k_e ω > V): J ω̇ = −C_τ ω² − k_t I_0, fitted in closed
+       form (tan) to every coasting sample → spin inertia J and no-load current I_0; the motor's bell inertia is
+       J − the propeller's (``propeller_inertia_kg_m2``).
+    3. Spin-up while current-limited ((V − k_e ω)/R > I_max): J ω̇ = k_t (I_max − I_0) − C_τ ω², closed form
+       (tanh) → I_max; the limited samples are re-selected with each new I_max until it settles.
+    The fitted model is then simulated over every file (the simulator's ODE) for the whole-record RMSE. The
+    per-step 63 % times (:func:`step_time_constants`) are the black-box spin-up/spin-down constants.
     """
     if not paths:
         raise IllConditionedFit("ESC fit: no esc_*.csv files")
@@ -576,55 +579,112 @@ def fit_esc(
         names=("k_e", "R C_tau / k_t", "R I_0"),
     )
     ke, b2, c = mfit.coef
-    se_ke, se_b2, se_c = mfit.stderr
+    se_ke, se_b2, _ = mfit.stderr
     if ke <= 0 or b2 <= 0:
         raise IllConditionedFit(f"{label}: PWM→speed map gives k_e = {ke:.3g}, R C_τ/k_t = {b2:.3g}; both must be > 0")
     kv = 60.0 / (2 * math.pi * ke)
     R = b2 * ke / drag_coefficient
     rel_R = math.hypot(se_b2 / b2, drag_stderr / drag_coefficient, se_ke / ke)
-    I0 = max(c / R, 0.0)
-    se_I0 = abs(I0) * math.hypot(se_c / c if c else 0.0, rel_R) if c > 0 else se_c / R
     kt = ke
-
-    # Dynamics from the Savitzky–Golay derivative inside each hold, away from its edges.
-    coast_x, coast_y, lim_i = [], [], []
+    noise = float(np.median([p.stderr_rad_s for p in plats])) * math.sqrt(
+        max(8, int(SETTLE_FRACTION * np.median([b - a for r in records for a, b in r.holds()])))
+    )
+    margin = 3.0 * noise + 2.0
+    steps = []  # (record, hold start, hold stop, speed before the step, motor volts of the hold)
     for rec in records:
-        dt = float(np.median(np.diff(rec.time_s)))
-        for a, b in rec.holds():
-            win = 11
-            if b - a < 3 * win:
-                continue
-            seg_w = rec.omega_rad_s[a:b]
-            sm = savgol_filter(seg_w, win, 2)
-            dw = savgol_filter(seg_w, win, 2, deriv=1, delta=dt)
-            sl = slice(win, b - a - win)
-            sm, dw = sm[sl], dw[sl]
-            v = rec.duty[a] * rec.supply_V
-            i_ohm = (v - ke * sm) / R
-            coasting = (i_ohm < -0.5) & (sm > 30.0) & (dw < 0)
-            coast_x.append(-(drag_coefficient * sm[coasting] ** 2 + kt * I0))
-            coast_y.append(dw[coasting])
-            lim_i.append(np.column_stack([sm, dw, i_ohm]))
-    cx, cy = np.concatenate(coast_x), np.concatenate(coast_y)
-    if cx.size < 10:
+        holds = rec.holds()
+        for (a0, b0), (a, b) in itertools.pairwise(holds):
+            w_prev = float(np.median(rec.omega_rad_s[a0 + math.ceil((1 - SETTLE_FRACTION) * (b0 - a0)) : b0]))
+            steps.append((rec, a, b, w_prev, float(rec.duty[a] * rec.supply_V)))
+
+    # 2. Coasting after a downward step: the ESC current is 0 while k_e ω > V, and
+    #    J ω̇ = −C_τ ω² − k_t I_0 has the closed form ω = s tan(atan(ω0/s) − √(k_t I_0 C_τ) t / J), s = √(k_t I_0/C_τ).
+    ct, cw0, cw = [], [], []
+    for rec, a, b, w_prev, v in steps:
+        if w_prev <= v / ke + margin:
+            continue
+        ww = rec.omega_rad_s[a + 1 : b]
+        below = np.flatnonzero(ww < v / ke + margin)
+        stop = int(below[0]) if below.size else ww.size
+        ct.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
+        cw.append(ww[:stop])
+        cw0.append(np.full(stop, w_prev))
+    t_c, w_c, w0_c = (np.concatenate(x) if x else np.zeros(0) for x in (ct, cw, cw0))
+    if t_c.size < 10:
         raise IllConditionedFit(f"{label}: fewer than 10 coasting samples; the spin inertia needs downward duty steps")
-    jfit = linear_fit(cx[:, None], cy, what=f"{label} (spin-down inertia)", names=("1/J",))
-    J = 1.0 / jfit.coef[0]
-    se_J = J * jfit.stderr[0] / jfit.coef[0]
-    samples = np.concatenate(lim_i)
-    sm, dw, i_ohm = samples.T
-    i_req = (J * dw + drag_coefficient * sm**2) / kt + I0
-    limited = (i_ohm > 1.5 * i_req) & (dw > 0) & (i_req > 0)
-    if limited.sum() < 10:
-        raise IllConditionedFit(
-            f"{label}: no spin-up reaches the ESC current limit (fewer than 10 current-limited samples); "
-            "use larger upward duty steps"
+    C = drag_coefficient
+
+    def coast(x: np.ndarray) -> np.ndarray:
+        J, i0 = math.exp(x[0]), max(x[1], 1e-9)
+        s = math.sqrt(kt * i0 / C)
+        phase = np.clip(np.arctan(w0_c / s) - math.sqrt(kt * i0 * C) * t_c / J, 1e-9, math.pi / 2 - 1e-9)
+        return s * np.tan(phase)
+
+    i0_start = max(c / R, 0.05)
+    cfit = robust_fit(
+        lambda x: coast(x) - w_c,
+        np.array([math.log(1.4 * propeller_inertia_kg_m2), i0_start]),
+        what=f"{label} (spin-down)",
+        names=("log J", "I_0"),
+        y=w_c,
+        x_scale=np.array([0.1, 0.1]),
+    )
+    J = math.exp(cfit.coef[0])
+    se_J = J * cfit.stderr[0]
+    I0, se_I0 = float(cfit.coef[1]), float(cfit.stderr[1])
+
+    # 3. Current-limited spin-up after an upward step: J ω̇ = k_t (I_max − I_0) − C_τ ω² while
+    #    (V − k_e ω)/R > I_max, closed form ω = s tanh(atanh(ω0/s) + √(A C_τ) t / J), A = k_t (I_max − I_0).
+    def limited_samples(i_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        lt, lw0, lw = [], [], []
+        for rec, a, b, w_prev, v in steps:
+            edge = (v - R * i_max) / ke - margin
+            if w_prev >= edge:
+                continue
+            ww = rec.omega_rad_s[a + 1 : b]
+            above = np.flatnonzero(ww > edge)
+            stop = int(above[0]) if above.size else ww.size
+            lt.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
+            lw.append(ww[:stop])
+            lw0.append(np.full(stop, w_prev))
+        return tuple(np.concatenate(x) if x else np.zeros(0) for x in (lt, lw0, lw))  # type: ignore[return-value]
+
+    def spin_up(x: np.ndarray, t: np.ndarray, w0: np.ndarray) -> np.ndarray:
+        A = kt * max(x[0] - I0, 1e-9)
+        s = math.sqrt(A / C)
+        return s * np.tanh(np.arctanh(np.clip(w0 / s, 0.0, 1 - 1e-12)) + math.sqrt(A * C) * t / J)
+
+    # Start from the steepest first-sample slope of the upward steps, then let the limited set settle.
+    first = [
+        (J * (rec.omega_rad_s[a + 1] - w_prev) / (rec.time_s[a + 1] - rec.time_s[a]) + C * w_prev**2) / kt + I0
+        for rec, a, _, w_prev, v in steps
+        if rec.omega_rad_s[a + 1] > w_prev + margin
+    ]
+    if not first:
+        raise IllConditionedFit(f"{label}: no upward duty step; the ESC current limit needs spin-up steps")
+    i_max = float(np.max(first))
+    lfit = None
+    for _ in range(4):
+        t_l, w0_l, w_l = limited_samples(i_max)
+        if t_l.size < 10:
+            raise IllConditionedFit(
+                f"{label}: no spin-up reaches the ESC current limit (fewer than 10 current-limited samples); "
+                "use larger upward duty steps"
+            )
+        lfit = robust_fit(
+            lambda x, t=t_l, w0=w0_l, w=w_l: spin_up(x, t, w0) - w,
+            np.array([i_max]),
+            what=f"{label} (spin-up)",
+            names=("I_max",),
+            y=w_l,
+            x_scale=np.array([1.0]),
         )
-    il = i_req[limited]
-    sig = _robust_sigma(il)
-    il = il[np.abs(il - np.median(il)) <= REJECT_SIGMA * max(sig, 1e-12)]
-    i_max = float(il.mean())
-    se_imax = math.hypot(float(il.std(ddof=1)) / math.sqrt(il.size), i_max * se_J / J)
+        converged = abs(lfit.coef[0] - i_max) < 1e-3 * i_max
+        i_max = float(lfit.coef[0])
+        if converged:
+            break
+    assert lfit is not None
+    se_imax = math.hypot(float(lfit.stderr[0]), i_max * se_J / J)
 
     bell = J - propeller_inertia_kg_m2
     motor = PropellerMotor(
@@ -668,14 +728,23 @@ def fit_esc(
     params = [
         _param(m + "kv_rpm_V", kv, kv * se_ke / ke, "rpm/V", src, mfit, note=map_note),
         _param(m + "resistance_ohm", R, R * rel_R, "ohm", src, mfit, note=map_note + ", with C_τ from drag.csv"),
-        _param(m + "no_load_current_A", I0, se_I0, "A", src, mfit, note=map_note, check=False),
+        _param(
+            m + "no_load_current_A",
+            I0,
+            se_I0,
+            "A",
+            src,
+            cfit,
+            check=False,
+            note=f"coasting spin-downs (map intercept gives R·I_0 = {c:.3g} V, i.e. {c / R:.3g} A)",
+        ),
         _param(
             m + "rotor_inertia_kg_m2",
             max(bell, 0.0),
             se_J,
             "kg*m^2",
             src,
-            jfit,
+            cfit,
             check=False,
             note=f"spin inertia J = {J:.4g} kg·m² from coasting, minus the propeller's {propeller_inertia_kg_m2:.4g}",
         ),
@@ -685,11 +754,8 @@ def fit_esc(
             se_imax,
             "A",
             src,
-            None,
-            n=int(il.size),
-            rmse=float(il.std()),
-            r2=None,
-            note=f"current-limited spin-up; whole-record simulation RMSE {rmse:.3g} rad/s",
+            lfit,
+            note=f"current-limited spin-ups; whole-record simulation RMSE {rmse:.3g} rad/s",
         ),
     ]
     return EscResult(
