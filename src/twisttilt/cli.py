@@ -1,4 +1,4 @@
-"""Command line: ``twisttilt fly …`` and ``twisttilt scenarios``. Parsing and printing only."""
+"""Command line: ``twisttilt fly …``, ``twisttilt sysid …`` and friends. Parsing and printing only."""
 
 from __future__ import annotations
 
@@ -6,7 +6,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from twisttilt.commands import DEFAULT_SCENARIO, charge_section, list_scenarios, new_run_dir, run_fly, summary_table
+from twisttilt.commands import (
+    DEFAULT_SCENARIO,
+    charge_section,
+    list_scenarios,
+    new_run_dir,
+    run_fly,
+    summary_table,
+    sysid_fit,
+    sysid_fit_summary,
+    sysid_synth,
+)
 from twisttilt.control.schemes import Scheme
 from twisttilt.experiments import run_compare, run_experiments
 from twisttilt.sim.backends import Fidelity
@@ -34,6 +44,16 @@ def _positive_int(text: str) -> int:
     v = _non_negative_int(text)
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _noise_scale(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number ≥ 0, got {text!r}") from None
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number ≥ 0, got {text!r}")
     return v
 
 
@@ -67,6 +87,19 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    sysid = sub.add_parser("sysid", help="system identification from bench data (section 4.2)")
+    ssub = sysid.add_subparsers(dest="sysid_command", required=True, parser_class=_Parser)
+    syn = ssub.add_parser("synth", help="write a synthetic bench set from a known true vehicle (truth.toml)")
+    syn.add_argument("--out", type=Path, required=True, help="folder for truth.toml and the bench CSV files")
+    syn.add_argument("--seed", type=_non_negative_int, default=0)
+    syn.add_argument("--noise", type=_noise_scale, default=1.0, help="multiplies every noise level (default 1)")
+    syn.add_argument("--vehicle", default="twist-tilt-quad", help="base of the truth: built-in name or a .toml file")
+    fit = ssub.add_parser("fit", help="fit a bench folder and write a vehicle file with provenance")
+    fit.add_argument("bench_dir", type=Path, help="folder of bench CSV files (see README, System identification)")
+    fit.add_argument("--out", type=Path, required=True, help="vehicle file to write")
+    fit.add_argument("--base", default="twist-tilt-quad", help="vehicle whose other values are kept: name or .toml")
+    fit.add_argument("--report", type=Path, default=None, help="folder for sysid.json/md and the validation report")
     return parser
 
 
@@ -76,6 +109,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "scenarios":
             for name, description in list_scenarios():
                 print(f"{name:<16} {description}")
+            return 0
+        if args.command == "sysid":
+            if args.sysid_command == "synth":
+                r = sysid_synth(out=args.out, seed=args.seed, noise_scale=args.noise, vehicle=args.vehicle)
+                print(f"wrote {r.truth_path} and {len(r.files)} bench files to {r.out_dir}/")
+                return 0
+            outcome = sysid_fit(bench_dir=args.bench_dir, out=args.out, base=args.base, report=args.report)
+            print(sysid_fit_summary(outcome))
             return 0
         if args.command == "compare":
             out = args.out or new_run_dir(Path("runs"), args.scenario, "compare")

@@ -153,3 +153,28 @@ def charge_section(frames) -> str | None:
     if not all("prop_charge_As_1" in f.columns for f in frames.values()):
         return None
     return compare_charge_tables({label: charge_table(f) for label, f in frames.items()})
+
+
+def sysid_synth(*, out: Path, seed: int = 0, noise_scale: float = 1.0, vehicle: str = "twist-tilt-quad"):
+    """Write a synthetic bench set (truth.toml + every section 4.2 file) to ``out``; return the SynthResult."""
+    from twisttilt.sysid.synth import synth_bench
+
+    return synth_bench(out, vehicle=vehicle, seed=seed, noise_scale=noise_scale)
+
+
+def sysid_fit(*, bench_dir: Path, out: Path, base: str = "twist-tilt-quad", report: Path | None = None):
+    """Fit every bench file in ``bench_dir`` and write the fitted vehicle to ``out``; return the FitOutcome."""
+    from twisttilt.sysid.pipeline import fit_bench
+
+    return fit_bench(bench_dir, out=out, base=base, report_dir=report)
+
+
+def sysid_fit_summary(outcome) -> str:
+    """Return the text the CLI prints after a fit: the parameter table, skipped steps and the files written."""
+    from twisttilt.sysid.pipeline import parameter_table
+
+    lines = [parameter_table(outcome.parameters, truth=outcome.truth)]
+    lines += [f"skipped: {s}" for s in outcome.skipped]
+    lines.append(f"wrote {outcome.vehicle_path}")
+    lines += [f"wrote {p}" for p in outcome.report_paths]
+    return "\n".join(lines)
