@@ -415,7 +415,11 @@ class EscRecord:
 
 @dataclass(frozen=True, slots=True)
 class Plateau:
-    """Steady speed of one duty hold: motor volts, mean speed (rad/s), its standard error, and the file."""
+    """Steady speed of one duty hold: motor volts, mean speed (rad/s), its standard error, and the file.
+
+    ``settled`` is False where the speed still drifts over the plateau window (a coast-down that outlasts its
+    hold): such a hold is no point of the PWM→speed map and no starting speed of the next step.
+    """
 
     supply_V: float
     duty: float
@@ -423,26 +427,58 @@ class Plateau:
     omega_rad_s: float
     stderr_rad_s: float
     path: Path
+    hold: tuple[int, int]
+    settled: bool
 
 
-def esc_plateaus(records: list[EscRecord], *, min_samples: int = 8) -> list[Plateau]:
-    """Return the steady plateaus (last SETTLE_FRACTION of each hold, median-robust mean) of all records."""
+def esc_plateaus(records: list[EscRecord], *, min_samples: int = 8) -> list[list[Plateau]]:
+    """Return per record the plateau of every hold: robust mean of its last SETTLE_FRACTION, and whether it settled.
+
+    A hold has settled when the drift of a straight line through its plateau window, |slope|·duration, stays
+    within 6 standard errors of that drift (σ√12/√n, σ robust, n samples): more than noise alone gives, far less
+    than a coast-down that outlasts its hold.
+    """
     out = []
     for rec in records:
+        row = []
         for a, b in rec.holds():
             s = a + math.ceil((1 - SETTLE_FRACTION) * (b - a))
-            w = rec.omega_rad_s[s:b]
+            w, t = rec.omega_rad_s[s:b], rec.time_s[s:b]
             if w.size < min_samples:
+                mean = float(np.median(rec.omega_rad_s[a:b]))
+                row.append(
+                    Plateau(
+                        rec.supply_V,
+                        float(rec.duty[a]),
+                        float(rec.duty[a] * rec.supply_V),
+                        mean,
+                        math.inf,
+                        rec.path,
+                        (a, b),
+                        False,
+                    )
+                )
                 continue
             sig = _robust_sigma(w)
             keep = np.abs(w - np.median(w)) <= REJECT_SIGMA * sig if sig > 0 else np.ones(w.size, bool)
-            w = w[keep]
+            w, t = w[keep], t[keep]
             se = float(np.std(w, ddof=1) / math.sqrt(w.size)) if w.size > 1 else 0.0
-            out.append(
+            slope = np.polyfit(t - t.mean(), w, 1)[0] if np.ptp(t) > 0 else 0.0
+            drift = abs(slope) * float(np.ptp(t))
+            settled = drift <= 6.0 * max(sig, 1e-3) / math.sqrt(w.size) * math.sqrt(12.0)
+            row.append(
                 Plateau(
-                    rec.supply_V, float(rec.duty[a]), float(rec.duty[a] * rec.supply_V), float(w.mean()), se, rec.path
+                    rec.supply_V,
+                    float(rec.duty[a]),
+                    float(rec.duty[a] * rec.supply_V),
+                    float(w.mean()),
+                    se,
+                    rec.path,
+                    (a, b),
+                    bool(settled),
                 )
             )
+        out.append(row)
     return out
 
 
@@ -509,13 +545,13 @@ def step_time_constants(records: list[EscRecord], *, min_change_rad_s: float = 3
     (1.25·σ/√n) over the steps of one direction.
     """
     rows = []
-    for rec in records:
-        plateaus = [
-            (a, b, float(np.median(rec.omega_rad_s[a + int((1 - SETTLE_FRACTION) * (b - a)) : b])))
-            for a, b in rec.holds()
-        ]
+    for rec, row in zip(records, esc_plateaus(records), strict=True):
         taus: dict[str, list[float]] = {"up": [], "down": []}
-        for (_, _, w_prev), (a, b, w_new) in itertools.pairwise(plateaus):
+        for prev, cur in itertools.pairwise(row):
+            if not (prev.settled and cur.settled):
+                continue
+            a, b = cur.hold
+            w_prev, w_new = prev.omega_rad_s, cur.omega_rad_s
             change = w_new - w_prev
             if abs(change) < min_change_rad_s:
                 continue
@@ -528,7 +564,7 @@ def step_time_constants(records: list[EscRecord], *, min_change_rad_s: float = 3
             w0, w1 = rec.omega_rad_s[j - 1], rec.omega_rad_s[j]
             frac = (target - w0) / (w1 - w0) if w1 != w0 else 1.0
             t_hit = rec.time_s[j - 1] + frac * (rec.time_s[j] - rec.time_s[j - 1])
-            taus["up" if change > 0 else "down"].append(float(t_hit - rec.time_s[a - 1]) if a > 0 else float(t_hit))
+            taus["up" if change > 0 else "down"].append(float(t_hit - rec.time_s[a]))
         for direction, vals in taus.items():
             if vals:
                 v = np.asarray(vals)
@@ -567,7 +603,8 @@ def fit_esc(
     records = [EscRecord.read(p) for p in paths]
     label = ", ".join(p.name for p in paths) if len(paths) <= 3 else f"{paths[0].name} … ({len(paths)} files)"
     src = Path(label)
-    plats = [p for p in esc_plateaus(records) if p.omega_rad_s > 20.0]
+    per_record = esc_plateaus(records)
+    plats = [p for row in per_record for p in row if p.settled and p.omega_rad_s > 20.0]
     if len({round(p.motor_V, 6) for p in plats}) < 3:
         raise IllConditionedFit(f"{label}: the PWM→speed map needs plateaus at ≥ 3 distinct motor voltages")
     w = np.array([p.omega_rad_s for p in plats])
@@ -586,16 +623,14 @@ def fit_esc(
     R = b2 * ke / drag_coefficient
     rel_R = math.hypot(se_b2 / b2, drag_stderr / drag_coefficient, se_ke / ke)
     kt = ke
-    noise = float(np.median([p.stderr_rad_s for p in plats])) * math.sqrt(
-        max(8, int(SETTLE_FRACTION * np.median([b - a for r in records for a, b in r.holds()])))
-    )
+    noise = float(np.median([p.stderr_rad_s * math.sqrt(SETTLE_FRACTION * (p.hold[1] - p.hold[0])) for p in plats]))
     margin = 3.0 * noise + 2.0
-    steps = []  # (record, hold start, hold stop, speed before the step, motor volts of the hold)
-    for rec in records:
-        holds = rec.holds()
-        for (a0, b0), (a, b) in itertools.pairwise(holds):
-            w_prev = float(np.median(rec.omega_rad_s[a0 + math.ceil((1 - SETTLE_FRACTION) * (b0 - a0)) : b0]))
-            steps.append((rec, a, b, w_prev, float(rec.duty[a] * rec.supply_V)))
+    steps = []  # (record, hold start, hold stop, settled speed before the step, motor volts of the hold)
+    for rec, row in zip(records, per_record, strict=True):
+        for prev, cur in itertools.pairwise(row):
+            if prev.settled:
+                a, b = cur.hold
+                steps.append((rec, a, b, prev.omega_rad_s, cur.motor_V))
 
     # 2. Coasting after a downward step: the ESC current is 0 while k_e ω > V, and
     #    J ω̇ = −C_τ ω² − k_t I_0 has the closed form ω = s tan(atan(ω0/s) − √(k_t I_0 C_τ) t / J), s = √(k_t I_0/C_τ).
@@ -654,12 +689,14 @@ def fit_esc(
         s = math.sqrt(A / C)
         return s * np.tanh(np.arctanh(np.clip(w0 / s, 0.0, 1 - 1e-12)) + math.sqrt(A * C) * t / J)
 
-    # Start from the steepest first-sample slope of the upward steps, then let the limited set settle.
-    first = [
-        (J * (rec.omega_rad_s[a + 1] - w_prev) / (rec.time_s[a + 1] - rec.time_s[a]) + C * w_prev**2) / kt + I0
-        for rec, a, _, w_prev, v in steps
-        if rec.omega_rad_s[a + 1] > w_prev + margin
-    ]
+    # Start from the steepest initial slope (straight line through the first 4 samples) of the upward steps, whose
+    # plateau lies clearly above the speed before them; then let the limited set settle.
+    first = []
+    for rec, a, b, w_prev, _ in steps:
+        if b - a < 8 or np.median(rec.omega_rad_s[b - (b - a) // 3 : b]) < w_prev + margin:
+            continue
+        slope = np.polyfit(rec.time_s[a : a + 5] - rec.time_s[a], np.r_[w_prev, rec.omega_rad_s[a + 1 : a + 5]], 1)[0]
+        first.append((J * slope + C * w_prev**2) / kt + I0)
     if not first:
         raise IllConditionedFit(f"{label}: no upward duty step; the ESC current limit needs spin-up steps")
     i_max = float(np.max(first))
@@ -695,22 +732,28 @@ def fit_esc(
         rotor_inertia_kg_m2=max(bell, 0.0),
         current_limit_A=i_max,
     )
-    # Forward simulation of every file with the fitted model: the goodness of fit of the whole ESC model.
+    # Forward simulation of every file with the fitted model: the goodness of fit of the whole ESC model. Files on
+    # one time grid run as one batch (a column each); 2 RK4 substeps per 5 ms sample resolve the 20 ms electrical lag.
     sq, n_all = 0.0, 0
+    groups: dict[bytes, list[EscRecord]] = {}
     for rec in records:
+        groups.setdefault(rec.time_s.tobytes(), []).append(rec)
+    for group in groups.values():
         sim = simulate_esc(
-            rec.duty[:, None],
-            rec.time_s,
-            supply_V=np.array([rec.supply_V]),
+            np.column_stack([r.duty for r in group]),
+            group[0].time_s,
+            supply_V=np.array([r.supply_V for r in group]),
             motor=motor,
             drag_coefficient=drag_coefficient,
             inertia_kg_m2=J,
-            omega0_rad_s=np.array([max(rec.omega_rad_s[0], 0.0)]),
-        )[:, 0]
-        r = sim - rec.omega_rad_s
-        r = r[np.abs(r) <= REJECT_SIGMA * max(_robust_sigma(r), 1e-9) + np.median(np.abs(r))]
-        sq += float(r @ r)
-        n_all += r.size
+            omega0_rad_s=np.array([max(r.omega_rad_s[0], 0.0) for r in group]),
+            substep_s=2.5e-3,
+        )
+        for j, rec in enumerate(group):
+            r = sim[:, j] - rec.omega_rad_s
+            r = r[np.abs(r - np.median(r)) <= REJECT_SIGMA * max(_robust_sigma(r), 1e-9)]
+            sq += float(r @ r)
+            n_all += r.size
     rmse = math.sqrt(sq / max(n_all, 1))
     plat_fit = bldc_steady_speed(V, motor=motor, drag_coefficient=drag_coefficient)
     map_rows = [

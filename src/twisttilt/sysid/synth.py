@@ -90,7 +90,10 @@ def write_truth(base: str | Path, out: Path, *, seed: int) -> tuple[Vehicle, Sys
     base_vehicle = load_vehicle(path)
     rng = np.random.default_rng([seed, 0x5EED])
     values = truth_values(base_vehicle, targets, rng)
-    src = f"assumed: synthetic truth of `twisttilt sysid synth` (seed {seed}, base {path.name} scaled by 1 ± {TRUTH_SPREAD:.0%})"
+    src = (
+        f"assumed: synthetic truth of `twisttilt sysid synth` (seed {seed}, base {path.name} scaled by "
+        f"1 ± {TRUTH_SPREAD:.0%})"
+    )
     new = replace_values(text, {k: (v, src) for k, v in values.items()}, where=str(path))
     new = replace_name(new, f"{base_vehicle.name}-truth-seed{seed}")
     return write_vehicle_text(new, out), targets
@@ -180,7 +183,7 @@ def synth_inductance(path: Path, *, rng: np.random.Generator, noise_scale: float
     r1, rm, L = 47.0, motor.resistance_ohm, motor.inductance_H
     tau = L / (r1 + rm)
     dt = tau / 40.0
-    half = int(round(6.0 * tau / dt))
+    half = round(6.0 * tau / dt)
     n = 6 * half
     t = np.arange(n) * dt
     level = np.where((np.arange(n) // half) % 2 == 0, 5.0, 0.0)
@@ -217,16 +220,14 @@ def synth_encoder(path: Path, *, rng: np.random.Generator, noise_scale: float, m
     )
 
 
-def synth_esc(v: Vehicle, out_dir: Path, *, rng: np.random.Generator, noise_scale: float) -> list[Path]:
-    """Write ``esc_<V>V.csv`` per supply voltage: duty steps and the tachometer speed (Fig. 4.6).
+def esc_truth(v: Vehicle) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (time ``(n,)`` s, duty ``(n,)``, true speed ``(n, len(ESC_SUPPLIES_V))`` rad/s) of the ESC step test.
 
-    The speed is the simulator's propeller ODE (:func:`~twisttilt.sysid.fits.simulate_esc`, RK4 at 0.25 ms)
-    sampled at 200 Hz, with 1 rad/s noise, 1 rpm resolution and three dropout spikes per file.
+    The speed is the simulator's propeller ODE (:func:`~twisttilt.sysid.fits.simulate_esc`, RK4 at 0.5 ms)
+    sampled at 200 Hz, one column per supply voltage; it does not depend on the noise, so callers may reuse it.
     """
     rotor = v.arms[0].rotor
-    motor = _bldc(v)
-    J = propeller_spin_inertia_kg_m2(rotor)
-    n_per = int(round(ESC_HOLD_S * ESC_SAMPLE_HZ))
+    n_per = round(ESC_HOLD_S * ESC_SAMPLE_HZ)
     duty = np.repeat(np.asarray(ESC_DUTY_STEPS), n_per)
     t = np.arange(duty.size) / ESC_SAMPLE_HZ
     supplies = np.asarray(ESC_SUPPLIES_V)
@@ -234,15 +235,32 @@ def synth_esc(v: Vehicle, out_dir: Path, *, rng: np.random.Generator, noise_scal
         np.repeat(duty[:, None], supplies.size, axis=1),
         t,
         supply_V=supplies,
-        motor=motor,
+        motor=_bldc(v),
         drag_coefficient=rotor.drag_coefficient_N_m_s2,
-        inertia_kg_m2=J,
+        inertia_kg_m2=propeller_spin_inertia_kg_m2(rotor),
         omega0_rad_s=np.zeros(supplies.size),
-        substep_s=2.5e-4,
+        substep_s=5e-4,
     )
+    return t, duty, omega
+
+
+def synth_esc(
+    v: Vehicle,
+    out_dir: Path,
+    *,
+    rng: np.random.Generator,
+    noise_scale: float,
+    truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> list[Path]:
+    """Write ``esc_<V>V.csv`` per supply voltage: duty steps and the tachometer speed (Fig. 4.6).
+
+    The true speed is :func:`esc_truth` (or ``truth``, its earlier result for the same vehicle), measured
+    with 1 rad/s noise (× ``noise_scale``), 1 rpm resolution and three missed-pulse readings per file.
+    """
+    t, duty, omega = esc_truth(v) if truth is None else truth
     rpm = 2 * math.pi / 60
     paths = []
-    for j, vs in enumerate(supplies):
+    for j, vs in enumerate(ESC_SUPPLIES_V):
         w = omega[:, j] + rng.normal(0, 1.0 * noise_scale, t.size)
         w[_outliers(rng, t.size, 3)] *= 0.5  # a missed tachometer pulse halves one reading
         w = np.maximum(np.round(w / rpm) * rpm, 0.0)

@@ -60,7 +60,7 @@ def _toml_string(s: str) -> str:
 
 def _toml_number(key: str, value: float) -> str:
     if key in _INTEGER_KEYS:
-        return str(int(round(value)))
+        return str(round(value))
     if not math.isfinite(value):
         raise VehicleWriteError(f"{key}: cannot write the non-finite value {value}")
     return f"{value:.8g}" if "e" in f"{value:.8g}" or "." in f"{value:.8g}" else f"{value:.8g}.0"
