@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 
@@ -173,12 +174,8 @@ def test_fits_degrade_gracefully_as_noise_grows(bench, tmp_path):
                 assert abs(p.value - true) <= 4 * p.stderr, (k, noise, p.value, true, p.stderr)
                 stderr.setdefault(k, []).append(p.stderr)
     for k, s in stderr.items():
-        assert all(b > a for a, b in itertools_pairs(s)), (k, s)
+        assert all(b > a for a, b in itertools.pairwise(s)), (k, s)
     assert ("thrust", 10.0) not in refused and ("drag", 10.0) not in refused
-
-
-def itertools_pairs(s):
-    return list(zip(s[:-1], s[1:], strict=True))
 
 
 def _rewrite(src, dst, edit):
@@ -209,7 +206,7 @@ def test_thrust_at_one_speed_is_ill_conditioned(tmp_path):
 def test_other_ill_conditioned_bench_sets_say_so(tmp_path):
     p = write_bench_csv(tmp_path / "drag.csv", {"omega": ("rad/s", np.zeros(6)), "current": ("A", np.full(6, 0.1))},
                         constants={"bias_current": ("A", 0.1), "motor_constant": ("N*m/A", 1.0)})
-    with pytest.raises(IllConditionedFit, match="drag.csv: the drag fit needs omega"):
+    with pytest.raises(IllConditionedFit, match=r"drag\.csv: the drag fit needs omega"):
         fits.fit_drag(p, arm_type=TYPE)
     p = write_bench_csv(tmp_path / "encoder.csv", {"turns": ("rev", np.zeros(4)), "counts": ("count", np.zeros(4))})
     with pytest.raises(IllConditionedFit, match="every row has 0 turns"):

@@ -293,8 +293,9 @@ def fit_inductance(path: str | Path, *, motor: str) -> list[FittedParameter]:
     time, u, y = t.columns["time"], t.columns["v_in"], t.columns["v_r1"]
     dts = np.diff(time)
     dt = float(np.median(dts))
-    k = int(np.argmax(np.abs(dts - dt)))
-    if abs(dts[k] - dt) > 0.01 * dt:
+    uneven = np.flatnonzero(np.abs(dts - dt) > 0.01 * dt)
+    if uneven.size:
+        k = int(uneven[0])  # the first sample that does not follow its predecessor by the common spacing
         raise BenchDataError(
             path,
             f"sample spacing {dts[k]:.3g} s differs from {dt:.3g} s; expected uniform sampling",
