@@ -62,8 +62,13 @@ def fitted(bench):
     out += fits.fit_gearmotor(d / "gearmotor.csv", motor=GEAR) + fits.fit_inductance(d / "inductance.csv", motor=GEAR)
     out += fits.fit_encoder(d / "encoder.csv", motor=GEAR)
     rotor = bench.truth.arms[0].rotor
-    esc = fits.fit_esc(sorted(d.glob("esc_*.csv")), motor_name=BLDC, drag_coefficient=out[1].value,
-                       drag_stderr=out[1].stderr, propeller_inertia_kg_m2=rotor.link.inertia_about_origin_axis("z"))
+    esc = fits.fit_esc(
+        sorted(d.glob("esc_*.csv")),
+        motor_name=BLDC,
+        drag_coefficient=out[1].value,
+        drag_stderr=out[1].stderr,
+        propeller_inertia_kg_m2=rotor.link.inertia_about_origin_axis("z"),
+    )
     return {p.name: p for p in out + esc.parameters}, esc
 
 
@@ -93,10 +98,12 @@ def test_esc_map_and_time_constants_match_the_simulator(bench, fitted):
     truth = bench.truth.arms[0].rotor
     # Cross-model: the fitted motor's nominal PWM→speed map (actuators.esc_duty_for_speed) against the true one.
     omega = np.linspace(100, 500, 9)
-    d_fit = esc_duty_for_speed(omega, motor=esc.motor, drag_coefficient=truth.drag_coefficient_N_m_s2,
-                               nominal_supply_V=24.0)
-    d_true = esc_duty_for_speed(omega, motor=truth.motor, drag_coefficient=truth.drag_coefficient_N_m_s2,
-                                nominal_supply_V=24.0)
+    d_fit = esc_duty_for_speed(
+        omega, motor=esc.motor, drag_coefficient=truth.drag_coefficient_N_m_s2, nominal_supply_V=24.0
+    )
+    d_true = esc_duty_for_speed(
+        omega, motor=truth.motor, drag_coefficient=truth.drag_coefficient_N_m_s2, nominal_supply_V=24.0
+    )
     np.testing.assert_allclose(d_fit, d_true, rtol=0.005)
     assert esc.inertia_kg_m2 == pytest.approx(propeller_spin_inertia_kg_m2(truth), rel=0.01)
     # Fig. 4.6: the ESC spins up (active, current-limited) much faster than it coasts down, at every supply.
@@ -113,9 +120,15 @@ def test_simulated_esc_settles_on_the_closed_form_steady_speed(vehicle):
     rotor = vehicle.arms[0].rotor
     duty = np.full((400, 2), 0.5)
     t = np.arange(400) * 0.01
-    w = fits.simulate_esc(duty, t, supply_V=np.array([24.0, 20.0]), motor=rotor.motor,
-                          drag_coefficient=rotor.drag_coefficient_N_m_s2,
-                          inertia_kg_m2=propeller_spin_inertia_kg_m2(rotor), omega0_rad_s=np.zeros(2))
+    w = fits.simulate_esc(
+        duty,
+        t,
+        supply_V=np.array([24.0, 20.0]),
+        motor=rotor.motor,
+        drag_coefficient=rotor.drag_coefficient_N_m_s2,
+        inertia_kg_m2=propeller_spin_inertia_kg_m2(rotor),
+        omega0_rad_s=np.zeros(2),
+    )
     ss = bldc_steady_speed(np.array([12.0, 10.0]), motor=rotor.motor, drag_coefficient=rotor.drag_coefficient_N_m_s2)
     np.testing.assert_allclose(w[-1], ss, rtol=1e-6)
 
@@ -188,33 +201,42 @@ def _rewrite(src, dst, edit):
 
 def test_thrust_at_one_speed_is_ill_conditioned(tmp_path):
     w = np.full(10, 400.0)
-    p = write_bench_csv(tmp_path / "thrust.csv", {"omega": ("rad/s", w), "scale": ("kg", 0.01 * np.arange(10))},
-                        constants={"lever_arm_propeller": ("m", 0.3), "lever_arm_scale": ("m", 0.15),
-                                   "gravity": ("m/s^2", 9.81)})
+    p = write_bench_csv(
+        tmp_path / "thrust.csv",
+        {"omega": ("rad/s", w), "scale": ("kg", 0.01 * np.arange(10))},
+        constants={"lever_arm_propeller": ("m", 0.3), "lever_arm_scale": ("m", 0.15), "gravity": ("m/s^2", 9.81)},
+    )
     with pytest.raises(IllConditionedFit, match=r"thrust.csv: the thrust fit needs omega at ≥ 3 distinct values"):
         fits.fit_thrust(p, arm_type=TYPE)
     # Nearly one speed (±0.05 %): distinct values, but the slope is not determined; refused, not returned.
     w2 = 400.0 * (1 + 5e-4 * np.linspace(-1, 1, 10))
     scale = 8.3e-5 * w2**2 * 0.3 / (9.81 * 0.15) + np.random.default_rng(0).normal(0, 0.002, 10)
-    p2 = write_bench_csv(tmp_path / "thrust2.csv", {"omega": ("rad/s", w2), "scale": ("kg", scale)},
-                         constants={"lever_arm_propeller": ("m", 0.3), "lever_arm_scale": ("m", 0.15),
-                                    "gravity": ("m/s^2", 9.81)})
+    p2 = write_bench_csv(
+        tmp_path / "thrust2.csv",
+        {"omega": ("rad/s", w2), "scale": ("kg", scale)},
+        constants={"lever_arm_propeller": ("m", 0.3), "lever_arm_scale": ("m", 0.15), "gravity": ("m/s^2", 9.81)},
+    )
     with pytest.raises(IllConditionedFit, match=r"thrust2.csv: .*(not determined|badly conditioned)"):
         fits.fit_thrust(p2, arm_type=TYPE)
 
 
 def test_other_ill_conditioned_bench_sets_say_so(tmp_path):
-    p = write_bench_csv(tmp_path / "drag.csv", {"omega": ("rad/s", np.zeros(6)), "current": ("A", np.full(6, 0.1))},
-                        constants={"bias_current": ("A", 0.1), "motor_constant": ("N*m/A", 1.0)})
+    p = write_bench_csv(
+        tmp_path / "drag.csv",
+        {"omega": ("rad/s", np.zeros(6)), "current": ("A", np.full(6, 0.1))},
+        constants={"bias_current": ("A", 0.1), "motor_constant": ("N*m/A", 1.0)},
+    )
     with pytest.raises(IllConditionedFit, match=r"drag\.csv: the drag fit needs omega"):
         fits.fit_drag(p, arm_type=TYPE)
     p = write_bench_csv(tmp_path / "encoder.csv", {"turns": ("rev", np.zeros(4)), "counts": ("count", np.zeros(4))})
     with pytest.raises(IllConditionedFit, match="every row has 0 turns"):
         fits.fit_encoder(p, motor=GEAR)
     t = np.arange(100) * 1e-6
-    p = write_bench_csv(tmp_path / "inductance.csv",
-                        {"time": ("s", t), "v_in": ("V", np.full(100, 5.0)), "v_r1": ("V", np.full(100, 4.7))},
-                        constants={"r1": ("ohm", 47.0), "motor_resistance": ("ohm", 2.2)})
+    p = write_bench_csv(
+        tmp_path / "inductance.csv",
+        {"time": ("s", t), "v_in": ("V", np.full(100, 5.0)), "v_r1": ("V", np.full(100, 4.7))},
+        constants={"r1": ("ohm", 47.0), "motor_resistance": ("ohm", 2.2)},
+    )
     with pytest.raises(IllConditionedFit, match="v_in never changes"):
         fits.fit_inductance(p, motor=GEAR)
     # ESC steps that only go up: no coasting, so no spin inertia.
@@ -224,8 +246,11 @@ def test_other_ill_conditioned_bench_sets_say_so(tmp_path):
     duty = np.repeat(levels, 200)
     w = np.repeat(bldc_steady_speed(24.0 * levels, motor=rotor.motor, drag_coefficient=2.2e-6), 200)
     w = w + np.random.default_rng(1).normal(0, 1.0, w.size)
-    p = write_bench_csv(tmp_path / "esc_24.0V.csv", {"time": ("s", t), "duty": ("1", duty), "omega": ("rad/s", w)},
-                        constants={"supply": ("V", 24.0)})
+    p = write_bench_csv(
+        tmp_path / "esc_24.0V.csv",
+        {"time": ("s", t), "duty": ("1", duty), "omega": ("rad/s", w)},
+        constants={"supply": ("V", 24.0)},
+    )
     with pytest.raises(IllConditionedFit, match="downward duty steps"):
         fits.fit_esc([p], motor_name=BLDC, drag_coefficient=2.2e-6, drag_stderr=0.0, propeller_inertia_kg_m2=2.4e-4)
 
@@ -240,7 +265,8 @@ def test_writer_replaces_only_the_fitted_lines_and_checks_the_result(tmp_path, f
     for name, p in params.items():
         assert v.provenance[name] == p.provenance()
     assert v.arms[2].rotor.thrust_coefficient_N_s2 == pytest.approx(
-        params[f"arm_types.{TYPE}.rotor.thrust_coefficient_N_s2"].value, rel=1e-7)
+        params[f"arm_types.{TYPE}.rotor.thrust_coefficient_N_s2"].value, rel=1e-7
+    )
     assert isinstance(v.arms[0].joints[1].motor.encoder_counts_per_rev, int)
     assert SysidTargets.from_text(text) == SysidTargets(TYPE, BLDC, GEAR)
     # A key the table lacks is added; a table the file lacks is an error; a value out of range is refused
@@ -267,9 +293,13 @@ def test_esc_fit_degrades_gracefully_as_noise_grows(bench, tmp_path):
         d.mkdir()
         files = synth.synth_esc(bench.truth, d, rng=np.random.default_rng(3), noise_scale=noise, truth=truth)
         try:
-            results[noise] = fits.fit_esc(files, motor_name=BLDC, drag_coefficient=rotor.drag_coefficient_N_m_s2,
-                                          drag_stderr=0.003 * rotor.drag_coefficient_N_m_s2,
-                                          propeller_inertia_kg_m2=rotor.link.inertia_about_origin_axis("z"))
+            results[noise] = fits.fit_esc(
+                files,
+                motor_name=BLDC,
+                drag_coefficient=rotor.drag_coefficient_N_m_s2,
+                drag_stderr=0.003 * rotor.drag_coefficient_N_m_s2,
+                propeller_inertia_kg_m2=rotor.link.inertia_about_origin_axis("z"),
+            )
         except IllConditionedFit as e:
             results[noise] = e
     assert isinstance(results[10.0], IllConditionedFit) and "not determined" in str(results[10.0])

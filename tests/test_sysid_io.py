@@ -117,8 +117,9 @@ FIT_OF = {
     "gearmotor": lambda p: fits.fit_gearmotor(p, motor="joint-gearmotor"),
     "inductance": lambda p: fits.fit_inductance(p, motor="joint-gearmotor"),
     "encoder": lambda p: fits.fit_encoder(p, motor="joint-gearmotor"),
-    "esc": lambda p: fits.fit_esc([p], motor_name="propeller-bldc", drag_coefficient=2.2e-6, drag_stderr=0.0,
-                                  propeller_inertia_kg_m2=2.4e-4),
+    "esc": lambda p: fits.fit_esc(
+        [p], motor_name="propeller-bldc", drag_coefficient=2.2e-6, drag_stderr=0.0, propeller_inertia_kg_m2=2.4e-4
+    ),
 }
 
 
@@ -176,8 +177,10 @@ def _bad_cases(fmt):
         cases["time backwards"] = (back, [f"line {hdr + 4}", repr(fmt.time_column), "strictly increasing"])
     if fmt.constants:
         c0 = next(iter(fmt.constants))
-        cases["missing constant"] = ([ln for ln in lines if not ln.startswith(f"# {c0} [")],
-                                     [f"missing constant line '# {c0} [{fmt.constants[c0]}]"])
+        cases["missing constant"] = (
+            [ln for ln in lines if not ln.startswith(f"# {c0} [")],
+            [f"missing constant line '# {c0} [{fmt.constants[c0]}]"],
+        )
         unit = [ln.replace(f"# {c0} [{fmt.constants[c0]}]", f"# {c0} [furlong]") for ln in lines]
         cases["constant unit"] = (unit, ["line 2", f"expected [{fmt.constants[c0]}]"])
     return cases
