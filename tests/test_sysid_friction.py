@@ -214,3 +214,45 @@ def test_too_few_rows_no_rest_and_unknown_joint_are_reported(tmp_path, vehicle):
     (tmp_path / "joint_friction_gamma.csv").unlink()
     with pytest.raises(BenchDataError, match="no joint-friction bench file"):
         fr.fit_friction(tmp_path, base_vehicle=vehicle)
+
+
+def test_uneven_sampling_and_an_unfinished_episode_are_reported(tmp_path, vehicle):
+    header = "time [s], voltage [V], position [rad]"
+    t, v, p = _good_rows(400)
+    t[300:] += 0.001  # a dropped half period
+    _write(tmp_path / "joint_friction_beta.csv", header, [[f"{x:.6g}" for x in r] for r in zip(t, v, p, strict=True)])
+    with pytest.raises(BenchDataError, match=r"line 302, column 'time': sample period 0.003 s; expected the 0.002"):
+        fr.fit_friction(tmp_path, base_vehicle=vehicle)
+    t, v, p = _good_rows(400)
+    v[-10:] = 0.5  # the record ends while the joint is driven
+    _write(tmp_path / "joint_friction_beta.csv", header, [[f"{x:.6g}" for x in r] for r in zip(t, v, p, strict=True)])
+    with pytest.raises(BenchDataError, match=r"line 401, column 'voltage': the last episode does not end"):
+        fr.fit_friction(tmp_path, base_vehicle=vehicle)
+
+
+def test_a_base_vehicle_without_friction_still_fits(vehicle, tmp_path):
+    """Zero base friction (the effect switched off) must not break the log-parameter start.
+
+    Data from the single-joint model itself (a short experiment, so the fit takes about a second): with the model
+    exact, only the encoder's quantization is left: the fit lands within 15 % and within 3 of its standard errors
+    (this short record identifies v_s to about 4 %).
+    """
+    n = round(0.8 / fr.CONTROL_DT_S)
+    rest = np.zeros(200)
+    parts = [rest]
+    for peak in (0.3, -0.3):
+        parts += [np.linspace(0, peak, n), rest]
+    for amp in (1.0, -1.0, 4.0, -4.0, 0.15, -0.15):
+        parts += [np.full(n // 2, amp), rest]
+    volts = act.quantised_volts(np.concatenate(parts), supply_V=7.4)
+    plant = fr.joint_plant(vehicle, "beta")
+    truth = fr.Friction.of(vehicle.arms[0].joints[1].motor)
+    pos = act.encoder_angle(fr.simulate_plant(plant, volts, 0.0, truth), counts_per_rev=plant.counts_per_rev)
+    t = np.arange(len(volts)) * fr.CONTROL_DT_S
+    write_bench_csv(tmp_path / "joint_friction_beta.csv", {"time": ("s", t), "voltage": ("V", volts),
+                                                           "position": ("rad", pos)})
+    zero = fr.with_friction(vehicle, {"coulomb_N_m": 0.0, "viscous_N_m_s_rad": 0.0, "stribeck_N_m": 0.0})
+    res = fr.fit_friction(tmp_path, base_vehicle=zero)
+    for p, true in zip(res, truth.vector(), strict=True):
+        assert abs(p.value / true - 1) < TOLERANCE[1.0], p
+        assert abs(p.value - true) < 3 * p.stderr, p

@@ -64,6 +64,8 @@ REST_S = 0.3
 """An episode starts after at least this long at 0 V (the joint is then at rest; see the module docstring)."""
 MAX_RELATIVE_STDERR = 0.25
 """A fitted parameter whose 1σ standard error exceeds this fraction of its value is not identified."""
+START_FLOOR = np.array([1e-3, 1e-3, 1e-3, 1e-2])
+"""Smallest starting values (N·m, N·m·s/rad, N·m, rad/s) of the fit where the base vehicle has 0."""
 NOISE_ENCODER_COUNTS = 0.5
 """Encoder noise (1σ, counts) added before quantization at ``noise_scale = 1`` (electrical jitter, backlash)."""
 NOISE_VOLTS = 0.005
@@ -611,7 +613,8 @@ def fit_friction(
         return cache[x.tobytes()]
 
     motor = _motor(base_vehicle, motor_name)
-    x_base = np.log(Friction.of(motor).vector())
+    # A base value of 0 (friction switched off) has no logarithm: start such a parameter from a small one.
+    x_base = np.log(np.maximum(Friction.of(motor).vector(), START_FLOOR))
     # Multi-start screen in one batched run: the base values and every combination of ×½ and ×2 per parameter;
     # the trust-region fit starts from the cheapest (the cost is not convex in the Stribeck pair).
     grid = np.array(np.meshgrid(*[[-1.0, 1.0]] * 4, indexing="ij")).reshape(4, -1).T * math.log(spread)
