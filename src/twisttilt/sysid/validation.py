@@ -62,12 +62,14 @@ def _bench_run(vehicle: Vehicle, scenario: Scenario) -> dict[str, np.ndarray]:
     if not result.completed:
         raise RuntimeError(f"single-arm run {scenario.name} failed on vehicle {vehicle.name}: {result.failure}")
     frame = result.log.to_frame()
-    return {c: frame[c].to_numpy() for c in ("time_s", *(f"{j}_ref_rad_1" for j in JOINTS),
-                                            *(f"{j}_rad_1" for j in JOINTS))}
+    return {
+        c: frame[c].to_numpy() for c in ("time_s", *(f"{j}_ref_rad_1" for j in JOINTS), *(f"{j}_rad_1" for j in JOINTS))
+    }
 
 
-def synth_single_arm(true_vehicle: Vehicle, out_dir: Path, *, rng: np.random.Generator,
-                     noise_scale: float) -> list[Path]:
+def synth_single_arm(
+    true_vehicle: Vehicle, out_dir: Path, *, rng: np.random.Generator, noise_scale: float
+) -> list[Path]:
     """Write ``single_arm_off.csv`` and ``single_arm_75.csv`` (Figs. 4.8, 4.9) from ``true_vehicle``; return them.
 
     Each is the built-in scenario of :data:`RUNS` (replayed as :func:`bench_scenario` will read it back) flown on
@@ -85,8 +87,9 @@ def synth_single_arm(true_vehicle: Vehicle, out_dir: Path, *, rng: np.random.Gen
         builtin = load_scenario(name)
         t = np.arange(round(builtin.duration_s / CONTROL_DT_S) + 1) * CONTROL_DT_S
         path = out_dir / f"single_arm_{label}.csv"
-        scenario = _replay(path.name, t, builtin.bench.joint_reference(JOINTS, t),
-                           builtin.bench.propeller_speed_fraction)
+        scenario = _replay(
+            path.name, t, builtin.bench.joint_reference(JOINTS, t), builtin.bench.propeller_speed_fraction
+        )
         run = _bench_run(true_vehicle, scenario)
         cols: dict[str, tuple[str, np.ndarray]] = {"time": ("s", run["time_s"])}
         for j in JOINTS:
@@ -97,9 +100,13 @@ def synth_single_arm(true_vehicle: Vehicle, out_dir: Path, *, rng: np.random.Gen
             noisy = true + rng.normal(0.0, noise_scale * NOISE_ENCODER_COUNTS * 2 * math.pi / counts, true.shape)
             cols[j] = ("rad", act.encoder_angle(noisy, counts_per_rev=counts))
         frac = scenario.bench.propeller_speed_fraction
-        write_bench_csv(path, cols, constants={"propeller_speed_fraction": ("1", frac)},
-                        comment=f"single-arm bench run {name} (section 4.3.3)\nsynthetic: multibody bench of "
-                        f"vehicle {true_vehicle.name}, noise_scale {noise_scale:g}")
+        write_bench_csv(
+            path,
+            cols,
+            constants={"propeller_speed_fraction": ("1", frac)},
+            comment=f"single-arm bench run {name} (section 4.3.3)\nsynthetic: multibody bench of "
+            f"vehicle {true_vehicle.name}, noise_scale {noise_scale:g}",
+        )
         paths.append(path)
     return paths
 
@@ -112,8 +119,11 @@ def bench_scenario(table: BenchTable) -> Scenario:
     """
     frac = table.constant("propeller_speed_fraction", "1")
     if not 0.0 <= frac <= 1.0:
-        raise BenchDataError(table.path, f"propeller_speed_fraction {frac:g}: expected a number in [0, 1]",
-                             line=table.constant_lines["propeller_speed_fraction"])
+        raise BenchDataError(
+            table.path,
+            f"propeller_speed_fraction {frac:g}: expected a number in [0, 1]",
+            line=table.constant_lines["propeller_speed_fraction"],
+        )
     refs = np.stack([table.columns[f"{j}_ref"] for j in JOINTS], axis=1)
     return _replay(table.path.name, table.columns["time"], refs, frac)
 
@@ -124,6 +134,7 @@ def _replay(file_name: str, t: np.ndarray, refs: np.ndarray, frac: float) -> Sce
     Values are taken at the 10 significant digits of a bench file, so that the scenario built before a file
     is written equals the one read back from it (and the cached simulation of the true vehicle is reused).
     """
+
     def r(x: float) -> float:
         return float(f"{float(x):.10g}")
 
@@ -131,11 +142,21 @@ def _replay(file_name: str, t: np.ndarray, refs: np.ndarray, frac: float) -> Sce
     refs = np.vectorize(r)(refs)
     change = np.ones(len(t), dtype=bool)
     change[1:] = np.any(refs[1:] != refs[:-1], axis=1)
-    setpoints = tuple(JointSetpoint(float(t[k] - t[0]), tuple((j, float(refs[k, i])) for i, j in enumerate(JOINTS)))
-                      for k in np.flatnonzero(change))
-    return Scenario(name=Path(file_name).stem, description=f"replay of {file_name}", duration_s=float(t[-1] - t[0]),
-                    initial=(0.0,) * 6, slew_rate=(math.inf,) * 6, setpoints=(), source=file_name,
-                    kind="single-arm", bench=BenchSpec(r(frac), setpoints))
+    setpoints = tuple(
+        JointSetpoint(float(t[k] - t[0]), tuple((j, float(refs[k, i])) for i, j in enumerate(JOINTS)))
+        for k in np.flatnonzero(change)
+    )
+    return Scenario(
+        name=Path(file_name).stem,
+        description=f"replay of {file_name}",
+        duration_s=float(t[-1] - t[0]),
+        initial=(0.0,) * 6,
+        slew_rate=(math.inf,) * 6,
+        setpoints=(),
+        source=file_name,
+        kind="single-arm",
+        bench=BenchSpec(r(frac), setpoints),
+    )
 
 
 def validation_errors(vehicle: Vehicle, bench_dir: Path) -> dict[str, dict]:
@@ -161,8 +182,10 @@ def validation_errors(vehicle: Vehicle, bench_dir: Path) -> dict[str, dict]:
             rec[f"{j}_ref_rad"] = table.columns[f"{j}_ref"]
             rec[f"{j}_bench_rad"] = table.columns[j]
             rec[f"{j}_sim_rad"] = s
-            rec["errors"][j] = {"rms_error_rad": float(np.sqrt(np.mean(e * e))),
-                                "max_error_rad": float(np.max(np.abs(e)))}
+            rec["errors"][j] = {
+                "rms_error_rad": float(np.sqrt(np.mean(e * e))),
+                "max_error_rad": float(np.max(np.abs(e))),
+            }
         out[path.stem.removeprefix("single_arm_")] = rec
     # Propeller off first (Fig. 4.8), then faster (Fig. 4.9).
     return dict(sorted(out.items(), key=lambda kv: kv[1]["propeller_speed_fraction"]))
@@ -176,8 +199,9 @@ def validation_figure(runs: dict[str, dict], title: str):
     import matplotlib.pyplot as plt
 
     labels = list(runs)
-    fig, axes = plt.subplots(len(JOINTS) + 1, len(labels), figsize=(6.5 * len(labels), 2.4 * (len(JOINTS) + 1)),
-                             sharex="col", squeeze=False)
+    fig, axes = plt.subplots(
+        len(JOINTS) + 1, len(labels), figsize=(6.5 * len(labels), 2.4 * (len(JOINTS) + 1)), sharex="col", squeeze=False
+    )
     for c, label in enumerate(labels):
         r = runs[label]
         t = r["time_s"]
@@ -222,12 +246,21 @@ def write_validation_report(fitted_vehicle: Vehicle, bench_dir: Path, out_dir: P
         "vehicle": fitted_vehicle.name,
         "bench_dir": str(bench_dir),
         "encoder_resolution_rad": resolution,
-        "runs": {label: {"file": f"single_arm_{label}.csv",
-                         "propeller_speed_fraction": r["propeller_speed_fraction"],
-                         "errors": {j: {**e, "rms_error_deg": math.degrees(e["rms_error_rad"]),
-                                        "max_error_deg": math.degrees(e["max_error_rad"])}
-                                    for j, e in r["errors"].items()}}
-                 for label, r in runs.items()},
+        "runs": {
+            label: {
+                "file": f"single_arm_{label}.csv",
+                "propeller_speed_fraction": r["propeller_speed_fraction"],
+                "errors": {
+                    j: {
+                        **e,
+                        "rms_error_deg": math.degrees(e["rms_error_rad"]),
+                        "max_error_deg": math.degrees(e["max_error_rad"]),
+                    }
+                    for j, e in r["errors"].items()
+                },
+            }
+            for label, r in runs.items()
+        },
     }
     write_atomic(out_dir / "validation.json", json.dumps(doc, indent=2) + "\n")
 
@@ -242,27 +275,40 @@ def write_validation_report(fitted_vehicle: Vehicle, bench_dir: Path, out_dir: P
     rows = []
     for r in doc["runs"].values():
         for j, e in r["errors"].items():
-            rows.append(f"<tr><td>{html.escape(r['file'])}</td><td>{100 * r['propeller_speed_fraction']:.0f} %</td>"
-                        f"<td>{html.escape(j)}</td><td>{e['rms_error_deg']:.3f}</td><td>{e['max_error_deg']:.3f}</td>"
-                        f"<td>{e['rms_error_rad'] / resolution[j]:.2f}</td></tr>")
+            rows.append(
+                f"<tr><td>{html.escape(r['file'])}</td><td>{100 * r['propeller_speed_fraction']:.0f} %</td>"
+                f"<td>{html.escape(j)}</td><td>{e['rms_error_deg']:.3f}</td><td>{e['max_error_deg']:.3f}</td>"
+                f"<td>{e['rms_error_rad'] / resolution[j]:.2f}</td></tr>"
+            )
     uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
-    body = "\n".join([
-        f"<h1>{html.escape(title)}</h1>",
-        f"<p>Bench data: <code>{html.escape(str(bench_dir))}</code>. Each run is simulated on the multibody "
-        "single-arm bench with the fitted vehicle, with the bench file's references and propeller speed "
-        "(dissertation section 4.3.3, Figs. 4.8 and 4.9), and compared with the encoder readings.</p>",
-        '<table id="errors"><thead><tr><th>file</th><th>propeller</th><th>joint</th><th>RMS error (deg)</th>'
-        "<th>max error (deg)</th><th>RMS error (encoder counts)</th></tr></thead><tbody>",
-        *rows, "</tbody></table>",
-        f'<figure><img src="{uri}" alt="simulation overlaid on bench data" data-file="validation.png"/>'
-        '<figcaption>Reference dashed, bench data and simulation with the fitted vehicle; bottom row: '
-        'simulation − bench (<a href="validation.png">validation.png</a>, errors in '
-        '<a href="validation.json">validation.json</a>)</figcaption></figure>',
-    ])
+    body = "\n".join(
+        [
+            f"<h1>{html.escape(title)}</h1>",
+            f"<p>Bench data: <code>{html.escape(str(bench_dir))}</code>. Each run is simulated on the multibody "
+            "single-arm bench with the fitted vehicle, with the bench file's references and propeller speed "
+            "(dissertation section 4.3.3, Figs. 4.8 and 4.9), and compared with the encoder readings.</p>",
+            '<table id="errors"><thead><tr><th>file</th><th>propeller</th><th>joint</th><th>RMS error (deg)</th>'
+            "<th>max error (deg)</th><th>RMS error (encoder counts)</th></tr></thead><tbody>",
+            *rows,
+            "</tbody></table>",
+            f'<figure><img src="{uri}" alt="simulation overlaid on bench data" data-file="validation.png"/>'
+            "<figcaption>Reference dashed, bench data and simulation with the fitted vehicle; bottom row: "
+            'simulation − bench (<a href="validation.png">validation.png</a>, errors in '
+            '<a href="validation.json">validation.json</a>)</figcaption></figure>',
+        ]
+    )
     path = out_dir / "validation.html"
     write_atomic(path, html_page(title, body))
     return path
 
 
-__all__ = ["JOINTS", "RUNS", "SINGLE_ARM", "bench_scenario", "synth_single_arm", "validation_errors",
-           "validation_figure", "write_validation_report"]
+__all__ = [
+    "JOINTS",
+    "RUNS",
+    "SINGLE_ARM",
+    "bench_scenario",
+    "synth_single_arm",
+    "validation_errors",
+    "validation_figure",
+    "write_validation_report",
+]
