@@ -79,9 +79,8 @@ def test_every_fit_recovers_truth_within_its_tolerance(bench, fitted):
         true = _truth(bench.truth_path, name)
         err = abs(p.value - true) / true
         assert err <= TOLERANCE[name] + 1e-12, (name, p.value, true, err)
-        # The standard error is honest: the error is a few σ at most (correlated residuals of the ESC
-        # phases make its σ optimistic by up to ~2×, hence 5σ), and σ is far below the tolerance.
-        assert abs(p.value - true) <= 5 * p.stderr + 1e-9 * abs(true), (name, p.value, true, p.stderr)
+        # The standard error is honest: the error is within 3σ (seen ≤ 2.4σ), and σ is far below the tolerance.
+        assert abs(p.value - true) <= 3 * p.stderr + 1e-9 * abs(true), (name, p.value, true, p.stderr)
         assert p.relative_stderr < max(TOLERANCE[name], 0.01), (name, p.relative_stderr)
         assert p.provenance().startswith(f"fitted from {p.source_file}: ")
     assert params[f"arm_types.{TYPE}.rotor.thrust_coefficient_N_s2"].note.count("2 outlier(s) rejected") == 1
@@ -307,3 +306,18 @@ def test_esc_fit_degrades_gracefully_as_noise_grows(bench, tmp_path):
         true = _truth(bench.truth_path, p.name)
         assert abs(p.value - true) <= 3 * p.stderr, (p.name, p.value, true, p.stderr)
         assert abs(p.value - true) / true < 2.5 * TOLERANCE[p.name], (p.name, p.value, true)
+
+
+def test_quantized_counts_do_not_collapse_the_outlier_threshold(tmp_path):
+    """Six of ten readings exact: the MAD is 0, but one count is the resolution, so ±3 counts are no outliers."""
+    turns = np.array([1, 1, 2, 3, 5, -1, -2, 10, 4, -5], dtype=float)
+    counts = turns * 6400 + np.array([0, 0, -2, 0, 0, 0, -3, 1, -2, 0])
+    p = write_bench_csv(tmp_path / "encoder.csv", {"turns": ("rev", turns), "counts": ("count", counts)})
+    fit = fits.fit_encoder(p, motor=GEAR)[0]
+    assert fit.value == 6400 and fit.n_points == 10 and "outlier" not in fit.note
+    slope = (turns @ counts) / (turns @ turns)
+    s = math.sqrt(((counts - slope * turns) ** 2).sum() / 9 / (turns @ turns))
+    assert fit.stderr == pytest.approx(s, rel=1e-6)  # s²(XᵀX)⁻¹ of plain least squares
+    counts[3] += 40  # a slipped reading is still caught
+    p = write_bench_csv(tmp_path / "encoder2.csv", {"turns": ("rev", turns), "counts": ("count", counts)})
+    assert "1 outlier(s) rejected" in fits.fit_encoder(p, motor=GEAR)[0].note

@@ -83,12 +83,18 @@ def robust_fit(
     names: tuple[str, ...],
     y: np.ndarray,
     x_scale: np.ndarray | None = None,
+    resolution: float = 0.0,
+    groups: np.ndarray | None = None,
 ) -> RegressionFit:
     """Return the robust least-squares fit of ``residual(x)`` ``(n,)`` (model − data) started at ``x0``.
 
     Soft-L1 pass → reject |r| > REJECT_SIGMA·σ_robust → plain least squares on the inliers; the covariance is
     s²(JᵀJ)⁻¹ with s² = SSR/(n − p) at the solution (J the Jacobian of the residuals). ``y`` (the measured
-    quantity) only serves R². Raises IllConditionedFit when JᵀJ is near singular or too few inliers remain.
+    quantity) only serves R². ``resolution`` (the measurement's quantization step) floors the robust σ used for
+    rejection: with coarse quantization most residuals can be exactly 0, the MAD collapses, and every point that
+    is off by one step would otherwise be called an outlier. Raises IllConditionedFit when JᵀJ is near singular
+    or too few inliers remain. ``groups`` ``(n,)`` labels correlated runs of residuals (e.g. one ESC step each)
+    for a clustered standard error, used where it is the larger one.
     """
     x0 = np.asarray(x0, dtype=float)
     p = x0.size
@@ -100,7 +106,7 @@ def robust_fit(
     f_scale = max(_robust_sigma(r0), 1e-12 * max(float(np.max(np.abs(y))), 1e-300))
     first = least_squares(residual, x0, loss="soft_l1", f_scale=f_scale, x_scale=xs, method="trf")
     r = first.fun
-    sigma = _robust_sigma(r)
+    sigma = max(_robust_sigma(r), resolution)
     inliers = np.abs(r - np.median(r)) <= REJECT_SIGMA * sigma if sigma > 0 else np.ones(n, dtype=bool)
     if inliers.sum() <= p + 1:
         raise IllConditionedFit(f"{what}: only {int(inliers.sum())} inliers for {p} parameters {list(names)}")
@@ -115,16 +121,33 @@ def robust_fit(
     ssr = float(final.fun @ final.fun)
     s2 = ssr / dof
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        bread = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         raise IllConditionedFit(f"{what}: singular normal matrix for {list(names)}") from None
+    cov = s2 * bread
+    if groups is not None:
+        # Residuals within one group (one ESC step) are correlated by model error and slow noise; the clustered
+        # sandwich (JᵀJ)⁻¹ Σ_g (J_gᵀ r_g)(J_gᵀ r_g)ᵀ (JᵀJ)⁻¹ counts groups, not samples, as independent. The larger
+        # of the two standard errors is kept, so the clustering can only widen the interval.
+        g = np.asarray(groups)[inliers]
+        labels = np.unique(g)
+        if labels.size > p:
+            meat = np.zeros((p, p))
+            for lab in labels:
+                sg = J[g == lab].T @ final.fun[g == lab]
+                meat += np.outer(sg, sg)
+            cl = bread @ meat @ bread * labels.size / (labels.size - 1)
+            scale = np.sqrt(np.maximum(np.diag(cl), np.diag(cov)) / np.diag(cov))
+            cov = cov * np.outer(scale, scale)
     yi = y[inliers]
     sst = float(((yi - yi.mean()) ** 2).sum())
     r2 = 1.0 - ssr / sst if sst > 0 else 0.0
     return RegressionFit(coef=final.x, cov=cov, inliers=inliers, rmse=math.sqrt(ssr / inliers.sum()), r2=r2)
 
 
-def linear_fit(X: np.ndarray, y: np.ndarray, *, what: str, names: tuple[str, ...]) -> RegressionFit:
+def linear_fit(
+    X: np.ndarray, y: np.ndarray, *, what: str, names: tuple[str, ...], resolution: float = 0.0
+) -> RegressionFit:
     """Return the robust fit of y ≈ X·c for ``X`` ``(n, p)`` (see :func:`robust_fit`), started at OLS."""
     X = np.asarray(X, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -133,7 +156,7 @@ def linear_fit(X: np.ndarray, y: np.ndarray, *, what: str, names: tuple[str, ...
     _check_condition(X, what, names)
     c0, *_ = np.linalg.lstsq(X, y, rcond=None)
     scale = np.where(c0 != 0, np.abs(c0), 1.0)
-    return robust_fit(lambda c: X @ c - y, c0, what=what, names=names, y=y, x_scale=scale)
+    return robust_fit(lambda c: X @ c - y, c0, what=what, names=names, y=y, x_scale=scale, resolution=resolution)
 
 
 def _param(
@@ -353,7 +376,8 @@ def fit_encoder(path: str | Path, *, motor: str) -> list[FittedParameter]:
     turns, counts = t.columns["turns"], t.columns["counts"]
     if np.all(turns == 0):
         raise IllConditionedFit(f"{path.name}: every row has 0 turns; counts per revolution need turns ≠ 0")
-    fit = linear_fit(turns[:, None], counts, what=path.name, names=("counts/rev",))
+    # Counts are whole numbers: one count is the resolution below which residuals cannot be judged.
+    fit = linear_fit(turns[:, None], counts, what=path.name, names=("counts/rev",), resolution=1.0)
     cpr = float(np.round(fit.coef[0]))
     if fit.stderr[0] > 0.5 or cpr < 1:
         raise IllConditionedFit(
@@ -645,6 +669,7 @@ def fit_esc(
         ct.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
         cw.append(ww[:stop])
         cw0.append(np.full(stop, w_prev))
+    g_c = np.concatenate([np.full(x.size, k) for k, x in enumerate(ct)]) if ct else np.zeros(0)
     t_c, w_c, w0_c = (np.concatenate(x) if x else np.zeros(0) for x in (ct, cw, cw0))
     if t_c.size < 10:
         raise IllConditionedFit(f"{label}: fewer than 10 coasting samples; the spin inertia needs downward duty steps")
@@ -664,14 +689,19 @@ def fit_esc(
         names=("log J", "I_0"),
         y=w_c,
         x_scale=np.array([0.1, 0.1]),
+        groups=g_c,
     )
+    # The speed records fix C_τ/J and k_t I_0/J (and k_t (I_max − I_0)/J below): J, I_0 and I_max are all
+    # proportional to the C_τ of drag.csv, whose relative uncertainty therefore adds to theirs.
+    rel_cd = drag_stderr / drag_coefficient
     J = math.exp(cfit.coef[0])
-    se_J = J * cfit.stderr[0]
-    I0, se_I0 = float(cfit.coef[1]), float(cfit.stderr[1])
+    se_J = J * math.hypot(cfit.stderr[0], rel_cd)
+    I0 = float(cfit.coef[1])
+    se_I0 = math.hypot(float(cfit.stderr[1]), I0 * rel_cd)
 
     # 3. Current-limited spin-up after an upward step: J ω̇ = k_t (I_max − I_0) − C_τ ω² while
     #    (V − k_e ω)/R > I_max, closed form ω = s tanh(atanh(ω0/s) + √(A C_τ) t / J), A = k_t (I_max − I_0).
-    def limited_samples(i_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def limited_samples(i_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         lt, lw0, lw = [], [], []
         for rec, a, b, w_prev, v in steps:
             edge = (v - R * i_max) / ke - margin
@@ -683,7 +713,8 @@ def fit_esc(
             lt.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
             lw.append(ww[:stop])
             lw0.append(np.full(stop, w_prev))
-        return tuple(np.concatenate(x) if x else np.zeros(0) for x in (lt, lw0, lw))  # type: ignore[return-value]
+        lg = [np.full(x.size, k) for k, x in enumerate(lt)]
+        return tuple(np.concatenate(x) if x else np.zeros(0) for x in (lt, lw0, lw, lg))  # type: ignore[return-value]
 
     def spin_up(x: np.ndarray, t: np.ndarray, w0: np.ndarray) -> np.ndarray:
         A = kt * max(x[0] - I0, 1e-9)
@@ -703,7 +734,7 @@ def fit_esc(
     i_max = float(np.max(first))
     lfit = None
     for _ in range(4):
-        t_l, w0_l, w_l = limited_samples(i_max)
+        t_l, w0_l, w_l, g_l = limited_samples(i_max)
         if t_l.size < 10:
             raise IllConditionedFit(
                 f"{label}: no spin-up reaches the ESC current limit (fewer than 10 current-limited samples); "
@@ -716,13 +747,14 @@ def fit_esc(
             names=("I_max",),
             y=w_l,
             x_scale=np.array([1.0]),
+            groups=g_l,
         )
         converged = abs(lfit.coef[0] - i_max) < 1e-3 * i_max
         i_max = float(lfit.coef[0])
         if converged:
             break
     assert lfit is not None
-    se_imax = math.hypot(float(lfit.stderr[0]), i_max * se_J / J)
+    se_imax = math.hypot(float(lfit.stderr[0]), i_max * math.hypot(cfit.stderr[0], rel_cd))
 
     bell = J - propeller_inertia_kg_m2
     motor = PropellerMotor(
