@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses as dc
 import io
 import json
 
@@ -71,6 +72,15 @@ def test_fitted_vehicle_flies_composite_40s(round_trip):
     m = tracking_metrics(r.log.to_frame())["rms_error"]
     # the same bounds as the built-in vehicle's composite test (tests/test_sim.py)
     assert max(m["x_m"], m["y_m"], m["z_m"]) < 0.02 and m["roll_deg"] < 1.0 and m["pitch_deg"] < 1.0, m
+
+
+def test_fitted_vehicle_flies_the_multibody_model(round_trip):
+    """The fitted ESC, gearmotor and friction values drive the multibody plant: the first 6 s of composite-40s."""
+    s = dc.replace(load_scenario("composite-40s"), duration_s=6.0)
+    r = fly(load_vehicle(round_trip[1]), s, RunConfig(fidelity="multibody", scheme="6-input", seed=1))
+    assert r.completed, r.failure
+    m = tracking_metrics(r.log.to_frame())["rms_error"]
+    assert max(m["x_m"], m["y_m"], m["z_m"]) < 0.06, m  # the bound of tests/test_multibody_flight.py
 
 
 def test_fit_prints_the_table_with_truth_errors(round_trip):
