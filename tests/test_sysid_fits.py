@@ -109,6 +109,9 @@ def test_esc_map_and_time_constants_match_the_simulator(bench, fitted):
     tc = {(r["supply_V"], r["direction"]): r["tau_63_s"] for r in esc.time_constants}
     for vs in synth.ESC_SUPPLIES_V:
         assert tc[(vs, "down")] > 2.0 * tc[(vs, "up")], tc
+    # The fitted physical model reproduces the black-box constants of the same steps (seen within 2.5 %).
+    for r in esc.time_constants:
+        assert r["tau_63_model_s"] == pytest.approx(r["tau_63_s"], rel=0.05), r
     assert esc.rmse_rad_s < 2.0  # the whole records are reproduced to about the 1 rad/s tachometer noise
     for row in esc.map_rows:
         assert row["omega_fitted_rad_s"] == pytest.approx(row["omega_measured_rad_s"], abs=2.0)

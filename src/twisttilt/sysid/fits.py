@@ -11,6 +11,7 @@ error above ``MAX_RELATIVE_STDERR``) raises :class:`~twisttilt.sysid.result.IllC
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable
@@ -607,6 +608,12 @@ def step_time_constants(records: list[EscRecord], *, min_change_rad_s: float = 3
     return rows
 
 
+def _with_model_time_constants(measured: list[dict], model: list[dict]) -> list[dict]:
+    """Return the measured time-constant rows with ``tau_63_model_s``, the same steps in the fitted model's run."""
+    by_key = {(r["file"], r["direction"]): r["tau_63_s"] for r in model}
+    return [r | {"tau_63_model_s": by_key.get((r["file"], r["direction"]), float("nan"))} for r in measured]
+
+
 def fit_esc(
     paths: list[Path], *, motor_name: str, drag_coefficient: float, drag_stderr: float, propeller_inertia_kg_m2: float
 ) -> EscResult:
@@ -768,6 +775,7 @@ def fit_esc(
     # Forward simulation of every file with the fitted model: the goodness of fit of the whole ESC model. Files on
     # one time grid run as one batch (a column each); 2 RK4 substeps per 5 ms sample resolve the 20 ms electrical lag.
     sq, n_all = 0.0, 0
+    simulated: dict[Path, EscRecord] = {}
     groups: dict[bytes, list[EscRecord]] = {}
     for rec in records:
         groups.setdefault(rec.time_s.tobytes(), []).append(rec)
@@ -783,6 +791,7 @@ def fit_esc(
             substep_s=2.5e-3,
         )
         for j, rec in enumerate(group):
+            simulated[rec.path] = dataclasses.replace(rec, omega_rad_s=sim[:, j])
             r = sim[:, j] - rec.omega_rad_s
             r = r[np.abs(r - np.median(r)) <= REJECT_SIGMA * max(_robust_sigma(r), 1e-9)]
             sq += float(r @ r)
@@ -837,7 +846,9 @@ def fit_esc(
     return EscResult(
         parameters=params,
         map_rows=map_rows,
-        time_constants=step_time_constants(records),
+        time_constants=_with_model_time_constants(
+            step_time_constants(records), step_time_constants([simulated[r.path] for r in records])
+        ),
         motor=motor,
         inertia_kg_m2=J,
         rmse_rad_s=rmse,

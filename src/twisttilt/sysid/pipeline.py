@@ -240,13 +240,14 @@ def report_markdown(params, *, truth, esc, skipped) -> str:
         out += [
             "## ESC: spin-up / spin-down 63 % times per supply voltage (Fig. 4.6)",
             "",
-            "| supply [V] | direction | τ₆₃ [ms] | ± [ms] | steps |",
-            "|---|---|---|---|---|",
+            "| supply [V] | direction | τ₆₃ measured [ms] | ± [ms] | fitted model [ms] | steps |",
+            "|---|---|---|---|---|---|",
         ]
         for r in esc.time_constants:
             se = "—" if not math.isfinite(r["stderr_s"]) else f"{1e3 * r['stderr_s']:.1f}"
             out.append(
-                f"| {r['supply_V']:.1f} | {r['direction']} | {1e3 * r['tau_63_s']:.1f} | {se} | {r['n_steps']} |"
+                f"| {r['supply_V']:.1f} | {r['direction']} | {1e3 * r['tau_63_s']:.1f} | {se} | "
+                f"{1e3 * r['tau_63_model_s']:.1f} | {r['n_steps']} |"
             )
         out += [
             "",
