@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from twisttilt.control.laws import HighLevelGains
 from twisttilt.control.schemes import Reference, Scheme, controller_params, controller_step, initial_memory
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import Scenario, reference_trajectory
@@ -31,12 +32,20 @@ class RunConfig:
     control_hz: int = 100
     offset_masses: bool = False  # design model: keep the MyRIO off centre (the controller never knows it)
     effects: Effects = field(default_factory=Effects)  # multibody: which plant effects are on
+    # None: Table 5.1. Not compared: PID3 holds arrays, whose == is elementwise (see control/gains.py for files).
+    gains: HighLevelGains | None = field(default=None, compare=False)
+    sensor_noise_scale: float = 1.0  # multibody: factor on every pose-sensor noise std (robustness sweeps)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scheme", Scheme(self.scheme))
         object.__setattr__(self, "fidelity", Fidelity(self.fidelity))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.gains is not None and not isinstance(self.gains, HighLevelGains):
+            raise ValueError(f"gains must be HighLevelGains or None, got {type(self.gains).__name__}")
+        s = self.sensor_noise_scale
+        if isinstance(s, bool) or not isinstance(s, int | float) or not (np.isfinite(s) and s >= 0):
+            raise ValueError(f"sensor_noise_scale must be a finite number ≥ 0, got {s!r}")
 
     @property
     def rates(self) -> Rates:
@@ -55,7 +64,7 @@ class RunResult:
     vehicle_name: str
 
 
-def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig):
+def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, nominal: Vehicle):
     pose = np.array(scenario.initial, dtype=float)
     if config.fidelity is Fidelity.DESIGN:
         return DesignBackend(vehicle, rates=config.rates, initial_pose=pose, offset_masses=config.offset_masses)
@@ -64,6 +73,9 @@ def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig):
     return MultibodyBackend(
         vehicle, rates=config.rates, initial_pose=pose, effects=config.effects, seed=config.seed,
         platform=scenario.platform, enclosure=scenario.enclosure,
+        # Only pass what differs from the defaults, so a backend without these keywords still flies nominal runs.
+        **({"sensor_noise_scale": config.sensor_noise_scale} if config.sensor_noise_scale != 1.0 else {}),
+        **({"nominal_vehicle": nominal} if nominal is not vehicle else {}),
     )
 
 
@@ -80,9 +92,9 @@ def fly(
     """
     config = config or RunConfig()
     rates = config.rates
-    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s)
+    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
-    backend = _backend(plant_vehicle or vehicle, scenario, config)
+    backend = _backend(plant_vehicle or vehicle, scenario, config, nominal=vehicle)
     memory = initial_memory(params)
 
     K = len(ref.t_s)

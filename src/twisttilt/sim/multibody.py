@@ -10,7 +10,7 @@ measurement at 100 Hz.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -55,7 +55,8 @@ class MultibodyBackend:
     def __init__(
         self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
         platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
-        derivative_filter_s: float | None = None,
+        derivative_filter_s: float | None = None, sensor_noise_scale: float = 1.0,
+        nominal_vehicle: Vehicle | None = None,
     ) -> None:
         if rates.physics_hz % low_level_hz or low_level_hz % rates.control_hz:
             raise ValueError(
@@ -108,7 +109,12 @@ class MultibodyBackend:
         self._arrays = vehicle.arrays()
         self._W = wrench_matrix(vehicle)
         self.supply = vehicle.supply
-        self.nominal_V = self.supply.nominal_V
+        # The ESC's PWM→speed map is the controller's: it comes from the nominal vehicle (DESIGN.md §5), so a
+        # plant with another supply voltage, C_τ or motor reaches another speed for the same duty.
+        esc = nominal_vehicle or vehicle
+        self.esc_motor = esc.arms[0].rotor.motor
+        self.esc_C_tau = np.array([a.rotor.drag_coefficient_N_m_s2 for a in (esc.arms[:1] if single_arm else esc.arms)])
+        self.nominal_V = esc.supply.nominal_V
 
         if effects.ideal_actuators:
             self._make_ideal_servos()
@@ -141,7 +147,7 @@ class MultibodyBackend:
         self.omega_cmd = np.zeros(self.n_arms)
         self.duty = np.zeros(self.n_arms)
         self.omega_state = np.zeros(self.n_arms)  # only used when the propellers do not spin in MuJoCo
-        self.terminal_V = self.nominal_V
+        self.terminal_V = self.supply.nominal_V
         self.prop_current_A = np.zeros(self.n_arms)
         self.joint_volts = np.zeros((self.n_arms, self.n_joints))
         self.charge_As = np.zeros(self.n_arms)
@@ -154,6 +160,10 @@ class MultibodyBackend:
             mount_B_m=SENSOR_SITES_B_M, noise=effects.sensor_noise, latency=effects.latency,
             dropouts=effects.dropouts,
         )
+        if sensor_noise_scale != 1.0:  # robustness sweeps: every noise standard deviation scaled alike
+            sp = self.sensor_params
+            self.sensor_params = replace(sp, **{k: getattr(sp, k) * sensor_noise_scale for k in (
+                "position_noise_std_m", "attitude_noise_std_rad", "velocity_noise_std_m_s", "gyro_noise_std_rad_s")})
         self.rng = np.random.default_rng(seed)
         mujoco.mj_forward(self.model, self.data)
         p, v, R, w = self._truth()
@@ -218,7 +228,7 @@ class MultibodyBackend:
         self.joint_ref = np.asarray(joint_rad, dtype=float).reshape(self.n_arms, self.n_joints)
         self.omega_cmd = np.asarray(omega_rad_s, dtype=float).reshape(self.n_arms)
         self.duty = act.esc_duty_for_speed(
-            self.omega_cmd, motor=self.prop_motors[0], drag_coefficient=self.C_tau, nominal_supply_V=self.nominal_V
+            self.omega_cmd, motor=self.esc_motor, drag_coefficient=self.esc_C_tau, nominal_supply_V=self.nominal_V
         )
 
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
