@@ -11,6 +11,8 @@ from pathlib import Path
 from twisttilt.analysis.charge import charge_table, compare_charge_tables
 from twisttilt.analysis.metrics import joint_tracking_metrics, json_safe, run_metrics
 from twisttilt.analysis.plots import save_actuators, save_bench, save_tracking
+from twisttilt.control.gains import gains_for, load_gains
+from twisttilt.control.schemes import Scheme
 from twisttilt.scenarios import builtin_scenarios, load_scenario
 from twisttilt.sim.bench import fly_bench
 from twisttilt.sim.effects import Effects
@@ -72,14 +74,19 @@ def run_fly(
     *, scenario: str = DEFAULT_SCENARIO, controller: str = "12-input", fidelity: str = "multibody", seed: int = 0,
     out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
     physics_hz: int | None = None, effects_off: tuple[str, ...] = (), effects_on: tuple[str, ...] = (),
+    gains: str | Path | None = None,
 ) -> FlyOutcome:
     """Fly a scenario and write log.parquet, metrics.json, tracking.png, actuators.png and run.json.
 
-    Input errors (unknown scenario, bad vehicle file, invalid option) raise ``ValueError`` subclasses before
-    anything is written. A run that diverges still writes everything it logged.
+    ``gains``: a gain file (:mod:`twisttilt.control.gains`, e.g. written by ``twisttilt tune``) for the
+    controller; None flies Table 5.1. Input errors (unknown scenario, bad vehicle or gain file, invalid option)
+    raise ``ValueError`` subclasses before anything is written. A run that diverges still writes everything it
+    logged.
     """
     veh = load_vehicle(vehicle)
     scen = load_scenario(scenario)
+    gain_file = load_gains(gains) if gains is not None else None
+    high_level = gains_for(controller, gain_file) if controller in {s.value for s in Scheme} else None
     for flag, names in (("--off", effects_off), ("--on", effects_on)):
         unknown = sorted(set(names) - set(Effects.names()))
         if unknown:
@@ -88,7 +95,8 @@ def run_fly(
     if both:
         raise ValueError(f"effect {both[0]!r} is both in --on and --off")
     effects = replace(Effects(), **dict.fromkeys(effects_off, False), **dict.fromkeys(effects_on, True))
-    config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz, effects=effects)
+    config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz, effects=effects,
+                       gains=high_level)
     config.rates  # noqa: B018 - validates the rates before the run starts
     if scen.kind == "single-arm" and config.fidelity != "multibody":
         raise ValueError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
@@ -120,6 +128,8 @@ def run_fly(
         "controller": str(config.scheme),
         "fidelity": str(config.fidelity),
         "seed": config.seed,
+        "gains": dict(gain_file.provenance) | {"file": gain_file.path} if gain_file else {
+            "source": "dissertation Table 5.1"},
         "effects": {n: getattr(config.effects, n) for n in Effects.names()},
         "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
         "package_version": __version__,

@@ -30,6 +30,7 @@ import pandas as pd
 
 from twisttilt.analysis.report import larger_than_spread_count, slug, write_index, write_report
 from twisttilt.commands import metrics_document
+from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
 from twisttilt.scenarios import Scenario, builtin_scenarios, load_scenario
 from twisttilt.sim.backends import Fidelity
@@ -190,6 +191,7 @@ def run_compare(
     vehicle: str | Path | Vehicle = "twist-tilt-quad", schemes: Sequence[str] = DEFAULT_SCHEMES,
     progress: bool | Progress | None = None, charge: ChargeSection | str | None = None,
     metrics_fn: Callable[[RunResult], dict] = metrics_document, physics_hz: int | None = None,
+    gains: Mapping[str, GainFile] | None = None,
 ) -> CompareOutcome:
     """Fly ``scenario`` with every scheme for seeds 0 … seeds−1 and write the comparison report into ``out``.
 
@@ -199,7 +201,9 @@ def run_compare(
     None/False is silent. ``charge``: Markdown, or a callable given the seed-0 log of every scheme that returns
     Markdown (or None), added to the report as the "Charge consumption" section. ``metrics_fn`` makes each
     run's ``metrics.json`` (default: :func:`twisttilt.commands.metrics_document`); the report tabulates
-    whatever sections of numbers it holds.
+    whatever sections of numbers it holds. ``gains`` maps a scheme to its gain file (e.g. from
+    :func:`twisttilt.control.gains.load_tuned`); a scheme without one flies Table 5.1, and the report says which
+    gains each scheme flew.
     """
     seeds = _check_seeds(seeds)
     fidelity = _check_choice("fidelity", fidelity, Fidelity)
@@ -207,6 +211,12 @@ def run_compare(
     veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     labels = _labels(scen, fidelity, schemes)
+    gains = dict(gains or {})
+    unknown = sorted(set(gains) - set(schemes))
+    if unknown:
+        raise ValueError(f"gains given for scheme {unknown[0]!r}, which this comparison does not fly ({list(schemes)})")
+    high_level = {s: gains_for(s, gains.get(s), flag=f"gains for {s}") for s in schemes}
+    gains_note = {s: gains[s].describe() if s in gains else "dissertation Table 5.1" for s in schemes}
     RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
     out_dir = Path(out)
     bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes))
@@ -220,8 +230,9 @@ def run_compare(
         out_dir.mkdir(parents=True, exist_ok=True)
         for seed in range(seeds):
             for label in labels:
-                config = RunConfig(scheme=schemes[0] if bench else label, fidelity=fidelity, seed=seed,
-                                   physics_hz=physics_hz)
+                scheme = schemes[0] if bench else label
+                config = RunConfig(scheme=scheme, fidelity=fidelity, seed=seed, physics_hz=physics_hz,
+                                   gains=high_level[scheme])
                 run_dir = out_dir / "runs" / slug(label) / f"seed-{seed}"
                 doc, frame = _fly_one(veh, scen, config, run_dir, label=label, bench=bench, metrics_fn=metrics_fn)
                 metrics[label].append(doc)
@@ -237,15 +248,21 @@ def run_compare(
 
     extra = charge(frames) if callable(charge) else charge
     what = " vs ".join(labels) if not bench else "single-arm bench"
+    own = "" if bench or not gains else (", each at its own tuned gains" if set(gains) == set(schemes)
+                                         else ", tuned gains for " + ", ".join(sorted(gains)))
+    details = {"fidelity": fidelity, "vehicle": veh.name, "scenario file": scen.source,
+               "simulated": f"{scen.duration_s:g} s per run"}
+    if not bench:
+        details |= {f"gains ({s})": gains_note[s] for s in schemes}
     html_path, md_path = write_report(
-        out_dir, title=f"{scen.name}: {what} ({fidelity} model)", scenario=scen.name, frames=frames,
-        metrics=metrics, extra_markdown=extra, description=scen.description,
-        details={"fidelity": fidelity, "vehicle": veh.name, "scenario file": scen.source,
-                 "simulated": f"{scen.duration_s:g} s per run"},
+        out_dir, title=f"{scen.name}: {what} ({fidelity} model{own})", scenario=scen.name, frames=frames,
+        metrics=metrics, extra_markdown=extra, description=scen.description, details=details,
     )
     wall = time.perf_counter() - t_start
     summary = {"scenario": scen.name, "description": scen.description, "fidelity": fidelity, "vehicle": veh.name,
                "seeds": seeds, "schemes": list(labels), "wall_time_s": wall, "metrics": metrics,
+               "gains": {s: dict(gains[s].provenance) | {"file": gains[s].path} if s in gains
+                         else {"source": "dissertation Table 5.1"} for s in schemes},
                "runs": {k: [str(p.relative_to(out_dir)) for p in v] for k, v in run_dirs.items()}}
     write_atomic(out_dir / "compare.json", json.dumps(summary, indent=2) + "\n")
     return CompareOutcome(out_dir=out_dir, html_path=html_path, md_path=md_path, scenario=scen.name,
