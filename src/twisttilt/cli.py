@@ -1,4 +1,6 @@
-"""Command line: ``twisttilt fly …`` and ``twisttilt scenarios``. Parsing and printing only."""
+"""Command line: ``twisttilt fly``, ``compare``, ``experiments``, ``sweep``, ``tune``, ``scenarios``.
+
+Parsing and printing only."""
 
 from __future__ import annotations
 
@@ -7,10 +9,14 @@ import sys
 from pathlib import Path
 
 from twisttilt.commands import DEFAULT_SCENARIO, charge_section, list_scenarios, new_run_dir, run_fly, summary_table
+from twisttilt.control.gains import load_gains, load_tuned
 from twisttilt.control.schemes import Scheme
 from twisttilt.experiments import run_compare, run_experiments
 from twisttilt.sim.backends import Fidelity
 from twisttilt.sim.effects import Effects
+from twisttilt.studies.sweep import run_sweep
+from twisttilt.studies.tune import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS, run_tune
+from twisttilt.vehicle.variations import PARAMETERS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,6 +43,27 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _add_study_options(p: argparse.ArgumentParser) -> None:
+    """Options that sweeps and tuning share: where the runs go and which engine flies them."""
+    p.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="root seed (numpy SeedSequence)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler address (e.g. tcp://host:8786); default: a local cluster")
+    p.add_argument("--workers", type=_non_negative_int, default=2,
+                   help="local cluster worker processes (default 2; 0 runs serially in this process)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -52,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f"multibody effects to switch off, comma-separated: {', '.join(Effects.names())}")
     fly.add_argument("--on", default="", metavar="EFFECT,...",
                      help="multibody effects to switch on (battery and ideal_actuators are off by default)")
+    fly.add_argument("--gains", type=Path, default=None, metavar="FILE",
+                     help="gain file (twisttilt tune writes one); default: Table 5.1")
 
     cmp = sub.add_parser("compare", help="fly both schemes on one scenario and write report.html / report.md")
     cmp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
@@ -59,6 +88,34 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     cmp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     cmp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+    cmp.add_argument("--gains-12", type=Path, default=None, metavar="FILE", help="gain file for the 12-input scheme")
+    cmp.add_argument("--gains-6", type=Path, default=None, metavar="FILE", help="gain file for the 6-input scheme")
+    cmp.add_argument("--tuned", type=Path, default=None, metavar="DIR",
+                     help="folder with 12-input.toml and 6-input.toml (tune --out DIR): each scheme at its own best")
+
+    swp = sub.add_parser("sweep", help="Monte Carlo: K runs of randomised vehicles on Dask; runs.parquet and plots")
+    swp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
+    swp.add_argument("--runs", type=_positive_int, required=True, help="number of randomised runs K")
+    swp.add_argument("--vary", action="append", default=[], metavar="SPEC",
+                     help="NAME=±X%% or NAME=±X UNIT, repeatable (e.g. mass=±5%%, com_x=±5mm, supply_V=±1V); "
+                          f"names: {', '.join(PARAMETERS)}")
+    swp.add_argument("--controller", default="12-input", choices=[s.value for s in Scheme])
+    swp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
+    swp.add_argument("--gains", type=Path, default=None, metavar="FILE", help="gain file; default: Table 5.1")
+    swp.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                     help="fly only the first S seconds of the scenario")
+    _add_study_options(swp)
+
+    tun = sub.add_parser("tune", help="tune a scheme's gains with Optuna; writes <controller>.toml")
+    tun.add_argument("--controller", required=True, choices=[s.value for s in Scheme])
+    tun.add_argument("--scenario", default=DEFAULT_TUNE_SCENARIO, help="built-in name or a .toml file")
+    tun.add_argument("--trials", type=_positive_int, default=30)
+    tun.add_argument("--seeds", type=_positive_int, default=DEFAULT_TUNE_SEEDS, help="noise seeds per trial")
+    tun.add_argument("--duration", type=_positive_float, default=DEFAULT_TUNE_DURATION_S, metavar="S",
+                     help=f"fly the first S seconds of the scenario (default {DEFAULT_TUNE_DURATION_S:g})")
+    tun.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
+    tun.add_argument("--batch", type=_positive_int, default=4, help="trials asked and flown together")
+    _add_study_options(tun)
 
     exp = sub.add_parser("experiments", help="run the chapter 6 set for both schemes; one report with an index")
     exp.add_argument("--seeds", type=_positive_int, default=1)
@@ -78,9 +135,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<16} {description}")
             return 0
         if args.command == "compare":
+            if args.tuned is not None and (args.gains_12 or args.gains_6):
+                raise ValueError("--tuned DIR and --gains-12/--gains-6 FILE both choose gains; give one of them")
+            gains = load_tuned(args.tuned) if args.tuned is not None else {
+                s: load_gains(p) for s, p in (("12-input", args.gains_12), ("6-input", args.gains_6)) if p}
             out = args.out or new_run_dir(Path("runs"), args.scenario, "compare")
             c = run_compare(scenario=args.scenario, seeds=args.seeds, out=out, fidelity=args.fidelity,
-                            vehicle=args.vehicle, progress=True, charge=charge_section)
+                            vehicle=args.vehicle, progress=True, charge=charge_section, gains=gains)
             print(f"{c.n_runs} runs, {'all completed' if c.completed else f'{c.failures} FAILED'}")
             print(f"wrote {c.html_path} and {c.md_path}")
             return 0 if c.completed else 1
@@ -90,10 +151,31 @@ def main(argv: list[str] | None = None) -> int:
                                 progress=True, charge=charge_section)
             print(f"{len(e.reports)} scenario reports; index: {e.index_html}")
             return 0 if e.completed else 1
+        if args.command == "sweep":
+            out = args.out or new_run_dir(Path("runs"), args.scenario, "sweep")
+            gain_file = load_gains(args.gains) if args.gains is not None else None
+            sw = run_sweep(scenario=args.scenario, runs=args.runs, vary=args.vary, out=out, controller=args.controller,
+                           fidelity=args.fidelity, vehicle=args.vehicle, root_seed=args.seed, gains=gain_file,
+                           duration_s=args.duration, scheduler=args.scheduler, workers=args.workers, progress=True,
+                           command=" ".join(["twisttilt", *(argv if argv is not None else sys.argv[1:])]))
+            print(f"{len(sw.table)} runs, {len(sw.table) - sw.failed} completed, {sw.failed} failed, "
+                  f"{sw.wall_s:.1f} s wall")
+            print(f"wrote {sw.out_dir}/ ({', '.join(p.name for p in sw.files)})")
+            return 0
+        if args.command == "tune":
+            out = args.out or new_run_dir(Path("runs"), args.scenario, f"tune-{args.controller}")
+            t = run_tune(controller=args.controller, out=out, trials=args.trials, scenario=args.scenario,
+                         duration_s=args.duration, seeds=args.seeds, fidelity=args.fidelity, vehicle=args.vehicle,
+                         root_seed=args.seed, batch=args.batch, scheduler=args.scheduler, workers=args.workers,
+                         progress=True, command=" ".join(["twisttilt", *(argv if argv is not None else sys.argv[1:])]))
+            print(f"{args.trials} trials in {t.wall_s:.1f} s; objective {t.best_value:.4g} "
+                  f"(Table 5.1: {t.baseline_value:.4g})")
+            print(f"wrote {t.gains_path} (fly --gains {t.gains_path}; compare --tuned {out})")
+            return 0
         outcome = run_fly(
             scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
             out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
-            effects_on=tuple(e for e in args.on.split(",") if e),
+            effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains,
         )
     except ValueError as e:  # every input error of twisttilt is a ValueError with a full sentence
         print(f"twisttilt: error: {e}", file=sys.stderr)

@@ -1,0 +1,278 @@
+"""Gain tuning with Optuna: each scheme's high-level gains at its own best (issue 6, section 6.5's question).
+
+Search space (:data:`SEARCH_SPACE`): the position PID (x and y share gains, z its own) and the attitude PD
+(roll and pitch share gains, yaw its own) of eq. 5.1–5.2, log-uniform (they are scale parameters) around
+Table 5.1: ¼× to 4× for the position gains and the roll/pitch gains; the yaw damping K_Ω,z from 0.05 to 10
+N·m·s/rad, since Table 5.1's 0.1 gives ζ ≈ 0.02 and critical damping needs ≈ 4.7. The attitude integral gains
+stay 0 and the integral limits stay at Table 5.1's (they are safety limits, not tuning knobs).
+
+Objective of a trial: the mean over ``seeds`` noise seeds of :func:`~twisttilt.studies.engine.tracking_cost`
+(RMS position-error norm in cm + RMS attitude-error norm in degrees; a failed run costs 1000). Default: the
+multibody model with every effect on (the seeds change the sensor noise and dropouts) on the first 20 s of
+``composite-40s`` (translation, yaw and pitch; roll follows at 19 s), 3 seeds. The noise seeds come from
+``SeedSequence(root_seed)``, not 0, 1, 2, so ``compare --seeds K`` (seeds 0 … K−1) judges the tuned gains on
+noise they were not tuned on.
+
+Trials run in batches through the same engine as sweeps: ``batch`` trials are asked from a seeded TPE sampler
+(constant liar, so a batch spreads out), their ``batch × seeds`` flights run on the Dask workers, and the
+trials are told in order. With a fixed batch size the study does not depend on the number of workers.
+Trial 0 is always Table 5.1, so the best gains are never worse than the dissertation's on the objective.
+
+Output (``OUT/<controller>…``, so that both schemes can share one folder for ``compare --tuned OUT``)::
+
+    <controller>.toml           the best gains, with provenance (a gain file, twisttilt.control.gains)
+    <controller>-study.parquet  one row per trial: number, parameters, objective, per-seed costs, state
+    <controller>-history.png    objective per trial and the best so far (Table 5.1 marked)
+    <controller>-tune.json      what ran: scenario, fidelity, seeds, trials, batch, wall time, best, baseline
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from twisttilt.control.gains import GainFile, write_gains
+from twisttilt.control.laws import PID3, HighLevelGains
+from twisttilt.control.schemes import Scheme
+from twisttilt.scenarios import Scenario, load_scenario
+from twisttilt.sim.backends import Fidelity
+from twisttilt.sim.log import write_atomic
+from twisttilt.sim.loop import RunConfig
+from twisttilt.studies.engine import FAILURE_COST, METRIC_COLUMNS, dask_client, flight_row, run_tasks, tracking_cost
+from twisttilt.studies.sweep import shortened
+from twisttilt.vehicle import Vehicle, load_vehicle
+
+DEFAULT_TUNE_SCENARIO = "composite-40s"
+DEFAULT_TUNE_DURATION_S = 20.0
+DEFAULT_TUNE_SEEDS = 3
+
+
+@dataclass(frozen=True, slots=True)
+class GainRange:
+    """One tuned gain: its Table 5.1 value and log-uniform bounds."""
+
+    name: str
+    nominal: float
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        if not 0 < self.low <= self.nominal <= self.high:
+            raise ValueError(f"gain {self.name}: need 0 < low ≤ nominal ≤ high, got {self.low}, {self.nominal}, "
+                             f"{self.high}")
+
+
+def _around(name: str, nominal: float, factor: float = 4.0) -> GainRange:
+    return GainRange(name, nominal, nominal / factor, nominal * factor)
+
+
+_T51 = HighLevelGains.table_5_1()
+SEARCH_SPACE: tuple[GainRange, ...] = (
+    _around("pos_kp_xy", float(_T51.position.kp[0])), _around("pos_kp_z", float(_T51.position.kp[2])),
+    _around("pos_ki_xy", float(_T51.position.ki[0])), _around("pos_ki_z", float(_T51.position.ki[2])),
+    _around("pos_kd_xy", float(_T51.position.kd[0])), _around("pos_kd_z", float(_T51.position.kd[2])),
+    _around("att_kp_rp", float(_T51.attitude.kp[0])), _around("att_kp_yaw", float(_T51.attitude.kp[2])),
+    _around("att_kd_rp", float(_T51.attitude.kd[0])), GainRange("att_kd_yaw", float(_T51.attitude.kd[2]), 0.05, 10.0),
+)
+"""The tuned gains (x = y and roll = pitch share gains), Table 5.1 values and log-uniform bounds."""
+
+
+def gains_from_params(params: dict[str, float]) -> HighLevelGains:
+    """Return the :class:`HighLevelGains` of a trial's parameters (Table 5.1's integral limits and ``att_ki``)."""
+    missing = [g.name for g in SEARCH_SPACE if g.name not in params]
+    if missing:
+        raise ValueError(f"trial parameters lack {missing}")
+    p = params
+
+    def xyz(a: str, b: str) -> np.ndarray:
+        return np.array([p[a], p[a], p[b]], dtype=float)
+
+    return HighLevelGains(
+        position=PID3(kp=xyz("pos_kp_xy", "pos_kp_z"), ki=xyz("pos_ki_xy", "pos_ki_z"),
+                      kd=xyz("pos_kd_xy", "pos_kd_z"), integral_limit=_T51.position.integral_limit),
+        attitude=PID3(kp=xyz("att_kp_rp", "att_kp_yaw"), ki=_T51.attitude.ki,
+                      kd=xyz("att_kd_rp", "att_kd_yaw"), integral_limit=_T51.attitude.integral_limit),
+    )
+
+
+def table_5_1_params() -> dict[str, float]:
+    """Return the trial parameters that reproduce Table 5.1."""
+    return {g.name: g.nominal for g in SEARCH_SPACE}
+
+
+def tune_seeds(root_seed: int, n: int) -> list[int]:
+    """Return the ``n`` noise seeds of a study: ``SeedSequence(root_seed).spawn(n)[j].generate_state(1)``."""
+    return [int(np.random.SeedSequence(root_seed, spawn_key=(j,)).generate_state(1, np.uint32)[0]) for j in range(n)]
+
+
+def objective_run(vehicle: Vehicle, scenario: Scenario, config: RunConfig, params: dict[str, float],
+                  seed: int) -> dict[str, Any]:
+    """Return the flight row (:func:`~twisttilt.studies.engine.flight_row`) of one trial's gains on one seed."""
+    import dataclasses
+
+    row = flight_row(vehicle, scenario, dataclasses.replace(config, gains=gains_from_params(params), seed=seed))
+    return row | {"seed": seed, "cost": tracking_cost(row)}
+
+
+@dataclass(frozen=True, slots=True)
+class TuneOutcome:
+    """What a tuning study found and wrote."""
+
+    gain_file: GainFile
+    gains_path: Path
+    trials: pd.DataFrame
+    best_value: float
+    baseline_value: float
+    wall_s: float
+    files: tuple[Path, ...]
+
+
+def run_tune(
+    *, controller: str, out: Path, trials: int = 30, scenario: str | Path | Scenario = DEFAULT_TUNE_SCENARIO,
+    duration_s: float | None = DEFAULT_TUNE_DURATION_S, seeds: int = DEFAULT_TUNE_SEEDS,
+    fidelity: str = "multibody", vehicle: str | Path | Vehicle = "twist-tilt-quad", root_seed: int = 0,
+    batch: int = 4, scheduler: str | None = None, workers: int = 2, progress: bool = False, command: str = "",
+) -> TuneOutcome:
+    """Tune ``controller``'s gains on ``scenario`` and write the gain file, the study table and its plot.
+
+    ``scheduler``/``workers`` as for :func:`twisttilt.studies.sweep.run_sweep` (0 workers: serially). Input
+    errors raise ``ValueError`` before anything runs.
+    """
+    import optuna
+
+    if controller not in {s.value for s in Scheme}:
+        raise ValueError(f"unknown controller {controller!r}; expected one of {[s.value for s in Scheme]}")
+    if fidelity not in {f.value for f in Fidelity}:
+        raise ValueError(f"unknown fidelity {fidelity!r}; expected one of {[f.value for f in Fidelity]}")
+    for name, v, lo in (("trials", trials, 1), ("seeds", seeds, 1), ("batch", batch, 1), ("workers", workers, 0),
+                        ("root seed", root_seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{name} must be an integer ≥ {lo}, got {v!r}")
+    veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
+    scen = shortened(scenario if isinstance(scenario, Scenario) else load_scenario(scenario), duration_s)
+    if scen.kind != "flight":
+        raise ValueError(f"scenario {scen.name!r} is a {scen.kind} scenario; tuning flies flight scenarios")
+    config = RunConfig(scheme=controller, fidelity=fidelity)
+    noise_seeds = tune_seeds(root_seed, seeds)
+    out_dir = Path(out)
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=root_seed, n_startup_trials=min(10, max(1, trials // 3)),
+                                         constant_liar=True)
+    study_name = f"{controller}-{scen.name}-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}"
+    study = optuna.create_study(direction="minimize", sampler=sampler, study_name=study_name)
+    study.enqueue_trial(table_5_1_params())
+    dists = {g.name: optuna.distributions.FloatDistribution(g.low, g.high, log=True) for g in SEARCH_SPACE}
+
+    def lost(args: tuple, exc: BaseException) -> dict:
+        return {"completed": False, "failure": f"task failed: {type(exc).__name__}: {exc}",
+                **dict.fromkeys(METRIC_COLUMNS, math.nan), "wall_s": math.nan, "seed": args[-1],
+                "cost": FAILURE_COST}
+
+    records: list[dict] = []
+    started = datetime.now(UTC)
+    t0 = time.perf_counter()
+    with _client(scheduler, workers) as client:
+        from tqdm.auto import tqdm
+
+        with tqdm(total=trials, desc=f"tune {controller}", unit="trial", disable=not progress) as bar:
+            while len(records) < trials:
+                asked = [study.ask(dists) for _ in range(min(batch, trials - len(records)))]
+                args = [(veh, scen, config, dict(t.params), s) for t in asked for s in noise_seeds]
+                rows = run_tasks(objective_run, args, client=client, on_error=lost)
+                for j, trial in enumerate(asked):
+                    mine = rows[j * seeds:(j + 1) * seeds]
+                    value = float(np.mean([r["cost"] for r in mine]))
+                    study.tell(trial, value)
+                    records.append({
+                        "number": trial.number, **{f"param_{k}": v for k, v in trial.params.items()},
+                        "value": value, "failed_runs": sum(not r["completed"] for r in mine),
+                        **{f"cost_seed_{s}": r["cost"] for s, r in zip(noise_seeds, mine, strict=True)},
+                        "rms_position_cm": float(np.mean([r["rms_position_cm"] for r in mine])),
+                        "rms_attitude_deg": float(np.mean([r["rms_attitude_deg"] for r in mine])),
+                        "failures": "; ".join(r["failure"] for r in mine if r["failure"]) or None,
+                    })
+                    bar.update(1)
+    wall = time.perf_counter() - t0
+    table = pd.DataFrame(records)
+    best = study.best_trial
+    baseline = float(table.loc[table["number"] == 0, "value"].iloc[0])
+
+    from twisttilt import __version__
+
+    provenance = {
+        "source": "twisttilt tune", "study": study_name, "controller": controller, "scenario": scen.name,
+        "scenario_source": scen.source, "duration_s": scen.duration_s, "fidelity": fidelity,
+        "objective": float(best.value), "objective_table_5_1": baseline,
+        "objective_definition": "mean over seeds of RMS position-error norm (cm) + RMS attitude-error norm (deg); "
+                                f"failed run = {FAILURE_COST:g}",
+        "trials": trials, "best_trial": best.number, "seeds": noise_seeds, "root_seed": root_seed,
+        "sampler": f"TPESampler(seed={root_seed}, constant_liar=True), batch {batch}",
+        "created_utc": started.isoformat(), "package_version": __version__,
+    }
+    gain_file = GainFile(controller, gains_from_params(best.params), provenance)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    gains_path = write_gains(out_dir / f"{controller}.toml", gain_file)
+    gain_file = GainFile(controller, gain_file.gains, provenance, str(gains_path))
+    buf = io.BytesIO()
+    table.to_parquet(buf, index=False)
+    study_path = out_dir / f"{controller}-study.parquet"
+    write_atomic(study_path, buf.getvalue())
+    history_path = save_history(table, out_dir / f"{controller}-history.png",
+                                title=f"tune {controller} on {scen.name} (first {scen.duration_s:g} s, {fidelity}, "
+                                      f"{seeds} seeds)")
+    doc = {"command": command, **provenance, "batch": batch, "wall_time_s": wall,
+           "scheduler": scheduler or (f"LocalCluster({workers} worker processes)" if workers else "serial"),
+           "best_params": dict(best.params), "table_5_1_params": table_5_1_params(),
+           "search_space": [{"name": g.name, "table_5_1": g.nominal, "low": g.low, "high": g.high, "log": True}
+                            for g in SEARCH_SPACE]}
+    json_path = out_dir / f"{controller}-tune.json"
+    write_atomic(json_path, json.dumps(doc, indent=2) + "\n")
+    return TuneOutcome(gain_file=gain_file, gains_path=gains_path, trials=table, best_value=float(best.value),
+                       baseline_value=baseline, wall_s=wall, files=(gains_path, study_path, history_path, json_path))
+
+
+def _client(scheduler: str | None, workers: int):
+    """Return a context giving a Dask client, or None (serial) for 0 local workers and no scheduler."""
+    import contextlib
+
+    if scheduler or workers > 0:
+        return dask_client(scheduler, workers=workers)
+    return contextlib.nullcontext(None)
+
+
+def save_history(table: pd.DataFrame, path: Path, *, title: str = "") -> Path:
+    """Write the optimisation history (objective per trial, best so far, Table 5.1) to ``path``; return it."""
+    import matplotlib.pyplot as plt
+
+    from twisttilt.analysis.plots import _save
+
+    fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
+    v = table["value"].to_numpy(dtype=float)
+    n = table["number"].to_numpy()
+    failed = v >= FAILURE_COST
+    ax.scatter(n[~failed], v[~failed], s=14, color="C0", label="trial")
+    if failed.any():
+        top = np.max(v[~failed]) if (~failed).any() else 1.0
+        ax.scatter(n[failed], np.full(failed.sum(), top), marker="x", color="C3", label="a seed failed (at the top)")
+    ax.step(n, np.minimum.accumulate(v), where="post", color="C1", label="best so far")
+    ax.axhline(v[n == 0][0], color="k", ls="--", lw=1, label=f"Table 5.1 ({v[n == 0][0]:.3g})")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("cost: RMS position (cm) + RMS attitude (°)")
+    if (~failed).any():
+        good = v[~failed]
+        ax.set_ylim(0.9 * good.min(), min(good.max(), 3 * v[n == 0][0]) * 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    _save(fig, path)
+    return path

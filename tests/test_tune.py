@@ -1,0 +1,90 @@
+"""Gain tuning: the search space contains Table 5.1, trial 0 is Table 5.1, the study is reproducible and the
+same on Dask as serially, and tune → fly --gains → compare --tuned works end to end."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from twisttilt.cli import main
+from twisttilt.control.gains import load_gains
+from twisttilt.control.laws import HighLevelGains
+from twisttilt.scenarios import load_scenario
+from twisttilt.sim.loop import RunConfig
+from twisttilt.studies.engine import FAILURE_COST, flight_row, tracking_cost
+from twisttilt.studies.tune import SEARCH_SPACE, gains_from_params, run_tune, table_5_1_params, tune_seeds
+
+SHORT = ('schema = 1\nname = "short"\ndescription = "test"\nduration_s = 3.0\n[slew]\nposition_m_s = 0.2\n'
+         'yaw_rad_s = 0.15\n[[setpoints]]\nt_s = 0.2\nx_m = 0.1\nz_m = 0.2\nyaw_deg = 10.0\n')
+
+
+@pytest.fixture
+def scen(tmp_path):
+    p = tmp_path / "short.toml"
+    p.write_text(SHORT)
+    return p
+
+
+def test_table_5_1_is_inside_the_search_space_and_its_parameters_give_it_back():
+    t = HighLevelGains.table_5_1()
+    g = gains_from_params(table_5_1_params())
+    for law in ("position", "attitude"):
+        for term in ("kp", "ki", "kd", "integral_limit"):
+            np.testing.assert_array_equal(getattr(getattr(g, law), term), getattr(getattr(t, law), term))
+    for r in SEARCH_SPACE:
+        assert r.low < r.nominal < r.high
+    yaw_kd = next(r for r in SEARCH_SPACE if r.name == "att_kd_yaw")
+    # Critical yaw damping with Table 5.1's K_R = 5 and I_zz ≈ 1.1 kg·m² needs K_Ω ≈ 2√(5·1.1) ≈ 4.7: inside.
+    assert yaw_kd.low < 2 * np.sqrt(5 * 1.1) < yaw_kd.high
+
+
+def test_tuning_seeds_are_reproducible_and_not_the_compare_seeds():
+    assert tune_seeds(0, 3) == tune_seeds(0, 3) and tune_seeds(0, 2) == tune_seeds(0, 3)[:2]
+    assert not set(tune_seeds(0, 3)) & {0, 1, 2} and tune_seeds(1, 3) != tune_seeds(0, 3)
+
+
+def test_the_cost_is_rms_position_cm_plus_rms_attitude_deg_and_failure_is_penalised(vehicle, scen):
+    row = flight_row(vehicle, load_scenario(scen), RunConfig())
+    assert tracking_cost(row) == row["rms_position_cm"] + row["rms_attitude_deg"]
+    assert tracking_cost(row | {"completed": False}) == FAILURE_COST
+
+
+def test_a_study_starts_at_table_5_1_is_reproducible_and_does_not_depend_on_the_workers(vehicle, scen, tmp_path):
+    kw = dict(controller="6-input", trials=5, scenario=scen, duration_s=None, seeds=2, fidelity="design",
+              vehicle=vehicle, batch=2, root_seed=4)
+    a = run_tune(out=tmp_path / "a", workers=0, **kw)
+    b = run_tune(out=tmp_path / "b", workers=2, **kw)
+    pd.testing.assert_frame_equal(a.trials, b.trials, check_exact=True)
+    assert len(a.trials) == 5 and list(a.trials["number"]) == [0, 1, 2, 3, 4]
+    # Trial 0 is Table 5.1: its value is the cost of flying Table 5.1 directly.
+    direct = tracking_cost(flight_row(vehicle, load_scenario(scen), RunConfig(scheme="6-input")))
+    assert a.baseline_value == direct == a.trials["value"].iloc[0]
+    assert a.best_value == a.trials["value"].min() <= a.baseline_value
+    # The gain file holds the best trial's gains and says where they came from.
+    g = load_gains(a.gains_path)
+    best = a.trials.loc[a.trials["value"].idxmin()]
+    assert g.controller == "6-input" and g.provenance["best_trial"] == int(best["number"])
+    assert g.gains.attitude.kd[2] == best["param_att_kd_yaw"] and g.gains.position.kp[0] == best["param_pos_kp_xy"]
+    assert g.provenance["objective"] == a.best_value and g.provenance["seeds"] == tune_seeds(4, 2)
+    for f in a.files:
+        assert f.stat().st_size > 0
+    doc = json.loads((tmp_path / "a" / "6-input-tune.json").read_text())
+    assert doc["trials"] == 5 and doc["batch"] == 2 and len(doc["search_space"]) == len(SEARCH_SPACE)
+
+
+def test_tune_then_fly_gains_then_compare_tuned_on_the_command_line(scen, tmp_path, capsys):
+    d = tmp_path / "tuned"
+    for c in ("12-input", "6-input"):
+        assert main(["tune", "--controller", c, "--scenario", str(scen), "--trials", "2", "--seeds", "1",
+                     "--duration", "2", "--fidelity", "design", "--workers", "0", "--out", str(d)]) == 0
+    printed = capsys.readouterr().out
+    assert "Table 5.1:" in printed and f"compare --tuned {d}" in printed
+    assert main(["fly", "--scenario", str(scen), "--fidelity", "design", "--controller", "6-input",
+                 "--gains", str(d / "6-input.toml"), "--out", str(tmp_path / "fly")]) == 0
+    assert main(["compare", "--scenario", str(scen), "--fidelity", "design", "--tuned", str(d),
+                 "--out", str(tmp_path / "cmp")]) == 0
+    assert "each at its own tuned gains" in (tmp_path / "cmp" / "report.md").read_text()
+    assert main(["tune", "--controller", "6-input", "--scenario", str(scen), "--duration", "5", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "--duration 5.0 s: expected a value in (0, 3] s" in capsys.readouterr().err
