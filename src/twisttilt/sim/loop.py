@@ -84,8 +84,10 @@ def fly(
 ) -> RunResult:
     """Return the :class:`RunResult` of flying ``scenario`` with ``vehicle`` under ``config``.
 
-    The controller always models ``vehicle``; the plant is ``plant_vehicle`` when given (a vehicle that
-    differs from the controller's model: a heavier body, other rotor coefficients …).
+    The controller always models ``vehicle``, with ``config.gains`` (Table 5.1 when None); the plant is
+    ``plant_vehicle`` when given (a vehicle that differs from the controller's model: a heavier body, other
+    rotor coefficients …). On the multibody model the ESC's PWM→speed map stays the controller's (``vehicle``'s
+    motor, C_τ and nominal supply), and ``config.sensor_noise_scale`` scales the pose-sensor noise.
 
     The high level runs every ``physics_hz / control_hz`` physics ticks; commands are held in between.
     A run that diverges stops at once and keeps the rows logged so far, with the reason in ``failure``.

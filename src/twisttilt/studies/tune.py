@@ -260,17 +260,24 @@ def save_history(table: pd.DataFrame, path: Path, *, title: str = "") -> Path:
     v = table["value"].to_numpy(dtype=float)
     n = table["number"].to_numpy()
     failed = v >= FAILURE_COST
-    ax.scatter(n[~failed], v[~failed], s=14, color="C0", label="trial")
+    base = v[n == 0][0]
+    # The axis ends at 3× Table 5.1's cost, so that the good trials stay readable; trials above it (and trials
+    # with a failed seed) are drawn on the top edge with their own markers.
+    good = v[~failed]
+    top = min(good.max(), 3 * base) * 1.05 if len(good) else 2 * base
+    shown = ~failed & (v <= top)
+    ax.scatter(n[shown], v[shown], s=14, color="C0", label="trial")
+    above = ~failed & (v > top)
+    if above.any():
+        ax.scatter(n[above], np.full(above.sum(), top), marker="^", color="C0", label="trial above the axis")
     if failed.any():
-        top = np.max(v[~failed]) if (~failed).any() else 1.0
-        ax.scatter(n[failed], np.full(failed.sum(), top), marker="x", color="C3", label="a seed failed (at the top)")
+        ax.scatter(n[failed], np.full(failed.sum(), top), marker="x", color="C3", label="a seed failed")
     ax.step(n, np.minimum.accumulate(v), where="post", color="C1", label="best so far")
-    ax.axhline(v[n == 0][0], color="k", ls="--", lw=1, label=f"Table 5.1 ({v[n == 0][0]:.3g})")
+    ax.axhline(base, color="k", ls="--", lw=1, label=f"Table 5.1 ({base:.3g})")
     ax.set_xlabel("trial")
     ax.set_ylabel("cost: RMS position (cm) + RMS attitude (°)")
-    if (~failed).any():
-        good = v[~failed]
-        ax.set_ylim(0.9 * good.min(), min(good.max(), 3 * v[n == 0][0]) * 1.05)
+    if len(good):
+        ax.set_ylim(0.9 * good.min(), top * 1.02)
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(title)
