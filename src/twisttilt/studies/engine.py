@@ -88,8 +88,9 @@ def dask_client(scheduler: str | None = None, *, workers: int = 2) -> Iterator[A
     """Yield a ``distributed.Client``: to ``scheduler`` (an address) or to a new local cluster of ``workers``.
 
     The local cluster has one single-threaded *process* per worker (MuJoCo and NumPy hold the GIL for much of
-    a step, so threads would not run flights in parallel), no dashboard (no port to collide with), and is shut
-    down on exit. A user's cluster is only disconnected from.
+    a step, so threads would not run flights in parallel), its HTTP server (dashboard) on a free port (so two
+    sweeps on one machine never collide on 8787; ``client.dashboard_link`` says where), and is shut down on exit.
+    A user's cluster is only disconnected from.
     """
     from distributed import Client, LocalCluster
 
@@ -102,7 +103,7 @@ def dask_client(scheduler: str | None = None, *, workers: int = 2) -> Iterator[A
         return
     if workers < 1:
         raise ValueError(f"a local cluster needs at least 1 worker, got {workers}")
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
