@@ -12,7 +12,9 @@ What lives here (DESIGN.md §5–§7; dissertation sections 4.1, 4.2.2, 4.3.1, 5
 - the propeller supply: ideal tether or a sagging battery with coulomb counting.
 
 Every function takes arrays with leading batch axes (one vehicle, one arm or one joint is a batch of shape
-``()``), keyword-only parameters, and returns new state instead of mutating it. SI units throughout.
+``()``), keyword-only parameters, and returns new state instead of mutating it. SI units throughout. The
+propeller and supply functions read their parameter objects only arithmetically, so a ``motor``/``supply``
+whose attributes are arrays broadcastable against the batch gives per-vehicle parameters (a multibody batch).
 
 Physics shared with the MuJoCo model (DESIGN.md §6), which must match these functions exactly:
 
@@ -379,7 +381,7 @@ def esc_duty_for_speed(
     motor volts = duty × *actual* supply voltage, so a sagging battery reaches a lower speed for the same
     duty (section 6.4.2). Speeds the nominal supply cannot reach give duty 1.
     """
-    if nominal_supply_V <= 0:
+    if np.any(np.asarray(nominal_supply_V) <= 0):
         raise ValueError(f"nominal supply must be > 0, got {nominal_supply_V}")
     v = bldc_steady_voltage(omega_rad_s, motor=motor, drag_coefficient=drag_coefficient)
     return _clip(v / nominal_supply_V, 0.0, 1.0)
@@ -395,7 +397,7 @@ def propeller_speed_derivative(
     frictionloss): for ω > 0 it is −k_t I_0; at ω = 0 it holds the rotor until the drive exceeds k_t I_0.
     Spin-up is driven by up to k_t I_max, spin-down only by drag and the no-load loss: Fig. 4.6's asymmetry.
     """
-    if inertia_kg_m2 <= 0:
+    if np.any(np.asarray(inertia_kg_m2) <= 0):
         raise ValueError(f"inertia must be > 0, got {inertia_kg_m2}")
     w = _f(omega)
     kt = motor.torque_constant_N_m_A

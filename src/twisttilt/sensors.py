@@ -320,8 +320,10 @@ def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams) -
     RT = R_WB.swapaxes(-1, -2)
     s = np.empty((*batch, n, _SAMPLE))
     s[..., _P] = p_WB_m[..., None, :] + params._mount @ RT
-    s[..., _Q] = mat2quat_wxyz(R_WB)[..., None, :]
-    wxr = (w_WB_B_rad_s @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
+    # Products with the vehicle axis as the rows of one 2-D matrix product would let BLAS pick kernels by the
+    # batch size, so a vehicle's last bits would depend on n: they are stacked per vehicle (1 × k rows).
+    s[..., _Q] = mat2quat_wxyz(R_WB[..., None, :, :])
+    wxr = (w_WB_B_rad_s[..., None, :] @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
     s[..., _V] = v_WB_m_s[..., None, :] + wxr @ RT
     s[..., _W] = w_WB_B_rad_s[..., None, :]
     s[..., _OK] = 1.0
@@ -370,10 +372,12 @@ def sensor_step(
     p_WB_m: np.ndarray, v_WB_m_s: np.ndarray, R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray,
     state: SensorState, *, params: SensorParams,
     rng: np.random.Generator | Sequence[np.random.Generator] | None,
+    noise_scale: float | np.ndarray | None = None,
 ) -> tuple[SensorReadings, SensorState]:
     """Return (readings arriving this tick, new state) for the TRUE state of B at this sensor tick.
 
-    ``rng`` may be ``None`` only when noise and dropouts are both off.
+    ``rng`` may be ``None`` only when noise and dropouts are both off. ``noise_scale`` (batch shape, or a
+    scalar) multiplies every noise standard deviation per vehicle (domain randomisation); None is 1.
     """
     n, L = params.n_sensors, params.delay_ticks
     batch = state.burst.shape[:-1]
@@ -389,9 +393,12 @@ def sensor_step(
     if params.random:
         z = _draw(rng, batch, n)
         if params.noise:
-            dz = z * params._noise_scale
+            std = params._noise_scale
+            if noise_scale is not None:
+                std = std * np.asarray(noise_scale, dtype=float)[..., None, None]
+            dz = z * std
             # body-side small rotation q ⊗ Exp(δ) (all sensors share the body attitude of sensor 0's slot)
-            Lt = (sample[..., 0, _Q] @ _QLT).reshape(*batch, 4, 4)
+            Lt = (sample[..., :1, _Q] @ _QLT).reshape(*batch, 4, 4)
             sample += dz  # position, velocity and gyro noise (the quaternion slot is overwritten next)
             sample[..., _Q] = _quat_exp(dz[..., _ROTVEC]) @ Lt
         if params.dropouts:
@@ -442,10 +449,10 @@ def fuse(
     # is not used its sign is irrelevant, and so is the other's); with more, the first used one.
     ref = q[..., :1, :] if n <= 2 else (wt.argmax(-1)[..., None] == np.arange(n))[..., None, :] @ q
     qm = (np.where((q * ref).sum(-1) < 0, -wt, wt)[..., None, :] @ q)[..., 0, :]
-    R = quat_wxyz2mat(qm / np.sqrt((qm * qm).sum(-1, keepdims=True)))
+    R = quat_wxyz2mat((qm / np.sqrt((qm * qm).sum(-1, keepdims=True)))[..., None, :])[..., 0, :, :]
     mean = (wt[..., None, :] @ packed)[..., 0, :]
     w_B = mean[..., _W]
-    lever = (wt @ params._mount_skew)  # (..., 12): r̄ and Σ wt_i [r_i]×
+    lever = (wt[..., None, :] @ params._mount_skew)[..., 0, :]  # (..., 12): r̄ and Σ wt_i [r_i]× (stacked)
     r_bar = lever[..., :3]
     wxr = (w_B[..., None, :] @ lever[..., 3:].reshape(*lever.shape[:-1], 3, 3))  # (..., 1, 3) w × r̄
     lever_W = np.concatenate([r_bar[..., None, :], wxr], -2) @ R.swapaxes(-1, -2)

@@ -1,4 +1,4 @@
-"""Multibody plant backend (DESIGN.md §6–7): MuJoCo model + the 500 Hz Python-side actuator models + sensors.
+"""Multibody plant (DESIGN.md §6–7): MuJoCo model + the 500 Hz Python-side actuator models + sensors.
 
 Per physics tick MuJoCo integrates the 13 bodies with native gearmotor, BLDC/ESC and thrust actuators. Every
 ``physics_hz / low_level_hz`` ticks the Python side runs what the MyRIO and the ESC do at 500 Hz: encoder
@@ -6,13 +6,23 @@ quantization → joint PID (Table 5.2, volts) → H-bridge voltage; the ESC's PW
 PWM→speed map times the actual supply voltage; thrust and drag controls ``C_p ω²`` from the propellers'
 actual speeds; the Stribeck friction excess; the battery. The controller sees only the fused pose-sensor
 measurement at 100 Hz.
+
+Batch = single: :class:`MultibodyPlant` holds ``n`` vehicles on one :class:`mujoco.batch.Batch` and runs the
+low level and the sensors on ``(n, …)`` arrays; :class:`MultibodyBackend`, the plant of one :func:`fly` run,
+is its ``n = 1`` case, so there is one implementation. MuJoCo's batch is bit-identical to stepping one
+``MjData`` per simulation at any thread count, and per-vehicle models (mass properties, motor constants,
+rotor coefficients, start position) are compiled from each plant vehicle exactly as a single run compiles
+its own, then handed to the batch with ``Batch.set_models`` (see :class:`MultibodyPlant`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import mujoco
+import mujoco.batch
 import numpy as np
 
 from twisttilt import actuators as act
@@ -22,23 +32,33 @@ from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
 from twisttilt.sensors import SensorParams, fuse, initial_sensor_state, sensor_step
 from twisttilt.sim.effects import Effects
-from twisttilt.vehicle.builder import SENSOR_SITES_B_M, MultibodyOptions, build_model, enclosure_contact
+from twisttilt.vehicle.builder import (
+    ENCLOSURE_LABELS,
+    SENSOR_SITES_B_M,
+    ModelIndex,
+    MultibodyOptions,
+    build_model,
+    enclosure_side_touched,
+)
 from twisttilt.vehicle.params import Vehicle
 
 MAX_STALE_TICKS = 50
 """A run fails when both pose sensors have been silent this many 100 Hz ticks (0.5 s)."""
 
 IDEAL_SERVO_BANDWIDTH_RAD_S = 600.0
+"""Ideal-actuator ablation: joints follow their commands through critically damped servos this fast."""
 
 DERIVATIVE_FILTER_S = 0.004
 """Low-pass on the joint loops' measured rate (assumed): one encoder count per 2 ms tick would otherwise kick
 the stiff Table 5.2 D term by volts."""
-"""Ideal-actuator ablation: joints follow their commands through critically damped servos this fast."""
+
+_TWO_PI = 2.0 * np.pi
+_N_WARNINGS = int(mujoco.mjtWarning.mjNWARNING)
 
 
 @dataclass(frozen=True, slots=True)
 class _Motors:
-    """Per-arm, per-joint gearmotor constants as arrays (n_arms, n_joints)."""
+    """Per-vehicle, per-arm, per-joint gearmotor constants as arrays (n, n_arms, n_joints)."""
 
     kt: np.ndarray
     N: np.ndarray
@@ -49,160 +69,236 @@ class _Motors:
     stribeck_velocity_rad_s: np.ndarray
 
 
-class MultibodyBackend:
-    """The multibody plant with its low-level loops; same four calls as the design backend."""
+def _stack(vehicles: Sequence[Vehicle], arms_of, get) -> np.ndarray:
+    """Return ``get(item)`` over ``arms_of(vehicle)`` stacked per vehicle: (n, …)."""
+    return np.array([[get(x) for x in arms_of(v)] for v in vehicles], dtype=float)
+
+
+def _joint_inertia(arm, j: int) -> float:
+    """Return the inertia about joint j of ``arm`` of everything it moves, at zero angles (from the Vehicle)."""
+    total = 0.0
+    for joint in arm.joints[j:]:
+        total += joint.link.inertia_about_origin_axis(arm.joints[j].axis)
+    total += arm.rotor.link.inertia_about_origin_axis(arm.joints[j].axis)
+    return total
+
+
+def _make_ideal_servos(model: mujoco.MjModel, index: ModelIndex, arms) -> None:
+    """Turn every gearmotor of ``model`` into a stiff, critically damped position servo (ctrl = angle)."""
+    for a, arm in enumerate(arms):
+        for j in range(len(arm.joints)):
+            act_id = index.joint_actuator[a, j]
+            inertia = _joint_inertia(arm, j) + model.dof_armature[index.joint_qvel[a, j]]
+            kp = inertia * IDEAL_SERVO_BANDWIDTH_RAD_S**2
+            kv = 2.0 * inertia * IDEAL_SERVO_BANDWIDTH_RAD_S
+            model.actuator_dyntype[act_id] = mujoco.mjtDyn.mjDYN_NONE
+            model.actuator_gainprm[act_id, :3] = [kp, 0, 0]
+            model.actuator_biasprm[act_id, :3] = [0, -kp, -kv]
+            model.actuator_ctrllimited[act_id] = 0
+            model.actuator_forcelimited[act_id] = 0
+
+
+def plant_model(vehicle: Vehicle, options: MultibodyOptions, effects: Effects) -> tuple[mujoco.MjModel, ModelIndex]:
+    """Return the compiled MuJoCo model of one plant vehicle with the effects' post-compile edits, and its index."""
+    model, index = build_model(vehicle, options)
+    arms = vehicle.arms[:1] if options.single_arm else vehicle.arms
+    if effects.ideal_actuators:
+        _make_ideal_servos(model, index, arms)
+    if not effects.esc_asymmetry:
+        lim = model.actuator_forcerange[index.prop_actuator, 1].copy()
+        model.actuator_forcerange[index.prop_actuator, 0] = -lim
+    return model, index
+
+
+def _same_structure(a: ModelIndex, b: ModelIndex) -> bool:
+    fields = ("joint_qpos", "joint_qvel", "prop_qvel", "joint_actuator", "prop_actuator", "thrust_actuator",
+              "enclosure_sensordata")
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields) and (
+        (a.free_qpos is None) == (b.free_qpos is None))
+
+
+class MultibodyPlant:
+    """``n`` multibody vehicles with their low-level loops and sensors, stepped together; ``(n, …)`` arrays.
+
+    Each vehicle has its own plant (``vehicles[i]``: mass properties, motors, rotor coefficients, supply; all
+    with one structure), start pose ``initial_poses[i]`` ``(6,)`` (position m, ZYX Euler rad), noise stream
+    ``np.random.default_rng(seeds[i])`` and sensor-noise factor ``sensor_noise_scale[i]``. Vehicle i's
+    trajectory depends on nothing else: the batch is bit-identical to one MjData per vehicle, and the
+    Python side is elementwise over the vehicle axis.
+
+    Per-vehicle MuJoCo parameters: each distinct (vehicle, start position) is compiled as a single run would
+    compile it, and the batch runs simulation i on that model (``Batch.set_models``). Expanding model fields
+    (``Batch.expand``) would not do: a different mass also changes ``stat.meaninertia``, which scales the
+    contact solver's tolerance and cannot be expanded, so the platform contact would differ from the single run.
+    """
 
     def __init__(
-        self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
-        platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
-        derivative_filter_s: float | None = None,
+        self, vehicles: Sequence[Vehicle], *, rates, initial_poses: np.ndarray, effects: Effects,
+        seeds: Sequence[int], platform: bool = False, enclosure: bool = False, single_arm: bool = False,
+        low_level_hz: int = 500, derivative_filter_s: float | None = None,
+        sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0,
     ) -> None:
+        n = len(vehicles)
+        if n < 1:
+            raise ValueError("a multibody plant needs at least one vehicle")
         if rates.physics_hz % low_level_hz or low_level_hz % rates.control_hz:
             raise ValueError(
                 f"low-level rate {low_level_hz} Hz must divide the physics rate {rates.physics_hz} Hz and be a "
                 f"multiple of the control rate {rates.control_hz} Hz"
             )
-        self.vehicle = vehicle
+        poses = np.asarray(initial_poses, dtype=float).reshape(n, 6)
+        if len(seeds) != n:
+            raise ValueError(f"expected {n} seeds, got {len(seeds)}")
+        noise_scale = np.broadcast_to(np.asarray(sensor_noise_scale, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(noise_scale) & (noise_scale >= 0)):
+            raise ValueError(f"sensor_noise_scale must be finite and ≥ 0, got {sensor_noise_scale!r}")
+        self.n = n
+        self.vehicles = tuple(vehicles)
+        self.vehicle = vehicles[0]
         self.effects = effects
         self.rates = rates
         self.low_dt_s = 1.0 / low_level_hz
         self.physics_per_low = rates.physics_hz // low_level_hz
         spinning = effects.gyroscopic and not effects.ideal_actuators
-        self.options = MultibodyOptions(
+        base = MultibodyOptions(
             timestep_s=rates.physics_dt_s, offset_masses=effects.offset_masses, friction=effects.friction,
             inductance=effects.inductance and not effects.ideal_actuators, spinning_propellers=spinning,
             platform=platform, enclosure=enclosure, single_arm=single_arm,
-            initial_position_m=tuple(float(x) for x in initial_pose[:3]),
         )
-        self.model, self.index = build_model(vehicle, self.options)
-        self.data = mujoco.MjData(self.model)
-        m, ix = self.model, self.index
-        arms = vehicle.arms[:1] if single_arm else vehicle.arms
+        # One compile per distinct (vehicle, start position): a batch of copies shares one model.
+        cache: dict[tuple, mujoco.MjModel] = {}
+        models = []
+        for i, v in enumerate(vehicles):
+            start = tuple(float(x) for x in poses[i, :3])
+            key = (id(v), start)
+            if key not in cache:
+                cache[key], index = plant_model(v, replace(base, initial_position_m=start), effects)
+                if i == 0:
+                    self.index = index
+                elif not _same_structure(index, self.index):
+                    raise ValueError(f"plant vehicle {i} ({v.name}) has another multibody structure than vehicle 0")
+            models.append(cache[key])
+        self.model = models[0]
+        self.batch = mujoco.batch.Batch(self.model, nsim=n, nthread=1 if n == 1 else threads)
+        if len(cache) > 1:
+            self.batch.set_models(models)
+        b, ix = self.batch, self.index
+        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self.qfrc_applied, self.xfrc_applied = b.bind("qfrc_applied"), b.bind("xfrc_applied")
+        self.qfrc_bias = b.bind("qfrc_bias")
+        self.sensordata = b.bind("sensordata") if ix.enclosure_sensordata.size else None
+        arms_of = (lambda v: v.arms[:1]) if single_arm else (lambda v: v.arms)
+        arms = arms_of(self.vehicle)
         self.arms = arms
         self.n_arms = len(arms)
         self.n_joints = ix.joint_qpos.shape[1]
 
         if ix.free_qpos is not None:
-            self.data.qpos[ix.free_qpos[:3]] = initial_pose[:3]
-            self.data.qpos[ix.free_qpos[3:]] = mat2quat_wxyz(euler_zyx2mat(initial_pose[3:]))
+            self.qpos[:, ix.free_qpos[:3]] = poses[:, :3]
+            self.qpos[:, ix.free_qpos[3:]] = mat2quat_wxyz(euler_zyx2mat(poses[:, None, 3:]))[:, 0]
 
-        motors = [[j.motor for j in a.joints] for a in arms]
+        joints_of = lambda v: [j.motor for a in arms_of(v) for j in a.joints]  # noqa: E731
+        shape = (n, self.n_arms, self.n_joints)
+
+        def per_joint(get) -> np.ndarray:
+            return _stack(vehicles, joints_of, get).reshape(shape)
+
         self.motors = _Motors(
-            kt=np.array([[mo.torque_constant_N_m_A for mo in row] for row in motors]),
-            N=np.array([[mo.gear_ratio for mo in row] for row in motors]),
-            R=np.array([[mo.resistance_ohm for mo in row] for row in motors]),
-            supply_V=np.array([[mo.supply_V for mo in row] for row in motors]),
-            counts=np.array([[mo.encoder_counts_per_rev for mo in row] for row in motors]),
-            stribeck_N_m=np.array([[mo.stribeck_N_m for mo in row] for row in motors]),
-            stribeck_velocity_rad_s=np.array([[mo.stribeck_velocity_rad_s for mo in row] for row in motors]),
+            kt=per_joint(lambda mo: mo.torque_constant_N_m_A), N=per_joint(lambda mo: mo.gear_ratio),
+            R=per_joint(lambda mo: mo.resistance_ohm), supply_V=per_joint(lambda mo: mo.supply_V),
+            counts=per_joint(lambda mo: mo.encoder_counts_per_rev),
+            stribeck_N_m=per_joint(lambda mo: mo.stribeck_N_m),
+            stribeck_velocity_rad_s=per_joint(lambda mo: mo.stribeck_velocity_rad_s),
         )
-        self.gearmotors = motors
-        self.prop_motors = [a.rotor.motor for a in arms]
-        self.C_p = np.array([a.rotor.thrust_coefficient_N_s2 for a in arms])
-        self.C_tau = np.array([a.rotor.drag_coefficient_N_m_s2 for a in arms])
-        self.prop_kt = np.array([pm.torque_constant_N_m_A for pm in self.prop_motors])
-        self.prop_R = np.array([pm.resistance_ohm for pm in self.prop_motors])
-        self.prop_Imax = np.array([pm.current_limit_A for pm in self.prop_motors])
+        self._count_per_rad = self.motors.counts / _TWO_PI
+        self._rad_per_count = _TWO_PI / self.motors.counts
+        # Duck-typed PropellerMotor / Supply with per-vehicle (n, n_arms) / (n,) arrays for the actuator functions.
+        props = lambda v: [a.rotor for a in arms_of(v)]  # noqa: E731
+        self.prop = SimpleNamespace(
+            torque_constant_N_m_A=_stack(vehicles, props, lambda r: r.motor.torque_constant_N_m_A),
+            resistance_ohm=_stack(vehicles, props, lambda r: r.motor.resistance_ohm),
+            current_limit_A=_stack(vehicles, props, lambda r: r.motor.current_limit_A),
+            no_load_current_A=_stack(vehicles, props, lambda r: r.motor.no_load_current_A),
+        )
+        self.C_p = _stack(vehicles, props, lambda r: r.thrust_coefficient_N_s2)
+        self.C_tau = _stack(vehicles, props, lambda r: r.drag_coefficient_N_m_s2)
         # Spinning inertia about the spin axis (propeller + motor bell) for the welded-propeller ablation.
-        self.prop_inertia = np.array([a.rotor.link.inertia_kg_m2[2] + a.rotor.motor.rotor_inertia_kg_m2 for a in arms])
-        self._arrays = vehicle.arrays()
-        self._W = wrench_matrix(vehicle)
-        self.supply = vehicle.supply
+        self.prop_inertia = _stack(vehicles, props, lambda r: r.link.inertia_kg_m2[2] + r.motor.rotor_inertia_kg_m2)
+        self._arrays = self.vehicle.arrays()
+        self._W = np.stack([wrench_matrix(v) for v in vehicles])  # (n, 6, 3 n_arms)
+        self.supply = SimpleNamespace(**{
+            f: np.array([getattr(v.supply, f) for v in vehicles])
+            for f in ("nominal_V", "empty_V", "internal_resistance_ohm", "capacity_Ah")
+        })
         self.nominal_V = self.supply.nominal_V
 
-        if effects.ideal_actuators:
-            self._make_ideal_servos()
-        if not effects.esc_asymmetry:
-            lim = m.actuator_forcerange[ix.prop_actuator, 1].copy()
-            m.actuator_forcerange[ix.prop_actuator, 0] = -lim
-
-        # Table 5.2 gains by joint name, stacked to the (n_arms, n_joints) joint batch.
+        # Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch.
         filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
-        per_joint = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
-        self.loop_gains = act.JointLoopGains(
-            kp=np.array([[g.kp for g in row] for row in per_joint]),
-            ki=np.array([[g.ki for g in row] for row in per_joint]),
-            kd=np.array([[g.kd for g in row] for row in per_joint]),
-            integral_limit_V=np.array([[g.integral_limit_V for g in row] for row in per_joint]),
-            derivative_filter_s=np.array([[g.derivative_filter_s for g in row] for row in per_joint]),
-        )
+        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
+        self.loop_gains = act.JointLoopGains(**{
+            f: np.array([[getattr(g, f) for g in row] for row in gains])
+            for f in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s")
+        })
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
-        mujoco.mj_forward(self.model, self.data)
-        holding_V = self.data.qfrc_bias[self.index.joint_qvel] / (self.motors.N * self.motors.kt / self.motors.R)
-        self.loop_state = act.JointLoopState.initial(self.data.qpos[self.index.joint_qpos], integral_V=holding_V)
-        self.supply_state = act.SupplyState.full()
-        self.stribeck_eps = np.array([
-            [act.stribeck_smoothing_velocity(motor=motors[a][j], inertia_kg_m2=self._joint_inertia(a, j)
-                                             + motors[a][j].armature_kg_m2, dt_s=self.low_dt_s)
-             for j in range(self.n_joints)] for a in range(self.n_arms)
+        b.forward()
+        mo = self.motors
+        holding_V = self.qfrc_bias[:, ix.joint_qvel] / (mo.N * mo.kt / mo.R)
+        self.loop_state = act.JointLoopState.initial(self.qpos[:, ix.joint_qpos], integral_V=holding_V)
+        self.supply_state = act.SupplyState.full((n,))
+        self.stribeck_eps = np.array([[
+            [act.stribeck_smoothing_velocity(motor=a.joints[j].motor, inertia_kg_m2=_joint_inertia(a, j)
+                                             + a.joints[j].motor.armature_kg_m2, dt_s=self.low_dt_s)
+             for j in range(self.n_joints)] for a in arms_of(v)] for v in vehicles
         ])
-        self.joint_ref = np.zeros((self.n_arms, self.n_joints))
-        self.omega_cmd = np.zeros(self.n_arms)
-        self.duty = np.zeros(self.n_arms)
-        self.omega_state = np.zeros(self.n_arms)  # only used when the propellers do not spin in MuJoCo
-        self.terminal_V = self.nominal_V
-        self.prop_current_A = np.zeros(self.n_arms)
-        self.joint_volts = np.zeros((self.n_arms, self.n_joints))
-        self.charge_As = np.zeros(self.n_arms)
-        self.supply_charge_As = 0.0
-        self.force_W = np.zeros(3)
+        self.joint_ref = np.zeros(shape)
+        self.omega_cmd = np.zeros((n, self.n_arms))
+        self.duty = np.zeros((n, self.n_arms))
+        self.omega_state = np.zeros((n, self.n_arms))  # only used when the propellers do not spin in MuJoCo
+        self.terminal_V = self.nominal_V.copy()
+        self.prop_current_A = np.zeros((n, self.n_arms))
+        self.joint_volts = np.zeros(shape)
+        self.charge_As = np.zeros((n, self.n_arms))
+        self.supply_charge_As = np.zeros(n)
         self.time_s = 0.0
-        self._failure: str | None = None
+        self.failures: list[str | None] = [None] * n
+        self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
         self.sensor_params = SensorParams(
             mount_B_m=SENSOR_SITES_B_M, noise=effects.sensor_noise, latency=effects.latency,
             dropouts=effects.dropouts,
         )
-        self.rng = np.random.default_rng(seed)
-        mujoco.mj_forward(self.model, self.data)
+        self.noise_scale = None if np.all(noise_scale == 1.0) else noise_scale
+        gens = [np.random.default_rng(s) for s in seeds]
+        # One vehicle draws from its generator directly; a batch stacks one draw per vehicle's generator.
+        self.rng = gens[0] if n == 1 else gens
         p, v, R, w = self._truth()
         self.sensor_state = initial_sensor_state(p, R, params=self.sensor_params, v_WB_m_s=v, w_WB_B_rad_s=w)
         self.last_measurement: Measurement | None = None
 
-    # ----------------------------------------------------------------------------------------------- set-up
-    def _make_ideal_servos(self) -> None:
-        """Turn every gearmotor into a stiff, critically damped position servo (ctrl = angle)."""
-        m, ix = self.model, self.index
-        for a in range(self.n_arms):
-            for j in range(self.n_joints):
-                act_id = ix.joint_actuator[a, j]
-                dof = ix.joint_qvel[a, j]
-                inertia = self._joint_inertia(a, j) + m.dof_armature[dof]
-                kp = inertia * IDEAL_SERVO_BANDWIDTH_RAD_S**2
-                kv = 2.0 * inertia * IDEAL_SERVO_BANDWIDTH_RAD_S
-                m.actuator_dyntype[act_id] = mujoco.mjtDyn.mjDYN_NONE
-                m.actuator_gainprm[act_id, :3] = [kp, 0, 0]
-                m.actuator_biasprm[act_id, :3] = [0, -kp, -kv]
-                m.actuator_ctrllimited[act_id] = 0
-                m.actuator_forcelimited[act_id] = 0
-
-    def _joint_inertia(self, a: int, j: int) -> float:
-        """Return the inertia about joint (a, j) of everything it moves, at zero angles (from the Vehicle)."""
-        arm = self.arms[a]
-        total = 0.0
-        for joint in arm.joints[j:]:
-            total += joint.link.inertia_about_origin_axis(arm.joints[j].axis)
-        total += arm.rotor.link.inertia_about_origin_axis(arm.joints[j].axis)
-        return total
-
     # ------------------------------------------------------------------------------------------- interface
     def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        ix, d = self.index, self.data
+        ix = self.index
         if ix.free_qpos is None:
-            return np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)
-        q = d.qpos[ix.free_qpos]
-        qd = d.qvel[ix.free_qvel]
-        return q[:3].copy(), qd[:3].copy(), quat_wxyz2mat(q[3:]), qd[3:].copy()
+            z = np.zeros((self.n, 3))
+            return z, z.copy(), np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), z.copy()
+        q = self.qpos[:, ix.free_qpos]
+        qd = self.qvel[:, ix.free_qvel]
+        # (n, 1, 4): a stacked product per vehicle, whose bits cannot depend on n (see sensors._exact_samples)
+        return q[:, :3], qd[:, :3], quat_wxyz2mat(q[:, None, 3:])[:, 0], qd[:, 3:]
 
     def observe(self) -> Measurement:
+        """Return the controller's fused pose-sensor :class:`Measurement` of every vehicle, ``(n, …)``."""
         p, v, R, w = self._truth()
         readings, self.sensor_state = sensor_step(p, v, R, w, self.sensor_state, params=self.sensor_params,
-                                                  rng=self.rng)
+                                                  rng=self.rng, noise_scale=self.noise_scale)
         meas, info = fuse(readings, params=self.sensor_params, previous=self.last_measurement)
-        if int(np.max(info.stale_ticks)) >= MAX_STALE_TICKS and self._failure is None:
-            self._failure = (f"failed at t = {self.time_s:.2f} s: both pose sensors silent for "
-                             f"{int(np.max(info.stale_ticks))} ticks")
+        stale = info.stale_ticks >= MAX_STALE_TICKS
+        if stale.any():
+            for i in np.flatnonzero(stale):
+                if self.failures[i] is None:
+                    self.failures[i] = (f"failed at t = {self.time_s:.2f} s: both pose sensors silent for "
+                                        f"{int(info.stale_ticks[i])} ticks")
         self.last_measurement = meas
         return meas
 
@@ -210,133 +306,222 @@ class MultibodyBackend:
         p, v, R, w = self._truth()
         return Measurement(p, v, R, w)
 
-    def actuate(self, command: Command) -> None:
-        self.set_references(command.joint_rad, command.omega_rad_s)
-
     def set_references(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> None:
-        """Hand new joint-angle and rotor-speed references to the low-level loops and the ESCs."""
-        self.joint_ref = np.asarray(joint_rad, dtype=float).reshape(self.n_arms, self.n_joints)
-        self.omega_cmd = np.asarray(omega_rad_s, dtype=float).reshape(self.n_arms)
+        """Hand new joint-angle ``(n, n_arms, n_joints)`` and rotor-speed ``(n, n_arms)`` references to the loops."""
+        self.joint_ref = np.asarray(joint_rad, dtype=float).reshape(self.joint_ref.shape)
+        self.omega_cmd = np.asarray(omega_rad_s, dtype=float).reshape(self.omega_cmd.shape)
         self.duty = act.esc_duty_for_speed(
-            self.omega_cmd, motor=self.prop_motors[0], drag_coefficient=self.C_tau, nominal_supply_V=self.nominal_V
+            self.omega_cmd, motor=self.prop, drag_coefficient=self.C_tau, nominal_supply_V=self.nominal_V[:, None]
         )
 
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
-        m, d, ix = self.model, self.data, self.index
+        """Step the vehicles still alive ``n_ticks`` physics ticks under external forces ``(n, 3)`` or ``(3,)`` N."""
+        ix = self.index
         if ix.free_qpos is not None:
-            d.xfrc_applied[ix.frame_body, :3] = force_W_N
+            self.xfrc_applied[:, ix.frame_body, :3] = force_W_N
+        ids = None if self.alive.all() else self.alive
         done = 0
         while done < n_ticks:
             self._low_level()
-            mujoco.mj_step(m, d, nstep=self.physics_per_low)
+            try:
+                self.batch.step(ids, nstep=self.physics_per_low)
+            except mujoco.batch.SimulationError as e:
+                for i in e.ids:
+                    if self.failures[i] is None:
+                        self.failures[i] = f"failed at t = {self.time_s:.2f} s: MuJoCo error {self.batch.error(i)}"
+                self.alive[e.ids] = False
+                ids = self.alive
             done += self.physics_per_low
             self.time_s += self.physics_per_low * self.rates.physics_dt_s
         self._check_health()
 
     def _low_level(self) -> None:
-        """One 500 Hz tick of the MyRIO's joint loops and the ESCs (writes data.ctrl and data.qfrc_applied)."""
-        d, ix, e = self.data, self.index, self.effects
-        q = d.qpos[ix.joint_qpos]
-        qd = d.qvel[ix.joint_qvel]
+        """One 500 Hz tick of the MyRIO's joint loops and the ESCs (writes ctrl and qfrc_applied)."""
+        ix, e, mo = self.index, self.effects, self.motors
         if e.ideal_actuators:
-            d.ctrl[ix.joint_actuator] = self.joint_ref
+            self.ctrl[:, ix.joint_actuator] = self.joint_ref
             # Cancel gravity and velocity-product torques on the joints, so the servos hold the commands.
-            d.qfrc_applied[ix.joint_qvel] = d.qfrc_bias[ix.joint_qvel]
+            self.qfrc_applied[:, ix.joint_qvel] = self.qfrc_bias[:, ix.joint_qvel]
         else:
-            measured = act.encoder_angle(q, counts_per_rev=self.motors.counts) if e.encoder_quantization else q
+            q = self.qpos[:, ix.joint_qpos]
+            # act.encoder_angle with the count factors precomputed (same floor(θ·c/2π)·2π/c arithmetic)
+            measured = np.floor(q * self._count_per_rad) * self._rad_per_count if e.encoder_quantization else q
             volts, self.loop_state = act.joint_loop_step(
                 self.joint_ref, measured, self.loop_state, gains=self.loop_gains, dt_s=self.low_dt_s,
-                supply_V=self.motors.supply_V,
+                supply_V=mo.supply_V,
             )
             # The MyRIO writes a quantised PWM duty; the H-bridge turns it into an average voltage.
-            volts = act.quantised_volts(volts, supply_V=self.motors.supply_V)
+            volts = act.quantised_volts(volts, supply_V=mo.supply_V)
             self.joint_volts = volts
-            d.ctrl[ix.joint_actuator] = volts
+            self.ctrl[:, ix.joint_actuator] = volts
             if e.friction:
-                d.qfrc_applied[ix.joint_qvel] = act.stribeck_excess(
-                    qd, excess_N_m=self.motors.stribeck_N_m, velocity_rad_s=self.motors.stribeck_velocity_rad_s,
-                    smoothing_rad_s=self.stribeck_eps,
+                self.qfrc_applied[:, ix.joint_qvel] = act.stribeck_excess(
+                    self.qvel[:, ix.joint_qvel], excess_N_m=mo.stribeck_N_m,
+                    velocity_rad_s=mo.stribeck_velocity_rad_s, smoothing_rad_s=self.stribeck_eps,
                 )
 
-        motor_V = self.duty * self.terminal_V
+        motor_V = self.duty * self.terminal_V[:, None]
         omega = self.rotor_speeds()
-        current = act.bldc_current(motor_V, omega, motor=self.prop_motors[0])
-        if not e.esc_asymmetry:
-            current = np.clip((motor_V - self.prop_kt * omega) / self.prop_R, -self.prop_Imax, self.prop_Imax)
+        p = self.prop
+        if e.esc_asymmetry:
+            current = act.bldc_current(motor_V, omega, motor=p)
+        else:
+            current = act._clip((motor_V - p.torque_constant_N_m_A * omega) / p.resistance_ohm,
+                                -p.current_limit_A, p.current_limit_A)
         self.prop_current_A = current
-        supply_current = float(np.sum(act.esc_supply_current(self.duty, current)))
+        supply_current = act.esc_supply_current(self.duty, current).sum(-1)
         if e.battery:
-            v, self.supply_state = act.supply_step(
+            self.terminal_V, self.supply_state = act.supply_step(
                 self.supply_state, supply_current, supply=self.supply, dt_s=self.low_dt_s
             )
-            self.terminal_V = float(v)
         self.charge_As += current * self.low_dt_s
         self.supply_charge_As += supply_current * self.low_dt_s
 
         if e.ideal_actuators:
-            self.omega_state = self.omega_cmd.copy()
+            self.omega_state[...] = self.omega_cmd
         elif ix.prop_qvel[0] < 0:  # welded propellers: integrate the ESC + rotor ODE here
-            self.omega_state = self._integrate_omega(self.omega_state, motor_V)
+            self.omega_state[...] = self._integrate_omega(self.omega_state, motor_V)
         else:
-            d.ctrl[ix.prop_actuator] = motor_V
+            self.ctrl[:, ix.prop_actuator] = motor_V
         omega = self.rotor_speeds()
-        d.ctrl[ix.thrust_actuator] = self.C_p * omega * omega
+        self.ctrl[:, ix.thrust_actuator] = self.C_p * omega * omega
 
     def _integrate_omega(self, omega: np.ndarray, motor_V: np.ndarray) -> np.ndarray:
         n_sub = 4
         h = self.low_dt_s / n_sub
         for _ in range(n_sub):
             omega = np.maximum(omega + h * act.propeller_speed_derivative(
-                omega, motor_V, inertia_kg_m2=float(self.prop_inertia[0]), motor=self.prop_motors[0],
+                omega, motor_V, inertia_kg_m2=self.prop_inertia, motor=self.prop,
                 drag_coefficient=self.C_tau), 0.0)
         return omega
 
     def rotor_speeds(self) -> np.ndarray:
-        """Return the ``(n_arms,)`` rotor speeds in rad/s (the spin joints' speeds, or the separate state)."""
+        """Return the ``(n, n_arms)`` rotor speeds in rad/s (the spin joints' speeds, or the separate state)."""
         ix = self.index
         if ix.prop_qvel[0] >= 0:
-            return self.data.qvel[ix.prop_qvel].copy()
+            return self.qvel[:, ix.prop_qvel]
         return self.omega_state.copy()
 
     def _check_health(self) -> None:
-        if self._failure is not None:
+        number = self.batch.warning[..., 1]  # mjWarningStat: (lastinfo, number)
+        warned = (number > 0).any(-1)
+        side = enclosure_side_touched(self.sensordata, self.index) if self.sensordata is not None else None
+        if not warned.any() and (side is None or (side < 0).all()):
             return
-        m, d = self.model, self.data
-        for k in range(int(mujoco.mjtWarning.mjNWARNING)):
-            if d.warning[k].number > 0:
-                name = mujoco.mjtWarning(k).name
-                self._failure = f"failed at t = {self.time_s:.2f} s: MuJoCo warning {name}"
-                return
-        side = enclosure_contact(m, d, self.index)
-        if side is not None:
-            self._failure = f"failed at t = {self.time_s:.2f} s: touched the enclosure ({side})"
+        for i in range(self.n):
+            if self.failures[i] is not None or not self.alive[i]:
+                continue
+            if warned[i]:
+                name = mujoco.mjtWarning(int(np.argmax(number[i, :_N_WARNINGS] > 0))).name
+                self.failures[i] = f"failed at t = {self.time_s:.2f} s: MuJoCo warning {name}"
+            elif side is not None and side[i] >= 0:
+                self.failures[i] = (f"failed at t = {self.time_s:.2f} s: touched the enclosure "
+                                    f"({ENCLOSURE_LABELS[side[i]]})")
+
+    def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (joint angles ``(n, n_arms, n_joints)`` rad, rotor speeds ``(n, n_arms)`` rad/s) reached."""
+        return self.qpos[:, self.index.joint_qpos], self.rotor_speeds()
+
+    def applied_wrench_B(self) -> np.ndarray:
+        """Return the ``(n, 6)`` wrench about B in B of the rotors' actual thrust and drag (eq. 4.7–4.9)."""
+        joint, omega = self.actuator_state()
+        q_B = thrust_vectors_B(joint, omega, arms=self._arrays)
+        return (self._W @ q_B.reshape(self.n, -1, 1))[..., 0]
+
+    def log_arrays(self) -> dict[str, np.ndarray]:
+        """Return the extra per-tick signals: joint currents and volts ``(n, n_arms, n_joints)``, prop current,
+        charge and duty ``(n, n_arms)``, supply voltage and charge ``(n,)`` (A, V, A·s)."""
+        mo = self.motors
+        qd = self.qvel[:, self.index.joint_qvel]
+        return {
+            "joint_current_A": (self.joint_volts - mo.kt * mo.N * qd) / mo.R, "joint_volts_V": self.joint_volts,
+            "prop_current_A": self.prop_current_A, "prop_charge_As": self.charge_As.copy(), "esc_duty": self.duty,
+            "supply_V": self.terminal_V, "supply_charge_As": self.supply_charge_As.copy(),
+        }
+
+
+def log_columns(arrays: dict[str, np.ndarray], arms, i: int = 0) -> dict[str, np.ndarray | float]:
+    """Return vehicle i's extra signals of :meth:`MultibodyPlant.log_arrays` under the multibody log's names.
+
+    The vehicle axis is the first: one tick's ``(n, …)`` arrays give scalars, a history's ``(n, K, …)`` columns.
+    """
+    out: dict[str, np.ndarray | float] = {}
+    jc, jv = arrays["joint_current_A"][i], arrays["joint_volts_V"][i]
+    for a, arm in enumerate(arms):
+        for j, joint in enumerate(arm.joints):
+            out[f"{joint.name}_current_A_{a + 1}"] = jc[..., a, j]
+            out[f"{joint.name}_volts_V_{a + 1}"] = jv[..., a, j]
+        out[f"prop_current_A_{a + 1}"] = arrays["prop_current_A"][i][..., a]
+        out[f"prop_charge_As_{a + 1}"] = arrays["prop_charge_As"][i][..., a]
+        out[f"esc_duty_{a + 1}"] = arrays["esc_duty"][i][..., a]
+    out["supply_V"] = arrays["supply_V"][i]
+    out["supply_charge_As"] = arrays["supply_charge_As"][i]
+    return out
+
+
+class MultibodyBackend:
+    """The multibody plant of one run with its low-level loops: the ``n = 1`` :class:`MultibodyPlant`.
+
+    Same four calls as the design backend, on single-vehicle shapes.
+    """
+
+    def __init__(
+        self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
+        platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
+        derivative_filter_s: float | None = None, sensor_noise_scale: float = 1.0,
+    ) -> None:
+        self.plant = MultibodyPlant(
+            [vehicle], rates=rates, initial_poses=np.asarray(initial_pose, dtype=float)[None], effects=effects,
+            seeds=[seed], platform=platform, enclosure=enclosure, single_arm=single_arm,
+            low_level_hz=low_level_hz, derivative_filter_s=derivative_filter_s,
+            sensor_noise_scale=sensor_noise_scale,
+        )
+        pl = self.plant
+        self.vehicle, self.effects, self.rates = vehicle, effects, rates
+        self.model, self.index, self.arms = pl.model, pl.index, pl.arms
+        self.n_arms, self.n_joints, self.physics_per_low = pl.n_arms, pl.n_joints, pl.physics_per_low
+        # Writable views of the vehicle's state rows, for set-ups that poke the state (the bench spins up).
+        self.data = SimpleNamespace(qpos=pl.qpos[0], qvel=pl.qvel[0], ctrl=pl.ctrl[0])
+        self.omega_state = pl.omega_state[0]
+
+    @property
+    def time_s(self) -> float:
+        return self.plant.time_s
+
+    def observe(self) -> Measurement:
+        m = self.plant.observe()
+        return Measurement(m.p_WB_m[0], m.v_WB_m_s[0], m.R_WB[0], m.w_WB_B_rad_s[0])
+
+    def true_state(self) -> Measurement:
+        p, v, R, w = self.plant._truth()
+        return Measurement(p[0], v[0], R[0], w[0])
+
+    def actuate(self, command: Command) -> None:
+        self.plant.set_references(command.joint_rad, command.omega_rad_s)
+
+    def set_references(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> None:
+        """Hand new joint-angle and rotor-speed references to the low-level loops and the ESCs."""
+        self.plant.set_references(joint_rad, omega_rad_s)
+
+    def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
+        self.plant.advance(n_ticks, force_W_N)
+
+    def rotor_speeds(self) -> np.ndarray:
+        """Return the ``(n_arms,)`` rotor speeds in rad/s."""
+        return self.plant.rotor_speeds()[0]
 
     def failure(self) -> str | None:
         """Return why the plant cannot go on (enclosure contact, silent sensors, MuJoCo warning), or None."""
-        return self._failure
+        return self.plant.failures[0]
 
     def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.data.qpos[self.index.joint_qpos].copy(), self.rotor_speeds()
+        joint, omega = self.plant.actuator_state()
+        return joint[0], omega[0]
 
     def applied_wrench_B(self) -> np.ndarray:
         """Return the ``(6,)`` wrench about B in B of the rotors' actual thrust and drag (eq. 4.7–4.9)."""
-        joint, omega = self.actuator_state()
-        q_B = thrust_vectors_B(joint, omega, arms=self._arrays)
-        return q_B.reshape(-1) @ self._W.T
+        return self.plant.applied_wrench_B()[0]
 
     def log_signals(self) -> dict[str, np.ndarray | float]:
         """Return the extra per-tick signals of the multibody plant (currents, supply, charge)."""
-        qd = self.data.qvel[self.index.joint_qvel]
-        mo = self.motors
-        joint_current = (self.joint_volts - mo.kt * mo.N * qd) / mo.R
-        out: dict[str, np.ndarray | float] = {}
-        for a, arm in enumerate(self.arms):
-            for j, joint in enumerate(arm.joints):
-                out[f"{joint.name}_current_A_{a + 1}"] = joint_current[a, j]
-                out[f"{joint.name}_volts_V_{a + 1}"] = self.joint_volts[a, j]
-            out[f"prop_current_A_{a + 1}"] = self.prop_current_A[a]
-            out[f"prop_charge_As_{a + 1}"] = self.charge_As[a]
-            out[f"esc_duty_{a + 1}"] = self.duty[a]
-        out["supply_V"] = self.terminal_V
-        out["supply_charge_As"] = self.supply_charge_As
-        return out
+        return log_columns(self.plant.log_arrays(), self.arms)

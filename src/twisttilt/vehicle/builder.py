@@ -169,6 +169,7 @@ class ModelIndex:
     prop_body: np.ndarray  # (n_arms,) propeller bodies (welded when not spinning)
     vehicle_geoms: np.ndarray  # collision geoms of the vehicle
     enclosure_geoms: np.ndarray  # (5,) in the order of ENCLOSURE_LABELS; empty without enclosure
+    enclosure_sensordata: np.ndarray  # (5,) sensordata addresses of the sides' contact counts; empty without
     platform_geom: int  # -1 without platform
     spin: np.ndarray  # (n_arms,) +1 ccw, -1 cw
     thrust_coefficient_N_s2: np.ndarray  # (n_arms,) C_p, for set_thrust_from_spin
@@ -411,6 +412,11 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
                 pos=(p0 + (ex[lab] + travel) * u).tolist(), quat=_quat_z_to(-u).tolist(),
                 contype=ENCLOSURE_BIT, conaffinity=0, rgba=[0.8, 0.8, 0.8, 0.15],
             )
+            # A native contact sensor per side ("found": how many contacts touch it), so that a batch of
+            # simulations, whose contact lists are not bound, reads the contacts from sensordata.
+            spec.add_sensor(name=f"enclosure_{lab}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                            objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=f"enclosure_{lab}",
+                            intprm=[1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND), 0, 1])
     return spec
 
 
@@ -463,6 +469,7 @@ def model_index(
         free_qpos, free_qvel = np.arange(a, a + 7), np.arange(d, d + 6)
     vgeoms = [g for g in range(model.ngeom) if model.geom_contype[g] == 0 and model.geom_conaffinity[g] != 0]
     enc = [_id(model, O.mjOBJ_GEOM, f"enclosure_{lab}") for lab in ENCLOSURE_LABELS]
+    enc_sensors = [_id(model, O.mjOBJ_SENSOR, f"enclosure_{lab}_contact") for lab in ENCLOSURE_LABELS]
     return ModelIndex(
         free_qpos=free_qpos,
         free_qvel=free_qvel,
@@ -484,6 +491,7 @@ def model_index(
         prop_body=pbody,
         vehicle_geoms=np.array(vgeoms, dtype=np.intp),
         enclosure_geoms=np.array([g for g in enc if g >= 0], dtype=np.intp),
+        enclosure_sensordata=np.array([model.sensor_adr[k] for k in enc_sensors if k >= 0], dtype=np.intp),
         platform_geom=_id(model, O.mjOBJ_GEOM, "platform"),
         spin=np.array([a.rotor.spin for a in arms], dtype=float),
         thrust_coefficient_N_s2=np.array([a.rotor.thrust_coefficient_N_s2 for a in arms]),
@@ -513,6 +521,19 @@ def enclosure_contact(model: mujoco.MjModel, data: mujoco.MjData, index: ModelIn
         if np.any(hit):
             return side
     return None
+
+
+def enclosure_side_touched(sensordata: np.ndarray, index: ModelIndex) -> np.ndarray:
+    """Return ``(...)`` int: the index into :data:`ENCLOSURE_LABELS` of the first side touched, or -1.
+
+    ``sensordata`` is ``(..., nsensordata)`` of the last step (one simulation or a batch); the enclosure's
+    contact sensors count the contacts each side has, which are those :func:`enclosure_contact` reads.
+    """
+    sd = np.asarray(sensordata)
+    if index.enclosure_sensordata.size == 0:
+        return np.full(sd.shape[:-1], -1)
+    touched = sd[..., index.enclosure_sensordata] > 0
+    return np.where(touched.any(-1), touched.argmax(-1), -1)
 
 
 def set_thrust_from_spin(data: mujoco.MjData, index: ModelIndex) -> None:
