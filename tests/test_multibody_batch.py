@@ -8,6 +8,7 @@ import pytest
 
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim import loop
+from twisttilt.sim.effects import Effects
 from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.sim.multibody import MultibodyBackend, MultibodyPlant, log_columns
 from twisttilt.sim.multibody_batch import fly_multibody_batch
@@ -89,9 +90,12 @@ def test_a_batch_of_one_is_the_single_run_bit_for_bit(vehicle, monkeypatch):
         np.testing.assert_array_equal(b[c].to_numpy(), f[c].to_numpy(), err_msg=c)
 
 
-def test_the_plant_of_n_vehicles_is_n_single_plants_bit_for_bit(vehicle):
-    """Open loop (no controller), every effect on, 2 threads: MultibodyPlant(n) ≡ n MultibodyBackends."""
-    cfg = RunConfig(fidelity="multibody")
+@pytest.mark.parametrize("effects", [
+    Effects(), Effects(battery=True, esc_asymmetry=False), Effects(gyroscopic=False, friction=False), Effects.ideal(),
+], ids=["every-effect", "battery-braking-esc", "welded-props-no-friction", "ideal"])
+def test_the_plant_of_n_vehicles_is_n_single_plants_bit_for_bit(vehicle, effects):
+    """Open loop (no controller), 2 threads: MultibodyPlant(n) ≡ n MultibodyBackends, whatever effects are on."""
+    cfg = RunConfig(fidelity="multibody", effects=effects)
     plants, seeds, noise = _plants(vehicle), [1, 2, 3, 4], (1.0, 2.0, 0.5, 1.0)
     pose = np.zeros(6)
     batch = MultibodyPlant(plants, rates=cfg.rates, initial_poses=np.tile(pose, (4, 1)), effects=cfg.effects,
@@ -117,7 +121,7 @@ def test_the_plant_of_n_vehicles_is_n_single_plants_bit_for_bit(vehicle):
         np.testing.assert_array_equal(b.applied_wrench_B(), batch.applied_wrench_B()[i])
         for name, value in b.log_signals().items():
             assert value == log_columns(logs, b.arms, i)[name], name
-    assert batch.true_state().p_WB_m[:, 2].min() > 1e-3  # they flew
+    assert np.linalg.norm(batch.true_state().p_WB_m, axis=1).min() > 5e-4  # they moved off the platform
 
 
 def test_vehicle_i_depends_only_on_its_own_seed(vehicle):

@@ -313,8 +313,11 @@ def _skew_rows(mount: np.ndarray) -> np.ndarray:
     return np.stack([o, -z, y, z, o, -x, -y, x, o], -1)
 
 
-def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams) -> np.ndarray:
-    """Return the packed noise-free samples ``(..., n, 14)`` of all sensors (valid flag set)."""
+def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams, q_WB_wxyz=None) -> np.ndarray:
+    """Return the packed noise-free samples ``(..., n, 14)`` of all sensors (valid flag set).
+
+    ``q_WB_wxyz`` (unit, w ≥ 0) is R_WB's quaternion when the caller has it: it saves mat2quat_wxyz.
+    """
     batch = p_WB_m.shape[:-1]
     n = params._mount.shape[0]
     RT = R_WB.swapaxes(-1, -2)
@@ -322,7 +325,7 @@ def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams) -
     s[..., _P] = p_WB_m[..., None, :] + params._mount @ RT
     # Products with the vehicle axis as the rows of one 2-D matrix product would let BLAS pick kernels by the
     # batch size, so a vehicle's last bits would depend on n: they are stacked per vehicle (1 × k rows).
-    s[..., _Q] = mat2quat_wxyz(R_WB[..., None, :, :])
+    s[..., _Q] = mat2quat_wxyz(R_WB[..., None, :, :]) if q_WB_wxyz is None else q_WB_wxyz[..., None, :]
     wxr = (w_WB_B_rad_s[..., None, :] @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
     s[..., _V] = v_WB_m_s[..., None, :] + wxr @ RT
     s[..., _W] = w_WB_B_rad_s[..., None, :]
@@ -372,12 +375,13 @@ def sensor_step(
     p_WB_m: np.ndarray, v_WB_m_s: np.ndarray, R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray,
     state: SensorState, *, params: SensorParams,
     rng: np.random.Generator | Sequence[np.random.Generator] | None,
-    noise_scale: float | np.ndarray | None = None,
+    noise_scale: float | np.ndarray | None = None, q_WB_wxyz: np.ndarray | None = None,
 ) -> tuple[SensorReadings, SensorState]:
     """Return (readings arriving this tick, new state) for the TRUE state of B at this sensor tick.
 
     ``rng`` may be ``None`` only when noise and dropouts are both off. ``noise_scale`` (batch shape, or a
     scalar) multiplies every noise standard deviation per vehicle (domain randomisation); None is 1.
+    ``q_WB_wxyz`` ``(..., 4)``, optional: the unit quaternion (w ≥ 0) of ``R_WB``, when the caller has it.
     """
     n, L = params.n_sensors, params.delay_ticks
     batch = state.burst.shape[:-1]
@@ -388,7 +392,7 @@ def sensor_step(
         )
     p_WB_m, v_WB_m_s = np.asarray(p_WB_m, dtype=float), np.asarray(v_WB_m_s, dtype=float)
     R_WB, w_WB_B_rad_s = np.asarray(R_WB, dtype=float), np.asarray(w_WB_B_rad_s, dtype=float)
-    sample = _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params)
+    sample = _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params, q_WB_wxyz)
     burst = state.burst
     if params.random:
         z = _draw(rng, batch, n)

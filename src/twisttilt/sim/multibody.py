@@ -187,6 +187,7 @@ class MultibodyPlant:
         self.qfrc_applied, self.xfrc_applied = b.bind("qfrc_applied"), b.bind("xfrc_applied")
         self.qfrc_bias = b.bind("qfrc_bias")
         self.sensordata = b.bind("sensordata") if ix.enclosure_sensordata.size else None
+        self._state_maps()
         arms_of = (lambda v: v.arms[:1]) if single_arm else (lambda v: v.arms)
         arms = arms_of(self.vehicle)
         self.arms = arms
@@ -276,22 +277,59 @@ class MultibodyPlant:
         self.sensor_state = initial_sensor_state(p, R, params=self.sensor_params, v_WB_m_s=v, w_WB_B_rad_s=w)
         self.last_measurement: Measurement | None = None
 
+    def _state_maps(self) -> None:
+        """Precompute columns of the batch's state rows: each 500 Hz tick is one gather and one scatter.
+
+        qpos, qvel, ctrl and qfrc_applied are slices of one ``(n, nstate)`` row array, so the joint angles and
+        rates and the rotor speeds come out in one fancy index and every control goes in with one, instead of
+        a NumPy call (~1 µs each, the cost of a single run's Python side) per field and quantity.
+        """
+        ix, st = self.index, self.batch.state
+
+        def col(view) -> int:
+            return (view.ctypes.data - st.ctypes.data) // st.itemsize
+
+        qpos0, qvel0, ctrl0, qfrc0 = col(self.qpos), col(self.qvel), col(self.ctrl), col(self.qfrc_applied)
+        self._nj = ix.joint_qpos.size
+        spinning = ix.prop_qvel[0] >= 0
+        self._gather = np.concatenate([qpos0 + ix.joint_qpos.ravel(), qvel0 + ix.joint_qvel.ravel()]
+                                      + ([qvel0 + ix.prop_qvel] if spinning else []))
+        self._free = None if ix.free_qpos is None else np.concatenate([qpos0 + ix.free_qpos, qvel0 + ix.free_qvel])
+        # Scatter layout: joint controls, joint torques (friction or bias), ESC volts, thrust controls.
+        e = self.effects
+        parts = [ctrl0 + ix.joint_actuator.ravel()]
+        if e.ideal_actuators or e.friction:
+            parts.append(qfrc0 + ix.joint_qvel.ravel())
+        if spinning and not e.ideal_actuators:
+            parts.append(ctrl0 + ix.prop_actuator)
+        parts.append(ctrl0 + ix.thrust_actuator)
+        self._scatter = np.concatenate(parts)
+
     # ------------------------------------------------------------------------------------------- interface
-    def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        ix = self.index
-        if ix.free_qpos is None:
+    def _truth_q(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the true (p_WB m, v_WB m/s, unit q_WB w first with w ≥ 0, w_B rad/s), each ``(n, …)``."""
+        if self._free is None:
             z = np.zeros((self.n, 3))
-            return z, z.copy(), np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), z.copy()
-        q = self.qpos[:, ix.free_qpos]
-        qd = self.qvel[:, ix.free_qvel]
+            return z, z.copy(), np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy(), z.copy()
+        g = self.batch.state[:, self._free]
+        q = g[:, 3:7]
+        # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
+        # mat2quat_wxyz(R) would give for R below, without its cost.
+        q = q * (np.where(q[:, :1] < 0, -1.0, 1.0) / np.sqrt((q * q).sum(-1, keepdims=True)))
+        return g[:, :3], g[:, 7:10], q, g[:, 10:13]
+
+    def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the true (p_WB m, v_WB m/s, R_WB, w_B rad/s) of every vehicle, ``(n, …)``."""
+        p, v, q, w = self._truth_q()
         # (n, 1, 4): a stacked product per vehicle, whose bits cannot depend on n (see sensors._exact_samples)
-        return q[:, :3], qd[:, :3], quat_wxyz2mat(q[:, None, 3:])[:, 0], qd[:, 3:]
+        return p, v, quat_wxyz2mat(q[:, None])[:, 0], w
 
     def observe(self) -> Measurement:
         """Return the controller's fused pose-sensor :class:`Measurement` of every vehicle, ``(n, …)``."""
-        p, v, R, w = self._truth()
+        p, v, q, w = self._truth_q()
+        R = quat_wxyz2mat(q[:, None])[:, 0]
         readings, self.sensor_state = sensor_step(p, v, R, w, self.sensor_state, params=self.sensor_params,
-                                                  rng=self.rng, noise_scale=self.noise_scale)
+                                                  rng=self.rng, noise_scale=self.noise_scale, q_WB_wxyz=q)
         meas, info = fuse(readings, params=self.sensor_params, previous=self.last_measurement)
         stale = info.stale_ticks >= MAX_STALE_TICKS
         if stale.any():
@@ -337,13 +375,16 @@ class MultibodyPlant:
 
     def _low_level(self) -> None:
         """One 500 Hz tick of the MyRIO's joint loops and the ESCs (writes ctrl and qfrc_applied)."""
-        ix, e, mo = self.index, self.effects, self.motors
+        e, mo, n = self.effects, self.motors, self.n
+        g = self.batch.state[:, self._gather]
+        nj = self._nj
+        q, qd = g[:, :nj].reshape(self.joint_ref.shape), g[:, nj:2 * nj].reshape(self.joint_ref.shape)
+        out = []
         if e.ideal_actuators:
-            self.ctrl[:, ix.joint_actuator] = self.joint_ref
+            out.append(self.joint_ref.reshape(n, -1))
             # Cancel gravity and velocity-product torques on the joints, so the servos hold the commands.
-            self.qfrc_applied[:, ix.joint_qvel] = self.qfrc_bias[:, ix.joint_qvel]
+            out.append(self.qfrc_bias[:, self.index.joint_qvel].reshape(n, -1))
         else:
-            q = self.qpos[:, ix.joint_qpos]
             # act.encoder_angle with the count factors precomputed (same floor(θ·c/2π)·2π/c arithmetic)
             measured = np.floor(q * self._count_per_rad) * self._rad_per_count if e.encoder_quantization else q
             volts, self.loop_state = act.joint_loop_step(
@@ -353,15 +394,16 @@ class MultibodyPlant:
             # The MyRIO writes a quantised PWM duty; the H-bridge turns it into an average voltage.
             volts = act.quantised_volts(volts, supply_V=mo.supply_V)
             self.joint_volts = volts
-            self.ctrl[:, ix.joint_actuator] = volts
+            out.append(volts.reshape(n, -1))
             if e.friction:
-                self.qfrc_applied[:, ix.joint_qvel] = act.stribeck_excess(
-                    self.qvel[:, ix.joint_qvel], excess_N_m=mo.stribeck_N_m,
-                    velocity_rad_s=mo.stribeck_velocity_rad_s, smoothing_rad_s=self.stribeck_eps,
-                )
+                out.append(act.stribeck_excess(
+                    qd, excess_N_m=mo.stribeck_N_m, velocity_rad_s=mo.stribeck_velocity_rad_s,
+                    smoothing_rad_s=self.stribeck_eps,
+                ).reshape(n, -1))
 
         motor_V = self.duty * self.terminal_V[:, None]
-        omega = self.rotor_speeds()
+        spinning = g.shape[1] > 2 * nj
+        omega = g[:, 2 * nj:] if spinning else self.omega_state.copy()
         p = self.prop
         if e.esc_asymmetry:
             current = act.bldc_current(motor_V, omega, motor=p)
@@ -379,12 +421,14 @@ class MultibodyPlant:
 
         if e.ideal_actuators:
             self.omega_state[...] = self.omega_cmd
-        elif ix.prop_qvel[0] < 0:  # welded propellers: integrate the ESC + rotor ODE here
+            omega = self.omega_state
+        elif not spinning:  # welded propellers: integrate the ESC + rotor ODE here
             self.omega_state[...] = self._integrate_omega(self.omega_state, motor_V)
+            omega = self.omega_state
         else:
-            self.ctrl[:, ix.prop_actuator] = motor_V
-        omega = self.rotor_speeds()
-        self.ctrl[:, ix.thrust_actuator] = self.C_p * omega * omega
+            out.append(motor_V)
+        out.append(self.C_p * omega * omega)
+        self.batch.state[:, self._scatter] = np.concatenate(out, axis=1) if len(out) > 1 else out[0]
 
     def _integrate_omega(self, omega: np.ndarray, motor_V: np.ndarray) -> np.ndarray:
         n_sub = 4
@@ -483,6 +527,7 @@ class MultibodyBackend:
         # Writable views of the vehicle's state rows, for set-ups that poke the state (the bench spins up).
         self.data = SimpleNamespace(qpos=pl.qpos[0], qvel=pl.qvel[0], ctrl=pl.ctrl[0])
         self.omega_state = pl.omega_state[0]
+        self._log_order: tuple[tuple[str, ...], np.ndarray] | None = None
 
     @property
     def time_s(self) -> float:
@@ -522,6 +567,17 @@ class MultibodyBackend:
         """Return the ``(6,)`` wrench about B in B of the rotors' actual thrust and drag (eq. 4.7–4.9)."""
         return self.plant.applied_wrench_B()[0]
 
-    def log_signals(self) -> dict[str, np.ndarray | float]:
+    def log_signals(self) -> dict[str, float]:
         """Return the extra per-tick signals of the multibody plant (currents, supply, charge)."""
-        return log_columns(self.plant.log_arrays(), self.arms)
+        arrays = self.plant.log_arrays()
+        if self._log_order is None:
+            # Name each entry once through log_columns (flat positions as values): then a tick is one
+            # concatenate and one gather, not forty scalar indexings.
+            sizes = np.cumsum([0] + [a.size for a in arrays.values()])
+            marks = {k: np.arange(sizes[j], sizes[j + 1]).reshape(a.shape)
+                     for j, (k, a) in enumerate(arrays.items())}
+            cols = log_columns(marks, self.arms)
+            self._log_order = (tuple(cols), np.array([int(v) for v in cols.values()]))
+        names, order = self._log_order
+        flat = np.concatenate([np.ravel(a) for a in arrays.values()])
+        return dict(zip(names, flat[order].tolist(), strict=True))

@@ -148,7 +148,7 @@ def fly_multibody_batch(
     K = len(ref.t_s)
     n_arms, n_joints = memory.joint_rad.shape[-2:]
     p_log = np.full((K, n, 3), np.nan)
-    R_log = np.full((K, n, 3, 3), np.nan)
+    rpy_log = np.full((K, n, 3), np.nan)  # converted per tick: a (K, n, 3, 3) history is 3× larger
     shapes = {"v": (3,), "w": (3,), "p_meas": (3,), "R_meas": (3, 3), "wrench_cmd": (6,), "wrench_applied": (6,),
               "joint_cmd": (n_arms, n_joints), "joint_act": (n_arms, n_joints), "omega_cmd": (n_arms,),
               "omega_act": (n_arms,), "force_W_N": (3,)}
@@ -171,7 +171,7 @@ def fly_multibody_batch(
         cmd, memory = controller_step(meas, reference, memory, params=params)
         plant.set_references(cmd.joint_rad, cmd.omega_rad_s)
         p, v, R, w = plant._truth()
-        p_log[k, alive], R_log[k, alive] = p[alive], R[alive]
+        p_log[k, alive], rpy_log[k, alive] = p[alive], mat2euler_zyx(R[alive])
         np.multiply(scale[:, None], ref.force_W_N[k], out=force)
         if full_log:
             joint_act, omega_act = plant.actuator_state()
@@ -199,7 +199,7 @@ def fly_multibody_batch(
             break
         plant.advance(rates.physics_per_control, force)
     return MultibodyBatchResult(
-        t_s=ref.t_s, p_WB_m=p_log, rpy_rad=mat2euler_zyx(R_log), completed=np.array([f is None for f in failure]),
+        t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=np.array([f is None for f in failure]),
         failure=tuple(failure), rows=rows, seeds=seeds, signals=signals, extras=extras, reference=ref,
         vehicle=vehicle,
     )
