@@ -28,39 +28,47 @@ from twisttilt.sim.multibody_batch import fly_multibody_batch
 from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 
-def bare_rate(n: int, sim_s: float, *, threads: int = 2, vehicle=None) -> float:
-    """Return MuJoCo's bare batched stepping rate of the multibody model in vehicle-s per wall-s."""
+def bare_rate(n: int, sim_s: float, *, threads: int = 2, vehicle=None) -> tuple[float, float]:
+    """Return MuJoCo's bare batched stepping of the multibody model: (vehicle-s per wall-s, per CPU-s)."""
     vehicle = vehicle or load_vehicle()
     model, ix = build_model(vehicle, MultibodyOptions(platform=True))
     batch = mujoco.batch.Batch(model, nsim=n, nthread=1 if n == 1 else threads)
     batch.bind("qvel")[:, ix.prop_qvel] = 410.0
     batch.bind("ctrl")[:, ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
     steps = round(sim_s / model.opt.timestep)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     batch.step(nstep=steps)
-    return n * sim_s / (time.perf_counter() - t0)
+    return n * sim_s / (time.perf_counter() - t0), n * sim_s / (time.process_time() - c0)
 
 
 def measure(n: int, sim_s: float, *, threads: int = 2, repeats: int = 1, scheme: str = "12-input") -> dict:
     """Return the multibody batch's rate and the bare rate for ``n`` vehicles over ``sim_s`` simulated seconds.
 
     Keys: ``n``, ``sim_s``, ``threads``, ``wall_s`` (median), ``vehicle_s_per_wall_s``, ``bare_vehicle_s_per_wall_s``
-    (median, measured in between, same process), ``ratio_to_bare`` and ``completed`` (vehicles that finished).
+    (median, measured in between, same process), ``ratio_to_bare``, ``completed`` (vehicles that finished), and
+    the same per CPU-second of the process (all threads): ``vehicle_s_per_cpu_s``, ``bare_vehicle_s_per_cpu_s``,
+    ``cpu_ratio_to_bare`` — on a shared machine the CPU ratio is the steadier of the two.
     """
     vehicle = load_vehicle()
     scenario = dataclasses.replace(load_scenario("composite-40s"), duration_s=sim_s)
     config = RunConfig(fidelity="multibody", scheme=scheme)
-    walls, bares, completed = [], [], 0
+    walls, cpus, bares, bare_cpus, completed = [], [], [], [], 0
     for _ in range(repeats):
-        bares.append(bare_rate(n, sim_s, threads=threads, vehicle=vehicle))
-        t0 = time.perf_counter()
+        wall_rate, cpu_rate = bare_rate(n, sim_s, threads=threads, vehicle=vehicle)
+        bares.append(wall_rate)
+        bare_cpus.append(cpu_rate)
+        t0, c0 = time.perf_counter(), time.process_time()
         result = fly_multibody_batch(vehicle, scenario, config, n=n, threads=threads)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         completed = int(np.sum(result.completed))
     wall, bare = statistics.median(walls), statistics.median(bares)
+    cpu, bare_cpu = statistics.median(cpus), statistics.median(bare_cpus)
     rate = n * sim_s / wall
     return {"n": n, "sim_s": sim_s, "threads": threads, "wall_s": wall, "vehicle_s_per_wall_s": rate,
-            "bare_vehicle_s_per_wall_s": bare, "ratio_to_bare": rate / bare, "completed": completed}
+            "bare_vehicle_s_per_wall_s": bare, "ratio_to_bare": rate / bare, "completed": completed,
+            "vehicle_s_per_cpu_s": n * sim_s / cpu, "bare_vehicle_s_per_cpu_s": bare_cpu,
+            "cpu_ratio_to_bare": n * sim_s / cpu / bare_cpu}
 
 
 def main() -> None:
@@ -74,11 +82,13 @@ def main() -> None:
     print(f"# multibody batches, composite-40s cut to {args.sim_s:g} s, 12-input, every effect on, "
           f"{args.threads} threads, median of {args.repeats}")
     print()
-    print("| N | vehicle-s per wall-s | bare Batch.step, same N | ratio to bare | completed |")
-    print("|---:|---:|---:|---:|---:|")
+    print("| N | vehicle-s per wall-s | bare Batch.step, same N | ratio to bare | per CPU-s: closed loop / bare "
+          "| completed |")
+    print("|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['n']} | {r['vehicle_s_per_wall_s']:.1f} | {r['bare_vehicle_s_per_wall_s']:.1f} | "
-              f"{r['ratio_to_bare']:.2f} | {r['completed']}/{r['n']} |")
+              f"{r['ratio_to_bare']:.2f} | {r['vehicle_s_per_cpu_s']:.1f} / {r['bare_vehicle_s_per_cpu_s']:.1f} = "
+              f"{r['cpu_ratio_to_bare']:.2f} | {r['completed']}/{r['n']} |")
 
 
 if __name__ == "__main__":

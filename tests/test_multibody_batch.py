@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from twisttilt.scenarios import load_scenario
+from twisttilt.sensors import NormalBlocks
 from twisttilt.sim import loop
 from twisttilt.sim.effects import Effects
 from twisttilt.sim.loop import RunConfig, fly
@@ -176,3 +177,12 @@ def test_batch_rejects_bad_arguments(vehicle):
     with pytest.raises(ValueError, match="another multibody structure"):
         bench = dc.replace(vehicle, arms=vehicle.arms[:3])
         fly_multibody_batch(vehicle, s, MB, n=2, plant_vehicles=[vehicle, bench])
+
+
+def test_block_drawn_noise_streams_are_the_per_tick_draws():
+    gens = [np.random.default_rng(s) for s in (1, 2, 3)]
+    blocks = NormalBlocks([np.random.default_rng(s) for s in (1, 2, 3)], block_ticks=4)
+    for _ in range(10):  # across block boundaries
+        np.testing.assert_array_equal(blocks.next(2), np.stack([g.standard_normal((2, 14)) for g in gens]))
+    with pytest.raises(ValueError, match="drawn for 2 sensors"):
+        blocks.next(3)

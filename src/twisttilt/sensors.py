@@ -278,6 +278,40 @@ def spawn_generators(seed: int | np.random.SeedSequence, count: int) -> tuple[np
     return tuple(np.random.default_rng(c) for c in ss.spawn(count))
 
 
+class NormalBlocks:
+    """Per-vehicle standard-normal streams for :func:`sensor_step`, drawn ``block_ticks`` sensor ticks ahead.
+
+    Tick k of vehicle i gets exactly what ``generators[i].standard_normal((n_sensors, 14))`` would give on its
+    k-th call (a generator fills an array element after element from its bit stream, so one draw of
+    ``(B, n, 14)`` is B successive draws of ``(n, 14)``), for one generator call per vehicle per block instead
+    of one per vehicle per tick — the cost of a large batch's sensors.
+    """
+
+    def __init__(self, generators: Sequence[np.random.Generator], *, block_ticks: int = 64) -> None:
+        if not generators or not all(isinstance(g, np.random.Generator) for g in generators):
+            raise TypeError("NormalBlocks needs one numpy Generator per vehicle")
+        if block_ticks < 1:
+            raise ValueError(f"block_ticks must be ≥ 1, got {block_ticks}")
+        self.generators = tuple(generators)
+        self.block_ticks = int(block_ticks)
+        self._buf: np.ndarray | None = None  # (block_ticks, count, n_sensors, 14)
+        self._k = 0
+
+    def __len__(self) -> int:
+        return len(self.generators)
+
+    def next(self, n_sensors: int) -> np.ndarray:
+        """Return this tick's ``(count, n_sensors, 14)`` standard normals."""
+        if self._buf is not None and self._buf.shape[2] != n_sensors:
+            raise ValueError(f"these streams were drawn for {self._buf.shape[2]} sensors, not {n_sensors}")
+        if self._buf is None or self._k == self._buf.shape[0]:
+            self._buf = np.stack([g.standard_normal((self.block_ticks, n_sensors, _DRAWS)) for g in self.generators],
+                                 axis=1)
+            self._k = 0
+        self._k += 1
+        return self._buf[self._k - 1]
+
+
 # ---------------------------------------------------------------------------------------------- helpers
 
 
@@ -338,6 +372,11 @@ def _draw(rng, batch: tuple[int, ...], n: int) -> np.ndarray:
         return rng.standard_normal((*batch, n, _DRAWS))
     if rng is None:
         raise ValueError("sensor noise or dropouts are on: pass rng (a numpy Generator or one per vehicle)")
+    if isinstance(rng, NormalBlocks):
+        count = math.prod(batch)
+        if len(rng) != count:
+            raise ValueError(f"got {len(rng)} noise streams for a batch of {count} vehicles {batch}")
+        return rng.next(n).reshape(*batch, n, _DRAWS)
     if not isinstance(rng, Sequence):
         raise TypeError(f"rng must be a numpy Generator or a sequence of them, got {type(rng).__name__}")
     count = math.prod(batch)
@@ -374,7 +413,7 @@ def initial_sensor_state(
 def sensor_step(
     p_WB_m: np.ndarray, v_WB_m_s: np.ndarray, R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray,
     state: SensorState, *, params: SensorParams,
-    rng: np.random.Generator | Sequence[np.random.Generator] | None,
+    rng: np.random.Generator | Sequence[np.random.Generator] | NormalBlocks | None,
     noise_scale: float | np.ndarray | None = None, q_WB_wxyz: np.ndarray | None = None,
 ) -> tuple[SensorReadings, SensorState]:
     """Return (readings arriving this tick, new state) for the TRUE state of B at this sensor tick.

@@ -30,7 +30,8 @@ from twisttilt.allocation import wrench_matrix
 from twisttilt.control.schemes import Command, Measurement
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
-from twisttilt.sensors import SensorParams, fuse, initial_sensor_state, sensor_step
+from twisttilt.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
+from twisttilt.sim.clock import Rates
 from twisttilt.sim.effects import Effects
 from twisttilt.vehicle.builder import (
     ENCLOSURE_LABELS,
@@ -133,7 +134,7 @@ class MultibodyPlant:
     """
 
     def __init__(
-        self, vehicles: Sequence[Vehicle], *, rates, initial_poses: np.ndarray, effects: Effects,
+        self, vehicles: Sequence[Vehicle], *, rates: Rates, initial_poses: np.ndarray, effects: Effects,
         seeds: Sequence[int], platform: bool = False, enclosure: bool = False, single_arm: bool = False,
         low_level_hz: int = 500, derivative_filter_s: float | None = None,
         sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0,
@@ -270,9 +271,8 @@ class MultibodyPlant:
             dropouts=effects.dropouts,
         )
         self.noise_scale = None if np.all(noise_scale == 1.0) else noise_scale
-        gens = [np.random.default_rng(s) for s in seeds]
-        # One vehicle draws from its generator directly; a batch stacks one draw per vehicle's generator.
-        self.rng = gens[0] if n == 1 else gens
+        # One stream per vehicle, drawn in blocks of ticks: the numbers of one draw per tick, fewer calls.
+        self.rng = NormalBlocks([np.random.default_rng(s) for s in seeds])
         p, v, R, w = self._truth()
         self.sensor_state = initial_sensor_state(p, R, params=self.sensor_params, v_WB_m_s=v, w_WB_B_rad_s=w)
         self.last_measurement: Measurement | None = None
