@@ -3,7 +3,9 @@
 Run: `.venv/bin/python bench/bench_multibody.py [--repeats N]`. Medians over repeats. The baseline is
 `mujoco.mj_step` on the same compiled model (RK4, 1 ms, with hover thrust and no Python in the loop), in
 the same process; the ratio says what the 500 Hz Python side (joint loops, ESC, thrust update), the
-100 Hz sensors and controller and the logging cost on top of the physics.
+100 Hz sensors and controller and the logging cost on top of the physics. The second row steps the same
+model as the plant does (a one-simulation `mujoco.batch.Batch`, two substeps per 500 Hz call), which is
+the physics floor of the closed loop. The machine is shared: read the ratios, not the absolute factors.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import argparse
 
 import mujoco
+import mujoco.batch
 
 from _common import median_time, print_table
 from twisttilt import load_vehicle
@@ -36,8 +39,17 @@ def main() -> None:
         data.ctrl[ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
         mujoco.mj_step(model, data, nstep=n_steps)
 
+    def bare_batch():
+        batch = mujoco.batch.Batch(model, nsim=1, nthread=1)
+        batch.bind("qvel")[:, ix.prop_qvel] = 410.0
+        batch.bind("ctrl")[:, ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
+        for _ in range(n_steps // 2):
+            batch.step(nstep=2)
+
     bare_s = median_time(bare, args.repeats)
-    rows = [("bare mj_step, same model (baseline)", bare_s)]
+    rows = [("bare mj_step, same model (baseline)", bare_s),
+            ("bare mujoco.batch, n = 1, 2 substeps a call (the plant's stepping)",
+             median_time(bare_batch, args.repeats))]
     for scheme in ("6-input", "12-input"):
         wall = median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
                             args.repeats)
