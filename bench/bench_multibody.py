@@ -11,6 +11,7 @@ the physics floor of the closed loop. The machine is shared: read the ratios, no
 from __future__ import annotations
 
 import argparse
+import statistics
 
 import mujoco
 import mujoco.batch
@@ -46,14 +47,17 @@ def main() -> None:
         for _ in range(n_steps // 2):
             batch.step(nstep=2)
 
-    bare_s = median_time(bare, args.repeats)
-    rows = [("bare mj_step, same model (baseline)", bare_s),
-            ("bare mujoco.batch, n = 1, 2 substeps a call (the plant's stepping)",
-             median_time(bare_batch, args.repeats))]
+    cases = [("bare mj_step, same model (baseline)", bare),
+             ("bare mujoco.batch, n = 1, 2 substeps a call (the plant's stepping)", bare_batch)]
     for scheme in ("6-input", "12-input"):
-        wall = median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
-                            args.repeats)
-        rows.append((f"{scheme} closed loop, every effect on", wall))
+        cases.append((f"{scheme} closed loop, every effect on",
+                      lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s))))
+    # Repeats interleave the cases, so that every case samples the same load of the shared machine.
+    times: dict[str, list[float]] = {name: [] for name, _ in cases}
+    for _ in range(args.repeats):
+        for name, fn in cases:
+            times[name].append(median_time(fn, 1))
+    rows = [(name, statistics.median(times[name])) for name, _ in cases]
 
     print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {1 / model.opt.timestep:.0f} Hz, "
           f"nv = {model.nv}), median of {args.repeats}")

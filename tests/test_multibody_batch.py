@@ -19,8 +19,8 @@ from twisttilt.vehicle.variations import scaled_vehicle
 MB = RunConfig(fidelity="multibody", scheme="6-input")
 
 
-def _short(vehicle_name="composite-40s", duration_s=1.5):
-    return dc.replace(load_scenario(vehicle_name), duration_s=duration_s)
+def _short(name="composite-40s", duration_s=1.5):
+    return dc.replace(load_scenario(name), duration_s=duration_s)
 
 
 def _plants(vehicle):

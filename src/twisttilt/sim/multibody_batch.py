@@ -19,7 +19,7 @@ import numpy as np
 
 from twisttilt.control.schemes import Reference, controller_params, controller_step, initial_memory
 from twisttilt.rotations import mat2euler_zyx
-from twisttilt.scenarios import Scenario, reference_trajectory
+from twisttilt.scenarios import ReferenceTrajectory, Scenario, reference_trajectory
 from twisttilt.sim.log import Log
 from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig, _divergence
 from twisttilt.sim.multibody import MultibodyPlant, log_columns
@@ -47,7 +47,7 @@ class MultibodyBatchResult:
     seeds: tuple[int, ...]
     signals: dict[str, np.ndarray] | None = None  # full_log: the other signals, (K, n, …)
     extras: dict[str, np.ndarray] | None = None  # full_log: MultibodyPlant.log_arrays histories, (K, n, …)
-    reference: object = None  # the ReferenceTrajectory flown
+    reference: ReferenceTrajectory | None = None  # the reference flown (full_log columns)
     vehicle: Vehicle | None = None  # the controller's model (column names)
 
     @property
