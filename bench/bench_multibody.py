@@ -3,14 +3,18 @@
 Run: `.venv/bin/python bench/bench_multibody.py [--repeats N]`. Medians over repeats. The baseline is
 `mujoco.mj_step` on the same compiled model (RK4, 1 ms, with hover thrust and no Python in the loop), in
 the same process; the ratio says what the 500 Hz Python side (joint loops, ESC, thrust update), the
-100 Hz sensors and controller and the logging cost on top of the physics.
+100 Hz sensors and controller and the logging cost on top of the physics. The second row steps the same
+model as the plant does (a one-simulation `mujoco.batch.Batch`, two substeps per 500 Hz call), which is
+the physics floor of the closed loop. The machine is shared: read the ratios, not the absolute factors.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 
 import mujoco
+import mujoco.batch
 
 from _common import median_time, print_table
 from twisttilt import load_vehicle
@@ -36,12 +40,24 @@ def main() -> None:
         data.ctrl[ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
         mujoco.mj_step(model, data, nstep=n_steps)
 
-    bare_s = median_time(bare, args.repeats)
-    rows = [("bare mj_step, same model (baseline)", bare_s)]
+    def bare_batch():
+        batch = mujoco.batch.Batch(model, nsim=1, nthread=1)
+        batch.bind("qvel")[:, ix.prop_qvel] = 410.0
+        batch.bind("ctrl")[:, ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
+        for _ in range(n_steps // 2):
+            batch.step(nstep=2)
+
+    cases = [("bare mj_step, same model (baseline)", bare),
+             ("bare mujoco.batch, n = 1, 2 substeps a call (the plant's stepping)", bare_batch)]
     for scheme in ("6-input", "12-input"):
-        wall = median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
-                            args.repeats)
-        rows.append((f"{scheme} closed loop, every effect on", wall))
+        cases.append((f"{scheme} closed loop, every effect on",
+                      lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s))))
+    # Repeats interleave the cases, so that every case samples the same load of the shared machine.
+    times: dict[str, list[float]] = {name: [] for name, _ in cases}
+    for _ in range(args.repeats):
+        for name, fn in cases:
+            times[name].append(median_time(fn, 1))
+    rows = [(name, statistics.median(times[name])) for name, _ in cases]
 
     print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {1 / model.opt.timestep:.0f} Hz, "
           f"nv = {model.nv}), median of {args.repeats}")

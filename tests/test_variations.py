@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from twisttilt import actuators as act
+from twisttilt.rotations import mat2euler_zyx
 from twisttilt.sim.clock import Rates
 from twisttilt.sim.effects import Effects
 from twisttilt.vehicle import lumped_mass_properties
@@ -149,7 +150,7 @@ def test_a_low_supply_lowers_the_rotor_speed_because_the_esc_map_stays_nominal(v
                              nominal_vehicle=vehicle)
         b.set_references(np.zeros((4, 2)), np.full(4, 300.0))  # below hover thrust: it stays on the platform
         b.advance(1500, np.zeros(3))
-        speeds[name] = (b.rotor_speeds(), b.duty.copy(), b.terminal_V)
+        speeds[name] = (b.rotor_speeds(), b.plant.duty[0].copy(), float(b.plant.terminal_V[0]))
     (w_n, duty_n, v_n), (w_l, duty_l, v_l) = speeds["nominal"], speeds["low"]
     np.testing.assert_array_equal(duty_n, duty_l)  # the controller's map does not know the supply
     assert v_n == vehicle.supply.nominal_V and v_l == pytest.approx(0.9 * vehicle.supply.nominal_V, rel=1e-15)
@@ -160,12 +161,20 @@ def test_a_low_supply_lowers_the_rotor_speed_because_the_esc_map_stays_nominal(v
 
 
 def test_sensor_noise_scale_scales_every_noise_std_of_the_multibody_sensors(vehicle):
+    """Same seed, noise × 2.5: what the controller measures minus the truth is 2.5 times larger (the same
+    normal draws, scaled; small-angle attitude noise maps linearly through the sensors' lever arms)."""
     from twisttilt.sim.multibody import MultibodyBackend
 
     rates = Rates(physics_hz=1000, control_hz=100)
-    b1 = MultibodyBackend(vehicle, rates=rates, initial_pose=np.zeros(6), effects=Effects(), seed=0)
-    b2 = MultibodyBackend(vehicle, rates=rates, initial_pose=np.zeros(6), effects=Effects(), seed=0,
-                          sensor_noise_scale=2.5)
-    for name in ("position_noise_std_m", "attitude_noise_std_rad", "velocity_noise_std_m_s", "gyro_noise_std_rad_s"):
-        assert getattr(b2.sensor_params, name) == 2.5 * getattr(b1.sensor_params, name)
-    assert b2.sensor_params.latency_ticks == b1.sensor_params.latency_ticks
+    effects = dc.replace(Effects(), latency=False, dropouts=False)
+    err = {}
+    for k in (1.0, 2.5):
+        b = MultibodyBackend(vehicle, rates=rates, initial_pose=np.zeros(6), effects=effects, seed=0, platform=True,
+                             sensor_noise_scale=k)
+        b.advance(10, np.zeros(3))
+        m, t = b.observe(), b.true_state()
+        err[k] = (m.p_WB_m - t.p_WB_m, mat2euler_zyx(t.R_WB.T @ m.R_WB))
+    # Second-order terms of the ~1e-3 rad rotation noise leave ~0.3 % of nonlinearity in the fused pose.
+    np.testing.assert_allclose(err[2.5][0], 2.5 * err[1.0][0], rtol=1e-2)
+    np.testing.assert_allclose(err[2.5][1], 2.5 * err[1.0][1], rtol=1e-2)
+    assert np.all(np.abs(err[1.0][0]) > 0) and np.all(np.abs(err[1.0][1]) > 0)

@@ -278,6 +278,40 @@ def spawn_generators(seed: int | np.random.SeedSequence, count: int) -> tuple[np
     return tuple(np.random.default_rng(c) for c in ss.spawn(count))
 
 
+class NormalBlocks:
+    """Per-vehicle standard-normal streams for :func:`sensor_step`, drawn ``block_ticks`` sensor ticks ahead.
+
+    Tick k of vehicle i gets exactly what ``generators[i].standard_normal((n_sensors, 14))`` would give on its
+    k-th call (a generator fills an array element after element from its bit stream, so one draw of
+    ``(B, n, 14)`` is B successive draws of ``(n, 14)``), for one generator call per vehicle per block instead
+    of one per vehicle per tick — the cost of a large batch's sensors.
+    """
+
+    def __init__(self, generators: Sequence[np.random.Generator], *, block_ticks: int = 64) -> None:
+        if not generators or not all(isinstance(g, np.random.Generator) for g in generators):
+            raise TypeError("NormalBlocks needs one numpy Generator per vehicle")
+        if block_ticks < 1:
+            raise ValueError(f"block_ticks must be ≥ 1, got {block_ticks}")
+        self.generators = tuple(generators)
+        self.block_ticks = int(block_ticks)
+        self._buf: np.ndarray | None = None  # (block_ticks, count, n_sensors, 14)
+        self._k = 0
+
+    def __len__(self) -> int:
+        return len(self.generators)
+
+    def next(self, n_sensors: int) -> np.ndarray:
+        """Return this tick's ``(count, n_sensors, 14)`` standard normals."""
+        if self._buf is not None and self._buf.shape[2] != n_sensors:
+            raise ValueError(f"these streams were drawn for {self._buf.shape[2]} sensors, not {n_sensors}")
+        if self._buf is None or self._k == self._buf.shape[0]:
+            self._buf = np.stack([g.standard_normal((self.block_ticks, n_sensors, _DRAWS)) for g in self.generators],
+                                 axis=1)
+            self._k = 0
+        self._k += 1
+        return self._buf[self._k - 1]
+
+
 # ---------------------------------------------------------------------------------------------- helpers
 
 
@@ -313,15 +347,20 @@ def _skew_rows(mount: np.ndarray) -> np.ndarray:
     return np.stack([o, -z, y, z, o, -x, -y, x, o], -1)
 
 
-def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams) -> np.ndarray:
-    """Return the packed noise-free samples ``(..., n, 14)`` of all sensors (valid flag set)."""
+def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams, q_WB_wxyz=None) -> np.ndarray:
+    """Return the packed noise-free samples ``(..., n, 14)`` of all sensors (valid flag set).
+
+    ``q_WB_wxyz`` (unit, w ≥ 0) is R_WB's quaternion when the caller has it: it saves mat2quat_wxyz.
+    """
     batch = p_WB_m.shape[:-1]
     n = params._mount.shape[0]
     RT = R_WB.swapaxes(-1, -2)
     s = np.empty((*batch, n, _SAMPLE))
     s[..., _P] = p_WB_m[..., None, :] + params._mount @ RT
-    s[..., _Q] = mat2quat_wxyz(R_WB)[..., None, :]
-    wxr = (w_WB_B_rad_s @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
+    # Products with the vehicle axis as the rows of one 2-D matrix product would let BLAS pick kernels by the
+    # batch size, so a vehicle's last bits would depend on n: they are stacked per vehicle (1 × k rows).
+    s[..., _Q] = mat2quat_wxyz(R_WB[..., None, :, :]) if q_WB_wxyz is None else q_WB_wxyz[..., None, :]
+    wxr = (w_WB_B_rad_s[..., None, :] @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
     s[..., _V] = v_WB_m_s[..., None, :] + wxr @ RT
     s[..., _W] = w_WB_B_rad_s[..., None, :]
     s[..., _OK] = 1.0
@@ -333,6 +372,11 @@ def _draw(rng, batch: tuple[int, ...], n: int) -> np.ndarray:
         return rng.standard_normal((*batch, n, _DRAWS))
     if rng is None:
         raise ValueError("sensor noise or dropouts are on: pass rng (a numpy Generator or one per vehicle)")
+    if isinstance(rng, NormalBlocks):
+        count = math.prod(batch)
+        if len(rng) != count:
+            raise ValueError(f"got {len(rng)} noise streams for a batch of {count} vehicles {batch}")
+        return rng.next(n).reshape(*batch, n, _DRAWS)
     if not isinstance(rng, Sequence):
         raise TypeError(f"rng must be a numpy Generator or a sequence of them, got {type(rng).__name__}")
     count = math.prod(batch)
@@ -369,11 +413,14 @@ def initial_sensor_state(
 def sensor_step(
     p_WB_m: np.ndarray, v_WB_m_s: np.ndarray, R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray,
     state: SensorState, *, params: SensorParams,
-    rng: np.random.Generator | Sequence[np.random.Generator] | None,
+    rng: np.random.Generator | Sequence[np.random.Generator] | NormalBlocks | None,
+    noise_scale: float | np.ndarray | None = None, q_WB_wxyz: np.ndarray | None = None,
 ) -> tuple[SensorReadings, SensorState]:
     """Return (readings arriving this tick, new state) for the TRUE state of B at this sensor tick.
 
-    ``rng`` may be ``None`` only when noise and dropouts are both off.
+    ``rng`` may be ``None`` only when noise and dropouts are both off. ``noise_scale`` (batch shape, or a
+    scalar) multiplies every noise standard deviation per vehicle (domain randomisation); None is 1.
+    ``q_WB_wxyz`` ``(..., 4)``, optional: the unit quaternion (w ≥ 0) of ``R_WB``, when the caller has it.
     """
     n, L = params.n_sensors, params.delay_ticks
     batch = state.burst.shape[:-1]
@@ -384,14 +431,17 @@ def sensor_step(
         )
     p_WB_m, v_WB_m_s = np.asarray(p_WB_m, dtype=float), np.asarray(v_WB_m_s, dtype=float)
     R_WB, w_WB_B_rad_s = np.asarray(R_WB, dtype=float), np.asarray(w_WB_B_rad_s, dtype=float)
-    sample = _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params)
+    sample = _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params, q_WB_wxyz)
     burst = state.burst
     if params.random:
         z = _draw(rng, batch, n)
         if params.noise:
-            dz = z * params._noise_scale
+            std = params._noise_scale
+            if noise_scale is not None:
+                std = std * np.asarray(noise_scale, dtype=float)[..., None, None]
+            dz = z * std
             # body-side small rotation q ⊗ Exp(δ) (all sensors share the body attitude of sensor 0's slot)
-            Lt = (sample[..., 0, _Q] @ _QLT).reshape(*batch, 4, 4)
+            Lt = (sample[..., :1, _Q] @ _QLT).reshape(*batch, 4, 4)
             sample += dz  # position, velocity and gyro noise (the quaternion slot is overwritten next)
             sample[..., _Q] = _quat_exp(dz[..., _ROTVEC]) @ Lt
         if params.dropouts:
@@ -442,10 +492,10 @@ def fuse(
     # is not used its sign is irrelevant, and so is the other's); with more, the first used one.
     ref = q[..., :1, :] if n <= 2 else (wt.argmax(-1)[..., None] == np.arange(n))[..., None, :] @ q
     qm = (np.where((q * ref).sum(-1) < 0, -wt, wt)[..., None, :] @ q)[..., 0, :]
-    R = quat_wxyz2mat(qm / np.sqrt((qm * qm).sum(-1, keepdims=True)))
+    R = quat_wxyz2mat((qm / np.sqrt((qm * qm).sum(-1, keepdims=True)))[..., None, :])[..., 0, :, :]
     mean = (wt[..., None, :] @ packed)[..., 0, :]
     w_B = mean[..., _W]
-    lever = (wt @ params._mount_skew)  # (..., 12): r̄ and Σ wt_i [r_i]×
+    lever = (wt[..., None, :] @ params._mount_skew)[..., 0, :]  # (..., 12): r̄ and Σ wt_i [r_i]× (stacked)
     r_bar = lever[..., :3]
     wxr = (w_B[..., None, :] @ lever[..., 3:].reshape(*lever.shape[:-1], 3, 3))  # (..., 1, 3) w × r̄
     lever_W = np.concatenate([r_bar[..., None, :], wxr], -2) @ R.swapaxes(-1, -2)
