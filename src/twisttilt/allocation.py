@@ -23,7 +23,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.kinematics import JointLimits, _ik_xy, _require_ik, _thrust_vectors_B_xy, joint_limits
+from twisttilt.kinematics import (
+    JointLimits,
+    _ik_xy,
+    _require_ik,
+    _thrust_vectors_B_xy,
+    block_diagonal,
+    joint_limits,
+)
 from twisttilt.rotations import skew
 from twisttilt.vehicle.params import ArmArrays, Vehicle
 
@@ -110,7 +117,9 @@ class AllocationModel:
     W: np.ndarray  # (6, 3n) wrench map, eq. 5.8
     W_pinv: np.ndarray  # (3n, 6) right pseudo-inverse Wᵀ(WWᵀ)⁻¹, eq. 5.11
     W_pinv_A: np.ndarray  # (3n, 6) blockdiag(R_BA,iᵀ) W⁺: U ↦ stacked q_i in the arm frames
+    W_pinv_A_T: np.ndarray  # (6, 3n) its transpose, contiguous: a batch of U (rows) times it is one GEMM
     R_AB: np.ndarray  # (n, 3, 3) body → arm rotations
+    R_BA_block_T: np.ndarray  # (3n, 3n) block_diagonal(R_BA)ᵀ: stacked arm-frame vectors → B, one product
     omega_max_rad_s: np.ndarray  # (n,)
     omega2_max_rad2_s2: np.ndarray  # (n,)
     omega2_clip_low: np.ndarray  # (n,) ω² below this is reported as clipped (saturated): −1e-9 ω²_max
@@ -169,7 +178,9 @@ def allocation_model(
         W=W,
         W_pinv=W_pinv,
         W_pinv_A=W_pinv_A,
+        W_pinv_A_T=np.ascontiguousarray(W_pinv_A.T),
         R_AB=R_AB,
+        R_BA_block_T=np.ascontiguousarray(block_diagonal(arms.R_BA).T),
         omega_max_rad_s=w_max,
         omega2_max_rad2_s2=w_max * w_max,
         omega2_clip_low=-_CLIP_TOL * w_max * w_max,
@@ -203,7 +214,9 @@ def allocate_12(
     U = np.asarray(U, dtype=float)
     batch = U.shape[:-1]
     n = model.n_arms
-    q_A = (model.W_pinv_A @ U[..., None]).reshape(*batch, n, 3)
+    # einsum, not BLAS: a GEMM's FMA kernels round a batch row differently from a single vector, and the
+    # allocators are bit-identical for one vehicle and for a batch (tests/test_allocation.py).
+    q_A = np.einsum("...j,jk->...k", U, model.W_pinv_A_T).reshape(*batch, n, 3)
     joint, omega, clamped = _ik_xy(q_A, _prev(prev_joint_rad, batch, n), model.limits)
     fast = omega > model.omega_max_rad_s
     omega = np.minimum(omega, model.omega_max_rad_s)
@@ -211,7 +224,7 @@ def allocate_12(
     return AllocationResult(
         joint_rad=joint,
         omega_rad_s=omega,
-        q_B=_thrust_vectors_B_xy(joint, omega * omega, model.arms.R_BA),
+        q_B=_thrust_vectors_B_xy(joint, omega * omega, model.R_BA_block_T),
         saturated=np.logical_or.reduce(fast | clamped, axis=-1),
         singular=np.zeros(batch, dtype=bool),
         phi_rad=zeros,
@@ -277,7 +290,7 @@ def allocate_6(
         # No joint can be clamped and the IK reaches n to within LOCK_EPS_RAD: the thrusts are ω² n.
         q_B = omega2[..., None] * n_B[..., None, :]
     else:
-        q_B = _thrust_vectors_B_xy(joint, omega2, model.arms.R_BA)
+        q_B = _thrust_vectors_B_xy(joint, omega2, model.R_BA_block_T)
     return AllocationResult(
         joint_rad=joint,
         omega_rad_s=np.sqrt(omega2),

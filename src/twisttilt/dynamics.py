@@ -8,12 +8,12 @@ itself; the regulated point is the body origin B.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from twisttilt.kinematics import thrust_vectors_B
-from twisttilt.rotations import cross, quat_wxyz2mat, skew
+from twisttilt.kinematics import thrust_direction
+from twisttilt.rotations import _CYC1, _CYC2, _QUAT_TO_MAT, skew
 from twisttilt.vehicle.params import ArmArrays, Vehicle, lumped_mass_properties
 
 
@@ -23,7 +23,8 @@ class DesignPlant:
 
     For one vehicle the fields have the shapes noted; for a batch of n vehicles that share a geometry
     (:func:`design_plant_batch`) every mass-property and wrench field gains a leading ``(n,)`` axis
-    (``mass_kg`` becomes ``(n, 1)``), so that the same functions step per-vehicle plants.
+    (``mass_kg`` becomes ``(n, 1)``), so that the same functions step per-vehicle plants. The fields after
+    ``com_skew_T`` are derived in ``__post_init__`` (products the integrator would otherwise redo every stage).
     """
 
     arms: ArmArrays
@@ -34,6 +35,38 @@ class DesignPlant:
     gravity_W_m_s2: np.ndarray  # (3,)
     wrench_matrix: np.ndarray  # (6, 3n_arms), eq. 5.8 about the B origin
     com_skew_T: np.ndarray  # (3, 3) transpose of [c]×, so that u @ com_skew_T = c × u
+    inverse_mass_kg: np.ndarray = field(init=False, repr=False, compare=False)  # (1,) or (n,): 1/m
+    com_cols_m: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 1) or (3, n): c as columns
+    com_skew: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 3) [c]×
+    gyro_form: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 9): I⁻¹(Ω × IΩ) = G vec(Ω Ωᵀ)
+    wrench_matrix_A: np.ndarray = field(init=False, repr=False, compare=False)  # (6, 3n): W blockdiag(R_BA)
+    gravity_cols: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 1) gravity as a column
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.com_B_m, dtype=float)
+        set_ = object.__setattr__
+        set_(self, "inverse_mass_kg", 1.0 / np.reshape(np.asarray(self.mass_kg, dtype=float), -1))
+        set_(self, "com_cols_m", np.ascontiguousarray(np.reshape(c, (-1, 3)).T))
+        set_(self, "com_skew", np.ascontiguousarray(np.swapaxes(self.com_skew_T, -1, -2)))
+        # Ω × IΩ is a quadratic form in Ω: (Ω × IΩ)_i = Σ_jl (Σ_a ε_ija I_al) Ω_j Ω_l.
+        G = np.einsum("ija,...al->...ijl", _LEVI_CIVITA, self.inertia_com_B_kg_m2)
+        G = G.reshape(*G.shape[:-3], 3, 9)
+        set_(self, "gyro_form", np.ascontiguousarray(self.inverse_inertia_com_B @ G))
+        n = self.arms.R_BA.shape[0]
+        W = np.asarray(self.wrench_matrix, dtype=float)
+        WA = (W.reshape(*W.shape[:-1], n, 3)[..., None, :] @ self.arms.R_BA).reshape(W.shape)
+        set_(self, "wrench_matrix_A", np.ascontiguousarray(WA))
+        set_(self, "gravity_cols", np.asarray(self.gravity_W_m_s2, dtype=float).reshape(3, 1))
+
+
+def _levi_civita() -> np.ndarray:
+    e = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        e[i, j, k], e[i, k, j] = 1.0, -1.0
+    return e
+
+
+_LEVI_CIVITA = _levi_civita()
 
 
 def design_plant(vehicle: Vehicle, *, offset_masses: bool = False) -> DesignPlant:
@@ -81,20 +114,41 @@ def design_plant_batch(vehicles, *, offset_masses: bool = False) -> DesignPlant:
     )
 
 
-def _apply(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Return ``M v`` over the last axis for M ``(k, m)`` shared or ``(..., k, m)`` per batch element."""
-    return (M @ v[..., None])[..., 0]
+# The integrator works on the state as columns, xs = x.reshape(-1, 13).T of shape (13, M): every component
+# is then a contiguous row of M vehicles, so each numpy call runs one long inner loop instead of M loops of
+# length 3 (10× cheaper at M = 1024), and products with constant matrices are single GEMMs. One vehicle is
+# M = 1; the public functions take and return (..., 13) as everywhere else.
+
+
+def _lin(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Return ``A v`` ``(k, M)`` for columns ``v`` ``(j, M)``: A ``(k, j)`` shared or ``(M, k, j)`` per vehicle."""
+    if A.ndim == 2:
+        return A @ v
+    return np.einsum("mkj,jm->km", A, v)
+
+
+def _cols(a: np.ndarray, batch: tuple[int, ...], k: int) -> np.ndarray:
+    """Return ``a`` broadcast to ``(*batch, k)`` as columns ``(k, M)`` (a view where possible)."""
+    return np.broadcast_to(a, (*batch, k)).reshape(-1, k).T
 
 
 def rotor_wrench_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, plant: DesignPlant) -> np.ndarray:
-    """Return the ``(..., 6)`` wrench (u_F in N, u_τ in N·m about B, both in B) of the rotors (eq. 4.7–4.9)."""
-    q_B = thrust_vectors_B(joint_rad, omega_rad_s, arms=plant.arms)
-    flat = q_B.reshape(*q_B.shape[:-2], -1)
-    return _apply(plant.wrench_matrix, flat)
+    """Return the ``(..., 6)`` wrench (u_F in N, u_τ in N·m about B, both in B) of the rotors (eq. 4.7–4.9).
+
+    ``U = W blockdiag(R_BA) (ω_i² t_i)``: the arm rotations are folded into W once per plant, so the batch
+    needs one matrix product on the arm-frame thrust vectors.
+    """
+    t_A = thrust_direction(joint_rad, joint_axes=plant.arms.joint_axes)
+    w = np.asarray(omega_rad_s, dtype=float)
+    flat = (t_A * (w * w)[..., None]).reshape(*t_A.shape[:-2], -1)
+    WA = plant.wrench_matrix_A
+    if WA.ndim == 2:
+        return flat @ WA.T
+    return np.einsum("...k,...jk->...j", flat, WA)
 
 
 def _quat_rate_form() -> np.ndarray:
-    """Return T ``(12, 4)`` with ``q̇ = (q wᵀ).ravel() @ T`` = ½ q ⊗ (0, w) for a body rate w (w first)."""
+    """Return T ``(4, 12)`` with ``q̇ = T vec(q Ωᵀ)`` = ½ q ⊗ (0, Ω) for a body rate Ω (w first)."""
     T = np.zeros((4, 3, 4))
     qw, qx, qy, qz = range(4)
     wx, wy, wz = range(3)
@@ -106,10 +160,55 @@ def _quat_rate_form() -> np.ndarray:
     }.items():
         for k, m, c in terms:
             T[k, m, out] = 0.5 * c
-    return T.reshape(12, 4)
+    return np.ascontiguousarray(T.reshape(12, 4).T)
 
 
 _QUAT_RATE = _quat_rate_form()
+_CYC5 = np.array([0, 1, 2, 0, 1])  # rows (0, 1, 2, 0, 1): [1:4] and [2:5] are the cyclic shifts of a cross product
+_QUAT_TO_MAT_T = np.ascontiguousarray(_QUAT_TO_MAT.T)  # (9, 16): vec(R) = _QUAT_TO_MAT_T vec(q qᵀ)
+
+
+def _step_constants(U: np.ndarray, F: np.ndarray, plant: DesignPlant) -> tuple[np.ndarray, ...]:
+    """Return (u_F/m in B, g + F/m in W, I⁻¹τ_C), each ``(3, M)``: what stays constant over an RK4 step."""
+    u_F = U[:3]
+    inv_m = plant.inverse_mass_kg
+    # Moment about C of a wrench given about B: τ_C = τ_B + (B − C) × F = τ_B − [c]× F.
+    tau_C = U[3:] - _lin(plant.com_skew, u_F)
+    return u_F * inv_m, plant.gravity_cols + F * inv_m, _lin(plant.inverse_inertia_com_B, tau_C)
+
+
+def _rotate_cols(q: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Return R(q) f ``(3, M)`` for quaternion columns ``q`` ``(4, M)`` and vector columns ``f`` ``(3, M)``.
+
+    ``R(q) f = (w² − |v|²) f + 2 (v·f) v + 2 w (v × f)``, the homogeneous quadratic form of
+    :func:`twisttilt.rotations.quat_wxyz2mat` (also for the non-unit quaternions of the RK4 stages), in
+    about twenty row operations instead of the 3×3 matrix.
+    """
+    w0 = q[0]
+    v = q[1:]
+    vv = v[_CYC5]
+    ff = f[_CYC5]
+    out = vv[1:4] * ff[2:5]
+    out -= vv[2:5] * ff[1:4]  # v × f
+    out *= 2.0 * w0
+    out += (w0 * w0 - np.add.reduce(v * v, axis=0)) * f
+    out += (2.0 * np.add.reduce(v * f, axis=0)) * v
+    return out
+
+
+def _derivative_cols(
+    xs: np.ndarray, f_B: np.ndarray, a_W: np.ndarray, alpha_C: np.ndarray, plant: DesignPlant
+) -> np.ndarray:
+    """Return ``dx/dt`` as columns ``(13, M)`` for the state columns ``xs`` and the step constants."""
+    M = xs.shape[1]
+    w = xs[10:13]
+    sw = (xs[6:13, None] * w[None]).reshape(21, M)  # q Ωᵀ (rows 0–11) and Ω Ωᵀ (rows 12–20) in one product
+    out = np.empty((13, M))
+    out[0:3] = xs[3:6]
+    np.add(_rotate_cols(xs[6:10], f_B), a_W, out=out[3:6])
+    np.matmul(_QUAT_RATE, sw[:12], out=out[6:10])
+    np.subtract(alpha_C, _lin(plant.gyro_form, sw[12:]), out=out[10:13])
+    return out
 
 
 def state_derivative(
@@ -119,47 +218,65 @@ def state_derivative(
 
     ``U_B`` ``(..., 6)`` is (u_F, u_τ) in B about the B origin; ``F_ext_W`` ``(..., 3)`` is an external
     force in W through the centre of mass. Gyroscopic term h = Ω × IΩ; τ_g arises from integrating at C.
-    This is the hot path of the design model: it is written with few, whole-array numpy calls.
     """
-    q = x[..., 6:10]
-    w = x[..., 10:13]
-    R = quat_wxyz2mat(q)
-    u_F = U_B[..., :3]
-    out = np.empty(x.shape)
-    out[..., 0:3] = x[..., 3:6]
-    out[..., 3:6] = (R @ u_F[..., None])[..., 0] * (1.0 / plant.mass_kg) + (
-        plant.gravity_W_m_s2 + F_ext_W * (1.0 / plant.mass_kg)
-    )
-    # Moment about C of a wrench given about B: τ_C = τ_B + (B − C) × F = τ_B − [c]× F.
-    tau_C = U_B[..., 3:] - (u_F[..., None, :] @ plant.com_skew_T)[..., 0, :]
-    out[..., 10:13] = _apply(plant.inverse_inertia_com_B, tau_C - cross(w, _apply(plant.inertia_com_B_kg_m2, w)))
-    out[..., 6:10] = (q[..., :, None] * w[..., None, :]).reshape(*q.shape[:-1], 12) @ _QUAT_RATE
-    return out
+    x = np.asarray(x, dtype=float)
+    batch = x.shape[:-1]
+    xs = x.reshape(-1, 13).T
+    consts = _step_constants(_cols(U_B, batch, 6), _cols(F_ext_W, batch, 3), plant)
+    return np.ascontiguousarray(_derivative_cols(xs, *consts, plant).T).reshape(x.shape)
 
 
 def rk4_step(
     x: np.ndarray, U_B: np.ndarray, F_ext_W: np.ndarray, dt_s: float, *, plant: DesignPlant
 ) -> np.ndarray:
-    """Return the ``(..., 13)`` state after one RK4 step of ``dt_s`` with the wrench held constant."""
+    """Return the ``(..., 13)`` state after one RK4 step of ``dt_s`` with the wrench held constant.
+
+    The quaternion is renormalised after the step. The wrench terms that do not depend on the state
+    (u_F/m, g + F/m, I⁻¹τ_C) are computed once per step, not once per stage.
+    """
+    x = np.asarray(x, dtype=float)
+    batch = x.shape[:-1]
+    xs = np.ascontiguousarray(x.reshape(-1, 13).T)
+    consts = _step_constants(_cols(U_B, batch, 6), _cols(F_ext_W, batch, 3), plant)
     h = 0.5 * dt_s
-    k1 = state_derivative(x, U_B, F_ext_W, plant=plant)
-    k2 = state_derivative(x + h * k1, U_B, F_ext_W, plant=plant)
-    k3 = state_derivative(x + h * k2, U_B, F_ext_W, plant=plant)
-    k4 = state_derivative(x + dt_s * k3, U_B, F_ext_W, plant=plant)
-    x_next = x + (dt_s / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-    q = x_next[..., 6:10]
-    x_next[..., 6:10] = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return x_next
+    k1 = _derivative_cols(xs, *consts, plant)
+    k2 = _derivative_cols(xs + h * k1, *consts, plant)
+    k3 = _derivative_cols(xs + h * k2, *consts, plant)
+    k4 = _derivative_cols(xs + dt_s * k3, *consts, plant)
+    # x + (dt/6)(k1 + 2(k2 + k3) + k4), in place, in that order.
+    acc = np.add(k2, k3, out=k2)
+    acc *= 2.0
+    acc += k1
+    acc += k4
+    acc *= dt_s / 6.0
+    acc += xs
+    q = acc[6:10]
+    q /= np.sqrt(np.add.reduce(q * q, axis=0))
+    return np.ascontiguousarray(acc.T).reshape(x.shape)
 
 
 def body_origin_kinematics(x: np.ndarray, *, plant: DesignPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return (p_WB (..., 3) m, v_WB (..., 3) m/s, R_WB (..., 3, 3)) of the body origin B from the C state."""
-    R = quat_wxyz2mat(x[..., 6:10])
-    w = x[..., 10:13]
-    c = np.broadcast_to(plant.com_B_m, w.shape)
-    p_WB = x[..., 0:3] - (R @ c[..., None])[..., 0]
-    v_WB = x[..., 3:6] - (R @ cross(w, c)[..., None])[..., 0]
-    return p_WB, v_WB, R
+    """Return (p_WB (..., 3) m, v_WB (..., 3) m/s, R_WB (..., 3, 3)) of the body origin B from the C state.
+
+    p_WB = p_WC − R c and v_WB = v_WC − R (Ω × c), with R = R(q_WB) (one product from q qᵀ).
+    """
+    x = np.asarray(x, dtype=float)
+    batch = x.shape[:-1]
+    xs = x.reshape(-1, 13).T
+    M = xs.shape[1]
+    q = xs[6:10]
+    R9 = _QUAT_TO_MAT_T @ (q[:, None] * q[None]).reshape(16, M)
+    R3 = R9.reshape(3, 3, M)
+    c = plant.com_cols_m
+    w = xs[10:13]
+    w_x_c = w[_CYC1] * c[_CYC2] - w[_CYC2] * c[_CYC1]
+    p_WB = xs[0:3] - np.add.reduce(R3 * c[None], axis=1)
+    v_WB = xs[3:6] - np.add.reduce(R3 * w_x_c[None], axis=1)
+    return (
+        np.ascontiguousarray(p_WB.T).reshape(*batch, 3),
+        np.ascontiguousarray(v_WB.T).reshape(*batch, 3),
+        np.ascontiguousarray(R9.T).reshape(*batch, 3, 3),
+    )
 
 
 def state_at_rest(p_WB_m: np.ndarray, *, plant: DesignPlant, batch_shape: tuple[int, ...] = ()) -> np.ndarray:

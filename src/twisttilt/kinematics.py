@@ -42,10 +42,41 @@ LIMIT_TOL_RAD = 1e-9
 _TWO_PI = 2.0 * np.pi
 _HALF_PI = 0.5 * np.pi
 
-# Forward kinematics of the x–y chain with one sin call: sin(joint @ _FK_M + _FK_C) =
-# (sin β, −sin α, cos α, 1, cos β, cos β), so t = S[..., :3] * S[..., 3:].
-_FK_M = np.array([[0.0, -1.0, 1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
-_FK_C = np.array([0.0, 0.0, _HALF_PI, _HALF_PI, _HALF_PI, _HALF_PI])
+# Forward kinematics of the x–y chain with one sin call of four angles per arm (the fewest: sin is the
+# costly part in a batch): sin(joint @ _FK_M + _FK_C) = (sin β, −sin α, cos α, cos β), so
+# t = (S_0, S_1 S_3, S_2 S_3).
+_FK_M = np.array([[0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 1.0]])
+_FK_C = np.array([0.0, 0.0, _HALF_PI, _HALF_PI])
+
+
+def _mm(a: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Return ``a @ M`` ``(..., m)`` for ``a`` ``(..., k)`` and a constant ``M`` ``(k, m)`` as one 2-D product.
+
+    ``(n_vehicles, n_arms, k) @ (k, m)`` would run one tiny product per arm; flattened it is a single GEMM.
+    """
+    if a.ndim == 2:
+        return a @ M
+    return (a.reshape(-1, a.shape[-1]) @ M).reshape(*a.shape[:-1], M.shape[-1])
+
+
+def _fk_xy(joint_rad: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 3)`` unit thrust direction t of x–y joint angles ``(..., 2)`` (no checks)."""
+    S = np.sin(_mm(joint_rad, _FK_M) + _FK_C)
+    t = np.empty((*S.shape[:-1], 3))
+    t[..., 0] = S[..., 0]
+    np.multiply(S[..., 1:3], S[..., 3:], out=t[..., 1:])
+    return t
+
+
+def block_diagonal(R: np.ndarray) -> np.ndarray:
+    """Return the ``(3n, 3n)`` block-diagonal matrix of ``n`` matrices ``R`` ``(n, 3, 3)``.
+
+    ``(v.reshape(-1, 3n) @ block_diagonal(R).T)`` applies ``R_i`` to every ``v_i`` of ``(..., n, 3)`` at once.
+    """
+    n = R.shape[0]
+    B = np.zeros((n, 3, n, 3))
+    B[np.arange(n), :, np.arange(n), :] = R
+    return B.reshape(3 * n, 3 * n)
 
 
 # IK candidates, one column per (branch, joint), relative to prev:
@@ -133,8 +164,7 @@ def thrust_direction(joint_rad: np.ndarray, *, joint_axes: Sequence[str] = XY_CH
     if j.shape[-1:] != (len(axes),):
         raise ValueError(f"joint_rad has shape {j.shape}; its last axis must match the chain {axes}")
     if axes == XY_CHAIN:
-        S = np.sin(j @ _FK_M + _FK_C)
-        return S[..., :3] * S[..., 3:]
+        return _fk_xy(j)
     s, c = np.sin(j), np.cos(j)
     for a in axes:
         if a not in AXIS_INDEX:
@@ -154,13 +184,20 @@ def thrust_vectors_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, arms: Ar
     """
     t_A = thrust_direction(joint_rad, joint_axes=arms.joint_axes)
     w = np.asarray(omega_rad_s, dtype=float)
-    return (arms.R_BA @ t_A[..., None])[..., 0] * (w * w)[..., None]
+    return np.einsum("aij,...aj->...ai", arms.R_BA, t_A) * (w * w)[..., None]
 
 
-def _thrust_vectors_B_xy(joint_rad: np.ndarray, omega2_rad2_s2: np.ndarray, R_BA: np.ndarray) -> np.ndarray:
-    """Return :func:`thrust_vectors_B` of an x–y chain from squared speeds, with no checks (hot path)."""
-    S = np.sin(joint_rad @ _FK_M + _FK_C)
-    return (R_BA @ (S[..., :3] * S[..., 3:])[..., None])[..., 0] * omega2_rad2_s2[..., None]
+def _thrust_vectors_B_xy(
+    joint_rad: np.ndarray, omega2_rad2_s2: np.ndarray, R_BA_block_T: np.ndarray
+) -> np.ndarray:
+    """Return :func:`thrust_vectors_B` of an x–y chain from squared speeds, with no checks (hot path).
+
+    ``R_BA_block_T`` is ``block_diagonal(R_BA).T`` ``(3n, 3n)``, built once per allocation model.
+    """
+    t = _fk_xy(joint_rad)
+    flat = t.reshape(*t.shape[:-2], R_BA_block_T.shape[0])
+    # einsum, not BLAS: bit-identical rows for one vehicle and for a batch (see allocation.allocate_12).
+    return np.einsum("...j,jk->...k", flat, R_BA_block_T).reshape(t.shape) * omega2_rad2_s2[..., None]
 
 
 def _ik_xy(
@@ -186,28 +223,31 @@ def _ik_xy(
     # lock y1 = z1 = 0, so branch 1 or branch 2 (Δα = ±π, +π) keeps α = α_p: α holds its last value.
     y1 = ca * qy + sa * qz
     z1 = ca * qz - sa * qy
-    r = np.hypot(qx, np.hypot(y1, z1))  # |q|
+    rho = np.hypot(y1, z1)
+    r = np.hypot(qx, rho)  # |q|
     # Directions within lock_eps_rad of the plane reachable with α = α_p snap onto it (α held; this also
-    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock).
-    y1 = np.where(np.abs(y1) > lock_eps_rad * r, y1, 0.0)
+    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock). hypot(0, z1) = |z1| exactly.
+    keep = np.abs(y1) > lock_eps_rad * r
+    y1 = np.where(keep, y1, 0.0)
+    rho = np.where(keep, rho, np.abs(z1))
     ang = np.empty((*y1.shape, 3))
     np.arctan2(-y1, z1, out=ang[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
-    np.arctan2(qx, np.hypot(y1, z1), out=ang[..., 1])  # β1; accurate near gimbal lock, unlike asin(t_x)
+    np.arctan2(qx, rho, out=ang[..., 1])  # β1; accurate near gimbal lock, unlike asin(t_x)
     ang[..., 2] = P[..., 1]
     # Both branches, each joint on its 2π wrap nearest to prev (distance and box limits are separable per
     # joint, so this is the nearest of all wraps); since prev lies inside the limits, one 2π step brings a
     # wrap that left them back inside whenever the joint's range spans 2π.
-    D = ang @ _IK_M + _IK_C
+    D = _mm(ang, _IK_M) + _IK_C
     D -= _TWO_PI * np.rint(D * _INV_TWO_PI)
-    P4 = P @ _IK_PREV
+    P4 = _mm(P, _IK_PREV)
     X = D + P4
     np.subtract(X, _TWO_PI, out=X, where=X > limits.cand_upper_rad)
     np.add(X, _TWO_PI, out=X, where=X < limits.cand_lower_rad)
     D = X - P4
-    cost = (D * D) @ _IK_PAIR  # (..., n, 2): squared joint-space distance of branch 1, 2
+    cost = _mm(D * D, _IK_PAIR)  # (..., n, 2): squared joint-space distance of branch 1, 2
     if not limits.full_range:
         outside = (X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)
-        cost += (outside @ _IK_PAIR) * _OUTSIDE_PENALTY
+        cost += _mm(outside.astype(float), _IK_PAIR) * _OUTSIDE_PENALTY
     c1, c2 = cost[..., 0], cost[..., 1]
     # Nearest branch inside the limits, else the nearest of all, clamped onto the limits.
     chosen = np.where((c2 < c1)[..., None], X[..., 1::2], X[..., 0::2])
