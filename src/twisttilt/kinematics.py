@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.rotations import AXIS_INDEX
+from twisttilt.rotations import AXIS_INDEX, sin_cos
 from twisttilt.vehicle.params import ArmArrays
 
 XY_CHAIN: tuple[str, str] = ("x", "y")
@@ -42,13 +42,6 @@ LIMIT_TOL_RAD = 1e-9
 _TWO_PI = 2.0 * np.pi
 _HALF_PI = 0.5 * np.pi
 
-# Forward kinematics of the x–y chain with one sin call of four angles per arm (the fewest: sin is the
-# costly part in a batch): sin(joint @ _FK_M + _FK_C) = (sin β, −sin α, cos α, cos β), so
-# t = (S_0, S_1 S_3, S_2 S_3).
-_FK_M = np.array([[0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 1.0]])
-_FK_C = np.array([0.0, 0.0, _HALF_PI, _HALF_PI])
-
-
 def _mm(a: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Return ``a @ M`` ``(..., m)`` for ``a`` ``(..., k)`` and a constant ``M`` ``(k, m)`` as one 2-D product.
 
@@ -60,11 +53,14 @@ def _mm(a: np.ndarray, M: np.ndarray) -> np.ndarray:
 
 
 def _fk_xy(joint_rad: np.ndarray) -> np.ndarray:
-    """Return the ``(..., 3)`` unit thrust direction t of x–y joint angles ``(..., 2)`` (no checks)."""
-    S = np.sin(_mm(joint_rad, _FK_M) + _FK_C)
-    t = np.empty((*S.shape[:-1], 3))
-    t[..., 0] = S[..., 0]
-    np.multiply(S[..., 1:3], S[..., 3:], out=t[..., 1:])
+    """Return the ``(..., 3)`` unit thrust direction t = (sin β, −sin α cos β, cos α cos β) of x–y joint angles
+    ``(..., 2)`` (no checks; sine and cosine from one half-angle tangent, :func:`rotations.sin_cos`)."""
+    s, c = sin_cos(joint_rad)
+    t = np.empty((*s.shape[:-1], 3))
+    t[..., 0] = s[..., 1]
+    np.multiply(s[..., 0], c[..., 1], out=t[..., 1])
+    np.negative(t[..., 1], out=t[..., 1])
+    np.multiply(c[..., 0], c[..., 1], out=t[..., 2])
     return t
 
 
@@ -216,7 +212,7 @@ def _ik_xy(
     # The joints cannot be outside their limits; measuring distances from a clipped prev also bounds them.
     P = np.minimum(np.maximum(prev_joint_rad, limits.lower_rad), limits.upper_rad)
     a_p = P[..., 0]
-    ca, sa = np.cos(a_p), np.sin(a_p)
+    sa, ca = sin_cos(a_p)
     qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
     # Work relative to the previous α: (y1, z1) are (q_y, q_z) seen in the frame Rx(α_p). Branch 1 is
     # α = α_p + atan2(−y1, z1), β = atan2(q_x, |(y1, z1)|); y1 = 0 means that α_p itself reaches q. At gimbal

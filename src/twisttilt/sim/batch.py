@@ -78,10 +78,8 @@ def fly_design_batch(
         if k == K - 1 or not alive.any():
             break
         meas = Measurement(p, v, R, x[:, 10:13])
-        reference = Reference(
-            np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
-            np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
-        )
+        # One reference row for all vehicles: the laws broadcast it, so R_ref and Ω_ref are computed once.
+        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k])
         cmd, memory = controller_step(meas, reference, memory, params=params)
         U = rotor_wrench_B(cmd.joint_rad, cmd.omega_rad_s, plant=plant)
         force = scale[:, None] * ref.force_W_N[k]
