@@ -23,8 +23,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python bench/bench_design.py
-	$(BIN)/python bench/bench_multibody.py
+	PYTHON=$(PYTHON) sh bench/setup_rotorpy.sh || echo "bench: RotorPy's environment could not be made; its rows are skipped"
+	$(BIN)/python bench/bench_all.py --json bench/out/bench.json
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info src/*.egg-info

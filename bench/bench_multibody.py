@@ -9,6 +9,7 @@ the same process; the ratio says what the 500 Hz Python side (joint loops, ESC, 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import mujoco
 
@@ -19,13 +20,15 @@ from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
+def measure(repeats: int, sim_s: float | None = None) -> tuple[list[tuple[str, float]], float, dict]:
+    """Return (rows of (what, median wall s), simulated s, model facts) of `composite-40s` on the multibody model.
 
+    The first row is bare ``mj_step`` of the same compiled model (the baseline); then both schemes' closed loop.
+    """
     vehicle = load_vehicle()
     scenario = load_scenario("composite-40s")
+    if sim_s is not None:
+        scenario = dataclasses.replace(scenario, duration_s=sim_s)
     sim_s = scenario.duration_s
     model, ix = build_model(vehicle, MultibodyOptions(platform=True))
     n_steps = round(sim_s / model.opt.timestep)
@@ -36,15 +39,21 @@ def main() -> None:
         data.ctrl[ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
         mujoco.mj_step(model, data, nstep=n_steps)
 
-    bare_s = median_time(bare, args.repeats)
-    rows = [("bare mj_step, same model (baseline)", bare_s)]
+    rows = [("bare mj_step, same model (baseline)", median_time(bare, repeats))]
     for scheme in ("6-input", "12-input"):
         wall = median_time(lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s)),
-                            args.repeats)
+                           repeats)
         rows.append((f"{scheme} closed loop, every effect on", wall))
+    return rows, sim_s, {"rk4_hz": 1 / model.opt.timestep, "nv": model.nv}
 
-    print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {1 / model.opt.timestep:.0f} Hz, "
-          f"nv = {model.nv}), median of {args.repeats}")
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    rows, sim_s, facts = measure(args.repeats)
+    print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {facts['rk4_hz']:.0f} Hz, "
+          f"nv = {facts['nv']}), median of {args.repeats}")
     print()
     print_table(rows, simulated_s=sim_s)
 

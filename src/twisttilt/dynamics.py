@@ -129,7 +129,10 @@ def _lin(A: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _cols(a: np.ndarray, batch: tuple[int, ...], k: int) -> np.ndarray:
     """Return ``a`` broadcast to ``(*batch, k)`` as columns ``(k, M)`` (a view where possible)."""
-    return np.broadcast_to(a, (*batch, k)).reshape(-1, k).T
+    a = np.asarray(a, dtype=float)
+    if a.shape[:-1] != batch:
+        a = np.broadcast_to(a, (*batch, k))
+    return a.reshape(-1, k).T
 
 
 def rotor_wrench_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, plant: DesignPlant) -> np.ndarray:

@@ -39,15 +39,14 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def sin_cos(angle_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return (sin, cos) of ``angle_rad`` (any shape), from one tangent of the half angle.
 
-    ``sin a = 2τ/(1 + τ²)``, ``cos a = (1 − τ²)/(1 + τ²)`` with ``τ = tan(a/2)``: numpy's float64 tan is
+    ``sin a = 2τ/(1 + τ²)``, ``cos a = 2/(1 + τ²) − 1`` with ``τ = tan(a/2)``: numpy's float64 tan is
     vectorised (≈ 2 ns an element here) while sin and cos are scalar loops (≈ 13 ns), and the batch kinematics
-    need both. Within 2.3e-16 (absolute) of np.sin and np.cos for any angle (tests/test_kinematics.py);
+    need both. Within 4.5e-16 (absolute) of np.sin and np.cos for any angle (tests/test_batch.py);
     a = ±π gives tan ≈ ±1.6e16, no overflow.
     """
     t = np.tan(0.5 * np.asarray(angle_rad, dtype=float))
-    t2 = t * t
-    inv = 1.0 / (1.0 + t2)
-    return (2.0 * inv) * t, (1.0 - t2) * inv
+    i2 = np.divide(2.0, 1.0 + t * t)
+    return i2 * t, i2 - 1.0
 
 
 def axis_rotation(axis: str, angle_rad: np.ndarray) -> np.ndarray:

@@ -102,7 +102,8 @@ def controller_model(vehicle: Vehicle, *, knows_offset_masses: bool = False) -> 
 
 def _integrate(integral: np.ndarray, error: np.ndarray, dt_s: float, gains: PID3) -> np.ndarray:
     lim = gains.integral_state_limit
-    return np.clip(integral + error * dt_s, -lim, lim)
+    # np.minimum/np.maximum: the same as np.clip, without its Python-level wrapper (≈ 5 µs a call at 100 Hz).
+    return np.minimum(np.maximum(integral + error * dt_s, -lim), lim)
 
 
 def position_law(

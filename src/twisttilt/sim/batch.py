@@ -69,12 +69,18 @@ def fly_design_batch(
 
     K = len(ref.t_s)
     p_log = np.full((K, n, 3), np.nan)
-    R_log = np.full((K, n, 3, 3), np.nan)
+    rpy_log = np.full((K, n, 3), np.nan)  # Euler angles per tick: a third of the memory of R (K, n, 3, 3)
     alive = np.ones(n, dtype=bool)
+    all_alive = True
+    cos_max_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
         p, v, R = body_origin_kinematics(x, plant=plant)
-        p_log[k, alive], R_log[k, alive] = p[alive], R[alive]
-        alive &= (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > np.cos(MAX_TILT_RAD))
+        if all_alive:  # the common case: plain row copies instead of masked scatters
+            p_log[k], rpy_log[k] = p, mat2euler_zyx(R)
+        else:
+            p_log[k, alive], rpy_log[k, alive] = p[alive], mat2euler_zyx(R[alive])
+        alive &= (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_max_tilt)
+        all_alive = bool(alive.all())
         if k == K - 1 or not alive.any():
             break
         meas = Measurement(p, v, R, x[:, 10:13])
@@ -85,5 +91,5 @@ def fly_design_batch(
         force = scale[:, None] * ref.force_W_N[k]
         for _ in range(rates.physics_per_control):
             x_next = rk4_step(x, U, force, rates.physics_dt_s, plant=plant)
-            x = np.where(alive[:, None], x_next, x)
-    return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=mat2euler_zyx(R_log), completed=alive)
+            x = x_next if all_alive else np.where(alive[:, None], x_next, x)
+    return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=alive)
