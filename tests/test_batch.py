@@ -82,3 +82,63 @@ def test_batch_rejects_plants_with_another_geometry(vehicle):
     with pytest.raises(ValueError, match="another arm geometry"):
         fly_design_batch(vehicle, load_scenario("hover"), RunConfig(), n=2,
                          plant_vehicles=[scaled_vehicle(vehicle), other])
+
+
+def test_sin_cos_from_the_half_angle_tangent_matches_numpy():
+    """The batch kinematics take sine and cosine from one tangent (vectorised); it must equal np.sin/np.cos."""
+    from twisttilt.rotations import sin_cos
+
+    a = np.concatenate([np.linspace(-4 * np.pi, 4 * np.pi, 200_001), [np.pi, -np.pi, np.pi / 2, 0.0, -0.0, 1e-300]])
+    s, c = sin_cos(a)
+    np.testing.assert_allclose(s, np.sin(a), rtol=0, atol=4.5e-16)
+    np.testing.assert_allclose(c, np.cos(a), rtol=0, atol=4.5e-16)
+    with np.errstate(invalid="ignore"):  # tan(inf) is NaN, as sin(inf) is
+        assert np.isnan(sin_cos(np.array([np.nan, np.inf]))[0]).all()
+
+
+def test_design_model_on_any_batch_shape_equals_the_loop(vehicle):
+    """The column layout flattens leading axes: a (2, 3) batch equals six single calls."""
+    from twisttilt.dynamics import body_origin_kinematics, design_plant, rk4_step, rotor_wrench_B, state_derivative
+
+    plant = design_plant(vehicle, offset_masses=True)  # a centre of mass off B exercises every term
+    rng = np.random.default_rng(11)
+    X = np.zeros((2, 3, 13))
+    X[..., :6] = rng.normal(size=(2, 3, 6))
+    q = rng.normal(size=(2, 3, 4))
+    X[..., 6:10] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    X[..., 10:13] = rng.normal(size=(2, 3, 3))
+    U = rng.normal(size=(2, 3, 6)) + np.array([0, 0, 55, 0, 0, 0])
+    F = rng.normal(size=3)
+    joints, omega = rng.uniform(-3, 3, size=(2, 3, 4, 2)), rng.uniform(0, 600, size=(2, 3, 4))
+    got = (rk4_step(X, U, F, 0.01, plant=plant), state_derivative(X, U, F, plant=plant),
+           *body_origin_kinematics(X, plant=plant), rotor_wrench_B(joints, omega, plant=plant))
+    for i in range(2):
+        for j in range(3):
+            x, u = X[i, j], U[i, j]
+            want = (rk4_step(x, u, F, 0.01, plant=plant), state_derivative(x, u, F, plant=plant),
+                    *body_origin_kinematics(x, plant=plant), rotor_wrench_B(joints[i, j], omega[i, j], plant=plant))
+            for g, w in zip(got, want, strict=True):
+                assert g[i, j].shape == w.shape
+                np.testing.assert_allclose(g[i, j], w, rtol=1e-15, atol=1e-15 * max(1.0, np.abs(w).max()))
+
+
+def test_stage_rotation_is_the_homogeneous_quadratic_form(vehicle):
+    """RK4 stages carry non-unit quaternions; the force rotation must use R(q) = Σ C q_k q_m as before."""
+    from twisttilt.dynamics import design_plant, state_derivative
+    from twisttilt.rotations import quat_wxyz2mat
+
+    plant = design_plant(vehicle)
+    x = np.zeros(13)
+    x[6:10] = [0.9, 0.2, -0.3, 0.25]  # |q| ≠ 1
+    U = np.array([3.0, -2.0, 50.0, 0.0, 0.0, 0.0])
+    dx = state_derivative(x, U, np.zeros(3), plant=plant)
+    want = quat_wxyz2mat(x[6:10]) @ U[:3] / plant.mass_kg + plant.gravity_W_m_s2
+    np.testing.assert_allclose(dx[3:6], want, rtol=0, atol=1e-13)
+    # The body rate enters the quaternion rate as ½ q ⊗ (0, Ω) and the gyroscopic term as I⁻¹(Ω × IΩ).
+    x[10:13] = [0.3, -0.7, 1.1]
+    dx = state_derivative(x, np.zeros(6), np.zeros(3), plant=plant)
+    w, v = x[6], x[7:10]
+    qdot = 0.5 * np.concatenate([[-v @ x[10:13]], w * x[10:13] + np.cross(v, x[10:13])])
+    np.testing.assert_allclose(dx[6:10], qdot, rtol=0, atol=1e-15)
+    I, Om = plant.inertia_com_B_kg_m2, x[10:13]
+    np.testing.assert_allclose(dx[10:13], -np.linalg.solve(I, np.cross(Om, I @ Om)), rtol=0, atol=1e-14)

@@ -167,7 +167,8 @@ def _quat_rate_form() -> np.ndarray:
 
 
 _QUAT_RATE = _quat_rate_form()
-_CYC5 = np.array([0, 1, 2, 0, 1])  # rows (0, 1, 2, 0, 1): [1:4] and [2:5] are the cyclic shifts of a cross product
+# (R(q) f)_i = Σ_km C[k, m, i, j] q_k q_m f_j (rotations._QUAT_TO_MAT): rows (k, i), columns (m, j).
+_QUAT_ROTATE = np.ascontiguousarray(_QUAT_TO_MAT.reshape(4, 4, 3, 3).transpose(0, 2, 1, 3).reshape(12, 12))
 _QUAT_TO_MAT_T = np.ascontiguousarray(_QUAT_TO_MAT.T)  # (9, 16): vec(R) = _QUAT_TO_MAT_T vec(q qᵀ)
 
 
@@ -183,20 +184,13 @@ def _step_constants(U: np.ndarray, F: np.ndarray, plant: DesignPlant) -> tuple[n
 def _rotate_cols(q: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Return R(q) f ``(3, M)`` for quaternion columns ``q`` ``(4, M)`` and vector columns ``f`` ``(3, M)``.
 
-    ``R(q) f = (w² − |v|²) f + 2 (v·f) v + 2 w (v × f)``, the homogeneous quadratic form of
-    :func:`twisttilt.rotations.quat_wxyz2mat` (also for the non-unit quaternions of the RK4 stages), in
-    about twenty row operations instead of the 3×3 matrix.
+    R(q) f is bilinear in (q, q f): ``(R f)_i = Σ_k q_k (B vec(q fᵀ))_ki`` with B the quadratic form of
+    :func:`twisttilt.rotations.quat_wxyz2mat` (homogeneous, so also for the non-unit quaternions of the RK4
+    stages): an outer product, one (12, 12) product and one sum, cheap for one vehicle and for many.
     """
-    w0 = q[0]
-    v = q[1:]
-    vv = v[_CYC5]
-    ff = f[_CYC5]
-    out = vv[1:4] * ff[2:5]
-    out -= vv[2:5] * ff[1:4]  # v × f
-    out *= 2.0 * w0
-    out += (w0 * w0 - np.add.reduce(v * v, axis=0)) * f
-    out += (2.0 * np.add.reduce(v * f, axis=0)) * v
-    return out
+    M = q.shape[1]
+    qf = (q[:, None] * f[None]).reshape(12, M)
+    return np.add.reduce((_QUAT_ROTATE @ qf).reshape(4, 3, M) * q[:, None], axis=0)
 
 
 def _derivative_cols(

@@ -42,16 +42,6 @@ LIMIT_TOL_RAD = 1e-9
 _TWO_PI = 2.0 * np.pi
 _HALF_PI = 0.5 * np.pi
 
-def _mm(a: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """Return ``a @ M`` ``(..., m)`` for ``a`` ``(..., k)`` and a constant ``M`` ``(k, m)`` as one 2-D product.
-
-    ``(n_vehicles, n_arms, k) @ (k, m)`` would run one tiny product per arm; flattened it is a single GEMM.
-    """
-    if a.ndim == 2:
-        return a @ M
-    return (a.reshape(-1, a.shape[-1]) @ M).reshape(*a.shape[:-1], M.shape[-1])
-
-
 def _fk_xy(joint_rad: np.ndarray) -> np.ndarray:
     """Return the ``(..., 3)`` unit thrust direction t = (sin β, −sin α cos β, cos α cos β) of x–y joint angles
     ``(..., 2)`` (no checks; sine and cosine from one half-angle tangent, :func:`rotations.sin_cos`)."""
@@ -76,11 +66,7 @@ def block_diagonal(R: np.ndarray) -> np.ndarray:
 
 
 # IK candidates, one column per (branch, joint), relative to prev:
-# (Δα, β1, β_p) @ _IK_M + _IK_C = (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p) with branch 2 = (α1 + π, π − β1).
-_IK_M = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, -1.0, -1.0]])
-_IK_C = np.array([0.0, np.pi, 0.0, np.pi])
 _IK_PREV = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])  # prev @ _IK_PREV = (α_p, α_p, β_p, β_p)
-_IK_PAIR = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]])  # (α1, α2, β1, β2) -> per branch sums
 _INV_TWO_PI = 1.0 / _TWO_PI
 _OUTSIDE_PENALTY = 1e12  # rad², added to the squared distance of a branch outside the limits
 
@@ -226,24 +212,31 @@ def _ik_xy(
     keep = np.abs(y1) > lock_eps_rad * r
     y1 = np.where(keep, y1, 0.0)
     rho = np.where(keep, rho, np.abs(z1))
-    ang = np.empty((*y1.shape, 3))
-    np.arctan2(-y1, z1, out=ang[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
-    np.arctan2(qx, rho, out=ang[..., 1])  # β1; accurate near gimbal lock, unlike asin(t_x)
-    ang[..., 2] = P[..., 1]
+    # Candidates relative to prev, columns (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p) with branch 2 =
+    # (α1 + π, π − β1), written column by column into one array (no (…, 3) @ (3, 4) product).
+    D = np.empty((*y1.shape, 4))
+    np.arctan2(-y1, z1, out=D[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
+    np.add(D[..., 0], np.pi, out=D[..., 1])
+    beta1 = np.arctan2(qx, rho)  # β1; accurate near gimbal lock, unlike asin(t_x)
+    b_p = P[..., 1]
+    np.subtract(beta1, b_p, out=D[..., 2])
+    np.negative(beta1, out=beta1)
+    np.subtract(beta1, b_p, out=D[..., 3])
+    D[..., 3] += np.pi
     # Both branches, each joint on its 2π wrap nearest to prev (distance and box limits are separable per
     # joint, so this is the nearest of all wraps); since prev lies inside the limits, one 2π step brings a
     # wrap that left them back inside whenever the joint's range spans 2π.
-    D = _mm(ang, _IK_M) + _IK_C
     D -= _TWO_PI * np.rint(D * _INV_TWO_PI)
-    P4 = _mm(P, _IK_PREV)
+    P4 = np.repeat(P, 2, axis=-1)  # (α_p, α_p, β_p, β_p)
     X = D + P4
     np.subtract(X, _TWO_PI, out=X, where=X > limits.cand_upper_rad)
     np.add(X, _TWO_PI, out=X, where=X < limits.cand_lower_rad)
     D = X - P4
-    cost = _mm(D * D, _IK_PAIR)  # (..., n, 2): squared joint-space distance of branch 1, 2
+    D *= D
+    cost = D[..., :2] + D[..., 2:]  # (..., n, 2): squared joint-space distance of branch 1, 2
     if not limits.full_range:
-        outside = (X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)
-        cost += _mm(outside.astype(float), _IK_PAIR) * _OUTSIDE_PENALTY
+        outside = ((X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)).astype(float)
+        cost += (outside[..., :2] + outside[..., 2:]) * _OUTSIDE_PENALTY
     c1, c2 = cost[..., 0], cost[..., 1]
     # Nearest branch inside the limits, else the nearest of all, clamped onto the limits.
     chosen = np.where((c2 < c1)[..., None], X[..., 1::2], X[..., 0::2])
