@@ -148,7 +148,9 @@ def attitude_law(
     """
     M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB  # R_dᵀ R; its transpose RᵀR_d maps Ω_d into the current body frame
     e_R = _half_vee_antisym(M)
-    e_w = w_WB_B_rad_s - (w_ref_B_rad_s[..., None, :] @ M)[..., 0, :]
+    # RᵀR_d Ω_d = Rᵀ (R_d Ω_d): with one reference row for a batch, R_d Ω_d is computed once.
+    w_ref_W = (R_ref_WB @ w_ref_B_rad_s[..., None])[..., 0]
+    e_w = w_WB_B_rad_s - np.einsum("...j,...ji->...i", w_ref_W, R_WB)
     integral = _integrate(integral_rad_s, e_R, dt_s, gains)
     h = cross(w_WB_B_rad_s, w_WB_B_rad_s @ model.inertia_B_kg_m2.T)
     # Gravity in B is Rᵀ(0, 0, −g), i.e. −g times the last row of R; τ_g = m c × g_B.
