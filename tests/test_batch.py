@@ -142,3 +142,26 @@ def test_stage_rotation_is_the_homogeneous_quadratic_form(vehicle):
     np.testing.assert_allclose(dx[6:10], qdot, rtol=0, atol=1e-15)
     I, Om = plant.inertia_com_B_kg_m2, x[10:13]
     np.testing.assert_allclose(dx[10:13], -np.linalg.solve(I, np.cross(Om, I @ Om)), rtol=0, atol=1e-14)
+
+
+def test_centre_of_mass_at_b_skips_only_rounding_noise(vehicle):
+    """Gerber's model puts C at B up to ≈ 1e-17 m of rounding; the shortcut must equal the general terms."""
+    import dataclasses
+
+    from twisttilt.dynamics import COM_AT_ORIGIN_M, body_origin_kinematics, design_plant, rk4_step
+
+    plant = design_plant(vehicle)
+    assert plant.com_at_origin and np.abs(plant.com_B_m).max() <= COM_AT_ORIGIN_M
+    general = dataclasses.replace(plant, com_B_m=np.full(3, 2 * COM_AT_ORIGIN_M))  # just past the threshold
+    assert not general.com_at_origin and not design_plant(vehicle, offset_masses=True).com_at_origin
+    rng = np.random.default_rng(5)
+    x = np.zeros((4, 13))
+    x[:, 0:6] = rng.normal(size=(4, 6))
+    q = rng.normal(size=(4, 4))
+    x[:, 6:10] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x[:, 10:13] = rng.normal(size=(4, 3))
+    U = rng.normal(size=(4, 6)) + np.array([0, 0, 55, 0, 0, 0])
+    np.testing.assert_allclose(rk4_step(x, U, np.zeros(3), 0.01, plant=plant),
+                               rk4_step(x, U, np.zeros(3), 0.01, plant=general), rtol=0, atol=1e-13)
+    for a, b in zip(body_origin_kinematics(x, plant=plant), body_origin_kinematics(x, plant=general), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)

@@ -16,6 +16,9 @@ from twisttilt.kinematics import thrust_direction
 from twisttilt.rotations import _CYC1, _CYC2, _QUAT_TO_MAT, skew
 from twisttilt.vehicle.params import ArmArrays, Vehicle, lumped_mass_properties
 
+COM_AT_ORIGIN_M = 1e-15
+"""A centre of mass within this distance of B (m, per component) is B: the rounding of the lumped mass sum."""
+
 
 @dataclass(frozen=True, slots=True)
 class DesignPlant:
@@ -41,6 +44,7 @@ class DesignPlant:
     gyro_form: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 9): I⁻¹(Ω × IΩ) = G vec(Ω Ωᵀ)
     wrench_matrix_A: np.ndarray = field(init=False, repr=False, compare=False)  # (6, 3n): W blockdiag(R_BA)
     gravity_cols: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 1) gravity as a column
+    com_at_origin: bool = field(init=False, repr=False, compare=False)  # |c| ≤ COM_AT_ORIGIN_M: C = B
 
     def __post_init__(self) -> None:
         c = np.asarray(self.com_B_m, dtype=float)
@@ -57,6 +61,9 @@ class DesignPlant:
         WA = (W.reshape(*W.shape[:-1], n, 3)[..., None, :] @ self.arms.R_BA).reshape(W.shape)
         set_(self, "wrench_matrix_A", np.ascontiguousarray(WA))
         set_(self, "gravity_cols", np.asarray(self.gravity_W_m_s2, dtype=float).reshape(3, 1))
+        # The lumped sum leaves |c| ≈ 1e-17 m of rounding where the model puts C at B; below COM_AT_ORIGIN_M the
+        # terms in c (≤ 1e-15 m, ≤ 1e-13 N·m) are rounding noise and are skipped.
+        set_(self, "com_at_origin", bool(np.all(np.abs(c) <= COM_AT_ORIGIN_M)))
 
 
 def _levi_civita() -> np.ndarray:
@@ -177,7 +184,7 @@ def _step_constants(U: np.ndarray, F: np.ndarray, plant: DesignPlant) -> tuple[n
     u_F = U[:3]
     inv_m = plant.inverse_mass_kg
     # Moment about C of a wrench given about B: τ_C = τ_B + (B − C) × F = τ_B − [c]× F.
-    tau_C = U[3:] - _lin(plant.com_skew, u_F)
+    tau_C = U[3:] if plant.com_at_origin else U[3:] - _lin(plant.com_skew, u_F)
     return u_F * inv_m, plant.gravity_cols + F * inv_m, _lin(plant.inverse_inertia_com_B, tau_C)
 
 
@@ -263,12 +270,15 @@ def body_origin_kinematics(x: np.ndarray, *, plant: DesignPlant) -> tuple[np.nda
     M = xs.shape[1]
     q = xs[6:10]
     R9 = _QUAT_TO_MAT_T @ (q[:, None] * q[None]).reshape(16, M)
-    R3 = R9.reshape(3, 3, M)
-    c = plant.com_cols_m
-    w = xs[10:13]
-    w_x_c = w[_CYC1] * c[_CYC2] - w[_CYC2] * c[_CYC1]
-    p_WB = xs[0:3] - np.add.reduce(R3 * c[None], axis=1)
-    v_WB = xs[3:6] - np.add.reduce(R3 * w_x_c[None], axis=1)
+    if plant.com_at_origin:  # C = B: the C state is the B state
+        p_WB, v_WB = xs[0:3], xs[3:6]
+    else:
+        R3 = R9.reshape(3, 3, M)
+        c = plant.com_cols_m
+        w = xs[10:13]
+        w_x_c = w[_CYC1] * c[_CYC2] - w[_CYC2] * c[_CYC1]
+        p_WB = xs[0:3] - np.add.reduce(R3 * c[None], axis=1)
+        v_WB = xs[3:6] - np.add.reduce(R3 * w_x_c[None], axis=1)
     return (
         np.ascontiguousarray(p_WB.T).reshape(*batch, 3),
         np.ascontiguousarray(v_WB.T).reshape(*batch, 3),
