@@ -40,14 +40,19 @@ BENCH = Path(__file__).resolve().parent
 ROTORPY_PYTHON = BENCH / ".venv-rotorpy" / "bin" / "python"
 
 
-def _interleaved(fns: dict[str, object], repeats: int) -> dict[str, float]:
-    """Return the median wall s of each callable in ``fns``, calling them in turn ``repeats`` times."""
+def _interleaved(fns: dict[str, object], repeats: int, results: dict | None = None) -> dict[str, float]:
+    """Return the median wall s of each callable in ``fns``, calling them in turn ``repeats`` times.
+
+    ``results``, when given, receives each callable's last return value.
+    """
     walls: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
             t0 = time.perf_counter()
-            fn()
+            out = fn()
             walls[k].append(time.perf_counter() - t0)
+            if results is not None:
+                results[k] = out
     return {k: statistics.median(v) for k, v in walls.items()}
 
 
@@ -93,9 +98,15 @@ def design_batch(pkgs: dict[str, str], repeats: int, sim_s: float, ns: tuple[int
             scenario = dataclasses.replace(scen.load_scenario("composite-40s"), duration_s=sim_s)
             cfg = loop.RunConfig()
             fns[tag] = lambda b=batch, v=vehicle, s=scenario, c=cfg, n=n: b.fly_design_batch(v, s, c, n=n)
-        walls = _interleaved(fns, repeats)
-        rows.append(_row(f"design batch, N = {n}, composite-40s cut to {sim_s:.0f} s", "vehicle-s per wall-s",
-                         {k: n * sim_s / w for k, w in walls.items()}))
+        results: dict = {}
+        walls = _interleaved(fns, repeats, results)
+        row = _row(f"design batch, N = {n}, composite-40s cut to {sim_s:.0f} s", "vehicle-s per wall-s",
+                   {k: n * sim_s / w for k, w in walls.items()})
+        if "baseline" in results:  # the speed-up must not change the flights
+            now, base = results["now"], results["baseline"]
+            row["max_abs_diff_to_baseline"] = {"p_WB_m": float(np.nanmax(np.abs(now.p_WB_m - base.p_WB_m))),
+                                               "rpy_rad": float(np.nanmax(np.abs(now.rpy_rad - base.rpy_rad)))}
+        rows.append(row)
     return rows
 
 
@@ -272,6 +283,10 @@ def main() -> None:
     print()
     print(table)
     print()
+    for r in rows:
+        if "max_abs_diff_to_baseline" in r:
+            d = r["max_abs_diff_to_baseline"]
+            notes.append(f"{r['what']}: now − baseline at most {d['p_WB_m']:.1e} m, {d['rpy_rad']:.1e} rad")
     for n in notes:
         print(f"- {n}")
     if args.json:
