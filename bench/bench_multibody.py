@@ -11,6 +11,7 @@ the physics floor of the closed loop. The machine is shared: read the ratios, no
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 
 import mujoco
@@ -23,13 +24,16 @@ from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
+def measure(repeats: int, sim_s: float | None = None) -> tuple[list[tuple[str, float]], float, dict]:
+    """Return (rows of (what, median wall s), simulated s, model facts) of `composite-40s` on the multibody model.
 
+    The first row is bare ``mj_step`` of the same compiled model (the baseline), the second the same model stepped
+    as the plant steps it; then both schemes' closed loop. Repeats interleave the cases.
+    """
     vehicle = load_vehicle()
     scenario = load_scenario("composite-40s")
+    if sim_s is not None:
+        scenario = dataclasses.replace(scenario, duration_s=sim_s)
     sim_s = scenario.duration_s
     model, ix = build_model(vehicle, MultibodyOptions(platform=True))
     n_steps = round(sim_s / model.opt.timestep)
@@ -54,13 +58,20 @@ def main() -> None:
                       lambda s=scheme: fly(vehicle, scenario, RunConfig(fidelity="multibody", scheme=s))))
     # Repeats interleave the cases, so that every case samples the same load of the shared machine.
     times: dict[str, list[float]] = {name: [] for name, _ in cases}
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         for name, fn in cases:
             times[name].append(median_time(fn, 1))
     rows = [(name, statistics.median(times[name])) for name, _ in cases]
+    return rows, sim_s, {"rk4_hz": 1 / model.opt.timestep, "nv": model.nv}
 
-    print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {1 / model.opt.timestep:.0f} Hz, "
-          f"nv = {model.nv}), median of {args.repeats}")
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    rows, sim_s, facts = measure(args.repeats)
+    print(f"# multibody model, composite-40s ({sim_s:.0f} s simulated, RK4 {facts['rk4_hz']:.0f} Hz, "
+          f"nv = {facts['nv']}), median of {args.repeats}")
     print()
     print_table(rows, simulated_s=sim_s)
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.rotations import AXIS_INDEX
+from twisttilt.rotations import AXIS_INDEX, sin_cos
 from twisttilt.vehicle.params import ArmArrays
 
 XY_CHAIN: tuple[str, str] = ("x", "y")
@@ -42,18 +42,31 @@ LIMIT_TOL_RAD = 1e-9
 _TWO_PI = 2.0 * np.pi
 _HALF_PI = 0.5 * np.pi
 
-# Forward kinematics of the x–y chain with one sin call: sin(joint @ _FK_M + _FK_C) =
-# (sin β, −sin α, cos α, 1, cos β, cos β), so t = S[..., :3] * S[..., 3:].
-_FK_M = np.array([[0.0, -1.0, 1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
-_FK_C = np.array([0.0, 0.0, _HALF_PI, _HALF_PI, _HALF_PI, _HALF_PI])
+def _fk_xy(joint_rad: np.ndarray) -> np.ndarray:
+    """Return the ``(..., 3)`` unit thrust direction t = (sin β, −sin α cos β, cos α cos β) of x–y joint angles
+    ``(..., 2)`` (no checks; sine and cosine from one half-angle tangent, :func:`rotations.sin_cos`)."""
+    s, c = sin_cos(joint_rad)
+    t = np.empty((*s.shape[:-1], 3))
+    t[..., 0] = s[..., 1]
+    np.multiply(s[..., 0], c[..., 1], out=t[..., 1])
+    np.negative(t[..., 1], out=t[..., 1])
+    np.multiply(c[..., 0], c[..., 1], out=t[..., 2])
+    return t
+
+
+def block_diagonal(R: np.ndarray) -> np.ndarray:
+    """Return the ``(3n, 3n)`` block-diagonal matrix of ``n`` matrices ``R`` ``(n, 3, 3)``.
+
+    ``(v.reshape(-1, 3n) @ block_diagonal(R).T)`` applies ``R_i`` to every ``v_i`` of ``(..., n, 3)`` at once.
+    """
+    n = R.shape[0]
+    B = np.zeros((n, 3, n, 3))
+    B[np.arange(n), :, np.arange(n), :] = R
+    return B.reshape(3 * n, 3 * n)
 
 
 # IK candidates, one column per (branch, joint), relative to prev:
-# (Δα, β1, β_p) @ _IK_M + _IK_C = (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p) with branch 2 = (α1 + π, π − β1).
-_IK_M = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, -1.0, -1.0]])
-_IK_C = np.array([0.0, np.pi, 0.0, np.pi])
 _IK_PREV = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])  # prev @ _IK_PREV = (α_p, α_p, β_p, β_p)
-_IK_PAIR = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]])  # (α1, α2, β1, β2) -> per branch sums
 _INV_TWO_PI = 1.0 / _TWO_PI
 _OUTSIDE_PENALTY = 1e12  # rad², added to the squared distance of a branch outside the limits
 
@@ -133,8 +146,7 @@ def thrust_direction(joint_rad: np.ndarray, *, joint_axes: Sequence[str] = XY_CH
     if j.shape[-1:] != (len(axes),):
         raise ValueError(f"joint_rad has shape {j.shape}; its last axis must match the chain {axes}")
     if axes == XY_CHAIN:
-        S = np.sin(j @ _FK_M + _FK_C)
-        return S[..., :3] * S[..., 3:]
+        return _fk_xy(j)
     s, c = np.sin(j), np.cos(j)
     for a in axes:
         if a not in AXIS_INDEX:
@@ -154,13 +166,20 @@ def thrust_vectors_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, arms: Ar
     """
     t_A = thrust_direction(joint_rad, joint_axes=arms.joint_axes)
     w = np.asarray(omega_rad_s, dtype=float)
-    return (arms.R_BA @ t_A[..., None])[..., 0] * (w * w)[..., None]
+    return np.einsum("aij,...aj->...ai", arms.R_BA, t_A) * (w * w)[..., None]
 
 
-def _thrust_vectors_B_xy(joint_rad: np.ndarray, omega2_rad2_s2: np.ndarray, R_BA: np.ndarray) -> np.ndarray:
-    """Return :func:`thrust_vectors_B` of an x–y chain from squared speeds, with no checks (hot path)."""
-    S = np.sin(joint_rad @ _FK_M + _FK_C)
-    return (R_BA @ (S[..., :3] * S[..., 3:])[..., None])[..., 0] * omega2_rad2_s2[..., None]
+def _thrust_vectors_B_xy(
+    joint_rad: np.ndarray, omega2_rad2_s2: np.ndarray, R_BA_block_T: np.ndarray
+) -> np.ndarray:
+    """Return :func:`thrust_vectors_B` of an x–y chain from squared speeds, with no checks (hot path).
+
+    ``R_BA_block_T`` is ``block_diagonal(R_BA).T`` ``(3n, 3n)``, built once per allocation model.
+    """
+    t = _fk_xy(joint_rad)
+    flat = t.reshape(*t.shape[:-2], R_BA_block_T.shape[0])
+    # einsum, not BLAS: bit-identical rows for one vehicle and for a batch (see allocation.allocate_12).
+    return np.einsum("...j,jk->...k", flat, R_BA_block_T).reshape(t.shape) * omega2_rad2_s2[..., None]
 
 
 def _ik_xy(
@@ -179,35 +198,45 @@ def _ik_xy(
     # The joints cannot be outside their limits; measuring distances from a clipped prev also bounds them.
     P = np.minimum(np.maximum(prev_joint_rad, limits.lower_rad), limits.upper_rad)
     a_p = P[..., 0]
-    ca, sa = np.cos(a_p), np.sin(a_p)
+    sa, ca = sin_cos(a_p)
     qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
     # Work relative to the previous α: (y1, z1) are (q_y, q_z) seen in the frame Rx(α_p). Branch 1 is
     # α = α_p + atan2(−y1, z1), β = atan2(q_x, |(y1, z1)|); y1 = 0 means that α_p itself reaches q. At gimbal
     # lock y1 = z1 = 0, so branch 1 or branch 2 (Δα = ±π, +π) keeps α = α_p: α holds its last value.
     y1 = ca * qy + sa * qz
     z1 = ca * qz - sa * qy
-    r = np.hypot(qx, np.hypot(y1, z1))  # |q|
+    rho = np.hypot(y1, z1)
+    r = np.hypot(qx, rho)  # |q|
     # Directions within lock_eps_rad of the plane reachable with α = α_p snap onto it (α held; this also
-    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock).
-    y1 = np.where(np.abs(y1) > lock_eps_rad * r, y1, 0.0)
-    ang = np.empty((*y1.shape, 3))
-    np.arctan2(-y1, z1, out=ang[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
-    np.arctan2(qx, np.hypot(y1, z1), out=ang[..., 1])  # β1; accurate near gimbal lock, unlike asin(t_x)
-    ang[..., 2] = P[..., 1]
+    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock). hypot(0, z1) = |z1| exactly.
+    keep = np.abs(y1) > lock_eps_rad * r
+    y1 = np.where(keep, y1, 0.0)
+    rho = np.where(keep, rho, np.abs(z1))
+    # Candidates relative to prev, columns (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p) with branch 2 =
+    # (α1 + π, π − β1), written column by column into one array (no (…, 3) @ (3, 4) product).
+    D = np.empty((*y1.shape, 4))
+    np.arctan2(-y1, z1, out=D[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
+    np.add(D[..., 0], np.pi, out=D[..., 1])
+    beta1 = np.arctan2(qx, rho)  # β1; accurate near gimbal lock, unlike asin(t_x)
+    b_p = P[..., 1]
+    np.subtract(beta1, b_p, out=D[..., 2])
+    np.negative(beta1, out=beta1)
+    np.subtract(beta1, b_p, out=D[..., 3])
+    D[..., 3] += np.pi
     # Both branches, each joint on its 2π wrap nearest to prev (distance and box limits are separable per
     # joint, so this is the nearest of all wraps); since prev lies inside the limits, one 2π step brings a
     # wrap that left them back inside whenever the joint's range spans 2π.
-    D = ang @ _IK_M + _IK_C
     D -= _TWO_PI * np.rint(D * _INV_TWO_PI)
-    P4 = P @ _IK_PREV
+    P4 = np.repeat(P, 2, axis=-1)  # (α_p, α_p, β_p, β_p)
     X = D + P4
     np.subtract(X, _TWO_PI, out=X, where=X > limits.cand_upper_rad)
     np.add(X, _TWO_PI, out=X, where=X < limits.cand_lower_rad)
     D = X - P4
-    cost = (D * D) @ _IK_PAIR  # (..., n, 2): squared joint-space distance of branch 1, 2
+    D *= D
+    cost = D[..., :2] + D[..., 2:]  # (..., n, 2): squared joint-space distance of branch 1, 2
     if not limits.full_range:
-        outside = (X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)
-        cost += (outside @ _IK_PAIR) * _OUTSIDE_PENALTY
+        outside = ((X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)).astype(float)
+        cost += (outside[..., :2] + outside[..., 2:]) * _OUTSIDE_PENALTY
     c1, c2 = cost[..., 0], cost[..., 1]
     # Nearest branch inside the limits, else the nearest of all, clamped onto the limits.
     chosen = np.where((c2 < c1)[..., None], X[..., 1::2], X[..., 0::2])

@@ -56,7 +56,7 @@ def fly_design_batch(
         if len(plant_vehicles) != n:
             raise ValueError(f"expected {n} plant vehicles, got {len(plant_vehicles)}")
         plant = design_plant_batch(plant_vehicles, offset_masses=config.offset_masses)
-    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s)
+    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
     offset = np.zeros((n, 3)) if initial_offset_m is None else np.asarray(initial_offset_m, float).reshape(n, 3)
     scale = np.ones(n) if force_scale is None else np.asarray(force_scale, float).reshape(n)
@@ -69,23 +69,27 @@ def fly_design_batch(
 
     K = len(ref.t_s)
     p_log = np.full((K, n, 3), np.nan)
-    R_log = np.full((K, n, 3, 3), np.nan)
+    rpy_log = np.full((K, n, 3), np.nan)  # Euler angles per tick: a third of the memory of R (K, n, 3, 3)
     alive = np.ones(n, dtype=bool)
+    all_alive = True
+    cos_max_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
         p, v, R = body_origin_kinematics(x, plant=plant)
-        p_log[k, alive], R_log[k, alive] = p[alive], R[alive]
-        alive &= (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > np.cos(MAX_TILT_RAD))
+        if all_alive:  # the common case: plain row copies instead of masked scatters
+            p_log[k], rpy_log[k] = p, mat2euler_zyx(R)
+        else:
+            p_log[k, alive], rpy_log[k, alive] = p[alive], mat2euler_zyx(R[alive])
+        alive &= (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_max_tilt)
+        all_alive = bool(alive.all())
         if k == K - 1 or not alive.any():
             break
         meas = Measurement(p, v, R, x[:, 10:13])
-        reference = Reference(
-            np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
-            np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
-        )
+        # One reference row for all vehicles: the laws broadcast it, so R_ref and Ω_ref are computed once.
+        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k])
         cmd, memory = controller_step(meas, reference, memory, params=params)
         U = rotor_wrench_B(cmd.joint_rad, cmd.omega_rad_s, plant=plant)
         force = scale[:, None] * ref.force_W_N[k]
         for _ in range(rates.physics_per_control):
             x_next = rk4_step(x, U, force, rates.physics_dt_s, plant=plant)
-            x = np.where(alive[:, None], x_next, x)
-    return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=mat2euler_zyx(R_log), completed=alive)
+            x = x_next if all_alive else np.where(alive[:, None], x_next, x)
+    return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=alive)
