@@ -32,6 +32,24 @@ def test_batch_with_per_vehicle_disturbances_equals_single_runs(vehicle, tmp_pat
     assert np.abs(batch.p_WB_m[-1, 3, 0] - batch.p_WB_m[-1, 0, 0]) > 1e-3
 
 
+def test_batch_flies_the_gains_of_its_run_configuration(vehicle):
+    """A gain file's gains reach the batched controller exactly as they reach a single run."""
+    from twisttilt.control.laws import PID3, HighLevelGains
+
+    t = HighLevelGains.table_5_1()
+    gains = dc.replace(t, position=PID3(kp=2 * t.position.kp, ki=t.position.ki, kd=1.5 * t.position.kd,
+                                        integral_limit=t.position.integral_limit))
+    scenario = dc.replace(load_scenario("composite-40s"), duration_s=4.0)
+    config = RunConfig(gains=gains)
+    batch = fly_design_batch(vehicle, scenario, config, n=2)
+    f = fly(vehicle, scenario, config).log.to_frame()
+    nominal = fly(vehicle, scenario, RunConfig()).log.to_frame()
+    xyz = ["x_m", "y_m", "z_m"]
+    for i in range(2):
+        np.testing.assert_allclose(batch.p_WB_m[:, i], f[xyz].to_numpy(), rtol=0, atol=1e-12)
+    assert np.abs(f[xyz].to_numpy() - nominal[xyz].to_numpy()).max() > 1e-4  # the gains change the flight
+
+
 def test_offset_starts_converge_to_the_reference(vehicle):
     scenario = dc.replace(load_scenario("hover"), duration_s=12.0)
     offsets = np.array([[0.05, 0.0, 0.0], [0.0, -0.05, 0.0], [0.0, 0.0, 0.05]])
