@@ -205,10 +205,13 @@ def _ik_xy(
     # lock y1 = z1 = 0, so branch 1 or branch 2 (Δα = ±π, +π) keeps α = α_p: α holds its last value.
     y1 = ca * qy + sa * qz
     z1 = ca * qz - sa * qy
-    rho = np.hypot(y1, z1)
-    r = np.hypot(qx, rho)  # |q|
+    # sqrt of sums of squares, not hypot (3.4× slower here): thrusts are far from overflow and underflow, and
+    # sqrt(fl(z²)) = |z| exactly in binary floating point, which the lock snap below relies on.
+    rho2 = y1 * y1 + z1 * z1
+    rho = np.sqrt(rho2)
+    r = np.sqrt(qx * qx + rho2)  # |q|
     # Directions within lock_eps_rad of the plane reachable with α = α_p snap onto it (α held; this also
-    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock). hypot(0, z1) = |z1| exactly.
+    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock).
     keep = np.abs(y1) > lock_eps_rad * r
     y1 = np.where(keep, y1, 0.0)
     rho = np.where(keep, rho, np.abs(z1))
