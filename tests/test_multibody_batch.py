@@ -42,12 +42,10 @@ def _single(vehicle, scenario, config, *, plant, force_scale, noise_scale, monke
 
 
 def test_a_randomised_batch_gives_the_logs_of_single_runs(vehicle, tmp_path, monkeypatch):
-    """Every column of every vehicle's log equals its single run, on 2 threads, to 1e-12 (relative).
+    """Every column of every vehicle's log equals its single run bit for bit, on 2 threads.
 
-    Not bit for bit only because of the controller: ``attitude_law`` multiplies ``w @ I.T`` and
-    ``R[..., 2, :] @ com_skew_T`` as one 2-D matrix product over the vehicles, whose BLAS kernel (and last
-    bit) depends on the batch size; from the first such ulp on, the closed loop carries differences of
-    ~1e-14 m. The plant (MuJoCo batch, low level, sensors) is bit-exact: the next tests check that.
+    The plant (MuJoCo batch, low level, sensors) is elementwise over the vehicle axis, and the controller's
+    products over it are einsum, whose bits do not depend on the batch size (matmul's BLAS kernels do).
     """
     p = tmp_path / "s.toml"
     p.write_text('schema = 1\nname = "s"\nduration_s = 1.5\n[environment]\nplatform = true\n'
@@ -65,8 +63,7 @@ def test_a_randomised_batch_gives_the_logs_of_single_runs(vehicle, tmp_path, mon
         b = batch.log(i).to_frame()
         assert list(b.columns) == list(f.columns)
         for c in f.columns:
-            np.testing.assert_allclose(b[c].to_numpy(), f[c].to_numpy(), rtol=1e-12, atol=1e-12,
-                                       err_msg=f"vehicle {i}, column {c}")
+            np.testing.assert_array_equal(b[c].to_numpy(), f[c].to_numpy(), err_msg=f"vehicle {i}, column {c}")
     # The vehicles really differ (plants, noise and pushes are not ignored).
     end = batch.p_WB_m[-1]
     assert np.ptp(end[:, 2]) > 1e-4 and np.ptp(end[:, 0]) > 1e-4

@@ -152,8 +152,10 @@ def attitude_law(
     w_ref_W = (R_ref_WB @ w_ref_B_rad_s[..., None])[..., 0]
     e_w = w_WB_B_rad_s - np.einsum("...j,...ji->...i", w_ref_W, R_WB)
     integral = _integrate(integral_rad_s, e_R, dt_s, gains)
-    h = cross(w_WB_B_rad_s, w_WB_B_rad_s @ model.inertia_B_kg_m2.T)
+    # einsum, not matmul: a (n, 3) @ (3, 3) product picks its BLAS kernel, and last bit, by n; einsum gives each
+    # vehicle of a batch the bits of its single run.
+    h = cross(w_WB_B_rad_s, np.einsum("...j,ij->...i", w_WB_B_rad_s, model.inertia_B_kg_m2))
     # Gravity in B is Rᵀ(0, 0, −g), i.e. −g times the last row of R; τ_g = m c × g_B.
-    tau_g = (-model.gravity_m_s2 * model.mass_kg) * (R_WB[..., 2, :] @ model.com_skew_T)
+    tau_g = (-model.gravity_m_s2 * model.mass_kg) * np.einsum("...j,jk->...k", R_WB[..., 2, :], model.com_skew_T)
     u_tau = h - tau_g - gains.kp * e_R - gains.ki * integral - gains.kd * e_w
     return u_tau, integral
