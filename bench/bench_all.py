@@ -153,12 +153,16 @@ def multibody_batch(ns: tuple[int, ...], sim_s: float, threads: int) -> tuple[li
     import bench_multibody_batch
 
     rows = []
-    for n in ns:
-        m = bench_multibody_batch.measure(n, sim_s, threads=threads)
-        what = f"multibody batch, N = {n}, composite-40s cut to {sim_s:g} s, {threads} threads"
-        rows.append(_row(what, "vehicle-s per wall-s", {"now": m["vehicle_s_per_wall_s"]}))
-        rows.append(_row(f"bare mujoco.batch stepping of the same model, N = {n} (closed loop / bare: "
-                         f"{m['ratio_to_bare']:.2f})", "vehicle-s per wall-s", {"now": m["bare_vehicle_s_per_wall_s"]}))
+    # RK4 is the validated default; implicitfast is RunConfig's throughput option (within 0.2 mm and 0.021° of
+    # RK4 at 0.5 ms on composite-40s, tests/test_multibody_flight.py).
+    for integrator in ("RK4", "implicitfast"):
+        for n in ns:
+            m = bench_multibody_batch.measure(n, sim_s, threads=threads, integrator=integrator)
+            what = f"multibody batch, {integrator} 1 ms, N = {n}, composite-40s cut to {sim_s:g} s, {threads} threads"
+            rows.append(_row(what, "vehicle-s per wall-s", {"now": m["vehicle_s_per_wall_s"]}))
+            rows.append(_row(f"bare mujoco.batch stepping of the same model, {integrator}, N = {n} (closed loop / "
+                             f"bare: {m['ratio_to_bare']:.2f})", "vehicle-s per wall-s",
+                             {"now": m["bare_vehicle_s_per_wall_s"]}))
     return rows, []
 
 

@@ -28,10 +28,10 @@ from twisttilt.sim.multibody_batch import fly_multibody_batch
 from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 
-def bare_rate(n: int, sim_s: float, *, threads: int = 2, vehicle=None) -> tuple[float, float]:
+def bare_rate(n: int, sim_s: float, *, threads: int = 2, vehicle=None, integrator: str = "RK4") -> tuple[float, float]:
     """Return MuJoCo's bare batched stepping of the multibody model: (vehicle-s per wall-s, per CPU-s)."""
     vehicle = vehicle or load_vehicle()
-    model, ix = build_model(vehicle, MultibodyOptions(platform=True))
+    model, ix = build_model(vehicle, MultibodyOptions(platform=True, integrator=integrator))
     batch = mujoco.batch.Batch(model, nsim=n, nthread=1 if n == 1 else threads)
     batch.bind("qvel")[:, ix.prop_qvel] = 410.0
     batch.bind("ctrl")[:, ix.thrust_actuator] = vehicle.mass_kg * vehicle.gravity_m_s2 / vehicle.n_arms
@@ -41,7 +41,9 @@ def bare_rate(n: int, sim_s: float, *, threads: int = 2, vehicle=None) -> tuple[
     return n * sim_s / (time.perf_counter() - t0), n * sim_s / (time.process_time() - c0)
 
 
-def measure(n: int, sim_s: float, *, threads: int = 2, repeats: int = 1, scheme: str = "12-input") -> dict:
+def measure(
+    n: int, sim_s: float, *, threads: int = 2, repeats: int = 1, scheme: str = "12-input", integrator: str = "RK4"
+) -> dict:
     """Return the multibody batch's rate and the bare rate for ``n`` vehicles over ``sim_s`` simulated seconds.
 
     Keys: ``n``, ``sim_s``, ``threads``, ``wall_s`` (median), ``vehicle_s_per_wall_s``, ``bare_vehicle_s_per_wall_s``
@@ -51,10 +53,10 @@ def measure(n: int, sim_s: float, *, threads: int = 2, repeats: int = 1, scheme:
     """
     vehicle = load_vehicle()
     scenario = dataclasses.replace(load_scenario("composite-40s"), duration_s=sim_s)
-    config = RunConfig(fidelity="multibody", scheme=scheme)
+    config = RunConfig(fidelity="multibody", scheme=scheme, integrator=integrator)
     walls, cpus, bares, bare_cpus, completed = [], [], [], [], 0
     for _ in range(repeats):
-        wall_rate, cpu_rate = bare_rate(n, sim_s, threads=threads, vehicle=vehicle)
+        wall_rate, cpu_rate = bare_rate(n, sim_s, threads=threads, vehicle=vehicle, integrator=integrator)
         bares.append(wall_rate)
         bare_cpus.append(cpu_rate)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -65,7 +67,8 @@ def measure(n: int, sim_s: float, *, threads: int = 2, repeats: int = 1, scheme:
     wall, bare = statistics.median(walls), statistics.median(bares)
     cpu, bare_cpu = statistics.median(cpus), statistics.median(bare_cpus)
     rate = n * sim_s / wall
-    return {"n": n, "sim_s": sim_s, "threads": threads, "wall_s": wall, "vehicle_s_per_wall_s": rate,
+    return {"n": n, "sim_s": sim_s, "threads": threads, "integrator": integrator, "wall_s": wall,
+            "vehicle_s_per_wall_s": rate,
             "bare_vehicle_s_per_wall_s": bare, "ratio_to_bare": rate / bare, "completed": completed,
             "vehicle_s_per_cpu_s": n * sim_s / cpu, "bare_vehicle_s_per_cpu_s": bare_cpu,
             "cpu_ratio_to_bare": n * sim_s / cpu / bare_cpu}
@@ -77,10 +80,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--sizes", default="1,64,1024")
+    ap.add_argument("--integrator", default="RK4", help="RK4 (default) or implicitfast (RunConfig.integrator)")
     args = ap.parse_args()
-    rows = [measure(int(n), args.sim_s, threads=args.threads, repeats=args.repeats) for n in args.sizes.split(",")]
+    rows = [measure(int(n), args.sim_s, threads=args.threads, repeats=args.repeats, integrator=args.integrator)
+            for n in args.sizes.split(",")]
     print(f"# multibody batches, composite-40s cut to {args.sim_s:g} s, 12-input, every effect on, "
-          f"{args.threads} threads, median of {args.repeats}")
+          f"{args.integrator} 1 ms, {args.threads} threads, median of {args.repeats}")
     print()
     print("| N | vehicle-s per wall-s | bare Batch.step, same N | ratio to bare | per CPU-s: closed loop / bare "
           "| completed |")

@@ -176,3 +176,17 @@ def test_block_drawn_noise_streams_are_the_per_tick_draws():
         np.testing.assert_array_equal(blocks.next(2), np.stack([g.standard_normal((2, 14)) for g in gens]))
     with pytest.raises(ValueError, match="drawn for 2 sensors"):
         blocks.next(3)
+
+
+def test_an_implicitfast_batch_equals_its_single_runs(vehicle):
+    """The integrator travels with the run configuration: batch ≡ loop holds for implicitfast as for RK4."""
+    s = dc.replace(load_scenario("composite-40s"), duration_s=1.0)
+    config = dc.replace(MB, integrator="implicitfast")
+    batch = fly_multibody_batch(vehicle, s, config, n=2, seeds=[1, 2], threads=2, full_log=True)
+    for i, seed in enumerate([1, 2]):
+        f = fly(vehicle, s, dc.replace(config, seed=seed)).log.to_frame()
+        b = batch.log(i).to_frame()
+        for c in f.columns:
+            np.testing.assert_array_equal(b[c].to_numpy(), f[c].to_numpy(), err_msg=f"vehicle {i}, column {c}")
+    rk4 = fly(vehicle, s, dc.replace(MB, seed=1)).log.to_frame()
+    assert not np.array_equal(rk4["z_m"].to_numpy(), batch.log(0).to_frame()["z_m"].to_numpy())

@@ -174,3 +174,27 @@ def test_halving_the_physics_step_changes_composite_by_less_than_1mm_and_0p1deg(
     f1, f2 = f1.log.to_frame(), f2.log.to_frame()
     assert np.abs(f1[POS].to_numpy() - f2[POS].to_numpy()).max() < 1e-3
     assert np.degrees(np.abs(f1[ATT].to_numpy() - f2[ATT].to_numpy()).max()) < 0.1
+
+
+@pytest.mark.parametrize("scheme", ["6-input", "12-input"])
+def test_implicitfast_at_1ms_flies_composite_like_rk4_at_half_the_step(vehicle, scheme):
+    """``RunConfig(integrator="implicitfast")`` (3.4× the batch throughput) against RK4 at 0.5 ms, the reference.
+
+    Measured: 0.20 mm and 0.007° (6-input), 0.20 mm and 0.021° (12-input); RK4 at 1 ms gives 0.09 mm and
+    0.006° / 0.04 mm and 0.012°. With armature N²J_in = 0.02 kg·m² on every joint, the gyroscopic nutation that
+    makes the implicit integrators wrong on light gimbals (DESIGN.md §7) is slow enough for 1 ms. Encoder
+    quantization is off so that count flips (see the step-halving test) do not hide the integrator's error.
+    """
+    s = load_scenario("composite-40s")
+    effects = dc.replace(Effects(), encoder_quantization=False)
+    ref = fly(vehicle, s, RunConfig(fidelity="multibody", scheme=scheme, physics_hz=2000, effects=effects))
+    fast = fly(vehicle, s, RunConfig(fidelity="multibody", scheme=scheme, effects=effects, integrator="implicitfast"))
+    assert ref.completed and fast.completed, (ref.failure, fast.failure)
+    fr, ff = ref.log.to_frame(), fast.log.to_frame()
+    assert np.abs(ff[POS].to_numpy() - fr[POS].to_numpy()).max() < 1e-3
+    assert np.degrees(np.abs(ff[ATT].to_numpy() - fr[ATT].to_numpy()).max()) < 0.05
+
+
+def test_run_configuration_rejects_an_unknown_integrator():
+    with pytest.raises(ValueError, match="integrator must be one of"):
+        RunConfig(fidelity="multibody", integrator="rk4")

@@ -35,6 +35,9 @@ class RunConfig:
     # None: Table 5.1. Not compared: PID3 holds arrays, whose == is elementwise (see control/gains.py for files).
     gains: HighLevelGains | None = field(default=None, compare=False)
     sensor_noise_scale: float = 1.0  # multibody: factor on every pose-sensor noise std (robustness sweeps)
+    # multibody: MuJoCo's integrator. RK4 (the validated default) or implicitfast, which is 3.4× the batch
+    # throughput and within 0.2 mm and 0.021° of RK4 at 2 kHz on composite-40s (tests/test_multibody_flight.py).
+    integrator: str = "RK4"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scheme", Scheme(self.scheme))
@@ -46,6 +49,10 @@ class RunConfig:
         s = self.sensor_noise_scale
         if isinstance(s, bool) or not isinstance(s, int | float) or not (np.isfinite(s) and s >= 0):
             raise ValueError(f"sensor_noise_scale must be a finite number ≥ 0, got {s!r}")
+        from twisttilt.vehicle.builder import INTEGRATORS
+
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
 
     @property
     def rates(self) -> Rates:
@@ -76,6 +83,7 @@ def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, nominal
         # Only pass what differs from the defaults, so a backend without these keywords still flies nominal runs.
         **({"sensor_noise_scale": config.sensor_noise_scale} if config.sensor_noise_scale != 1.0 else {}),
         **({"nominal_vehicle": nominal} if nominal is not vehicle else {}),
+        **({"integrator": config.integrator} if config.integrator != "RK4" else {}),
     )
 
 

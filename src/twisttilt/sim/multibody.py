@@ -138,6 +138,7 @@ class MultibodyPlant:
         seeds: Sequence[int], platform: bool = False, enclosure: bool = False, single_arm: bool = False,
         low_level_hz: int = 500, derivative_filter_s: float | None = None,
         sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0, nominal_vehicle: Vehicle | None = None,
+        integrator: str = "RK4",
     ) -> None:
         n = len(vehicles)
         if n < 1:
@@ -164,7 +165,7 @@ class MultibodyPlant:
         base = MultibodyOptions(
             timestep_s=rates.physics_dt_s, offset_masses=effects.offset_masses, friction=effects.friction,
             inductance=effects.inductance and not effects.ideal_actuators, spinning_propellers=spinning,
-            platform=platform, enclosure=enclosure, single_arm=single_arm,
+            platform=platform, enclosure=enclosure, single_arm=single_arm, integrator=integrator,
         )
         # One compile per distinct (vehicle, start position): a batch of copies shares one model.
         cache: dict[tuple, mujoco.MjModel] = {}
@@ -525,13 +526,13 @@ class MultibodyBackend:
         self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
         platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
         derivative_filter_s: float | None = None, sensor_noise_scale: float = 1.0,
-        nominal_vehicle: Vehicle | None = None,
+        nominal_vehicle: Vehicle | None = None, integrator: str = "RK4",
     ) -> None:
         self.plant = MultibodyPlant(
             [vehicle], rates=rates, initial_poses=np.asarray(initial_pose, dtype=float)[None], effects=effects,
             seeds=[seed], platform=platform, enclosure=enclosure, single_arm=single_arm,
             low_level_hz=low_level_hz, derivative_filter_s=derivative_filter_s,
-            sensor_noise_scale=sensor_noise_scale, nominal_vehicle=nominal_vehicle,
+            sensor_noise_scale=sensor_noise_scale, nominal_vehicle=nominal_vehicle, integrator=integrator,
         )
         pl = self.plant
         self.vehicle, self.effects, self.rates = vehicle, effects, rates

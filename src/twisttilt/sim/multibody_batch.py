@@ -144,7 +144,7 @@ def fly_multibody_batch(
         plant_vehicles, rates=rates, initial_poses=poses, effects=config.effects, seeds=seeds,
         platform=scenario.platform, enclosure=scenario.enclosure,
         sensor_noise_scale=np.asarray(sensor_noise_scale, dtype=float) * config.sensor_noise_scale,
-        threads=threads, nominal_vehicle=vehicle,
+        threads=threads, nominal_vehicle=vehicle, integrator=config.integrator,
     )
     memory = initial_memory(params, (n,))
 

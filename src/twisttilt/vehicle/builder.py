@@ -113,6 +113,8 @@ _INTEGRATORS = {
     "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
     "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
 }
+INTEGRATORS = tuple(_INTEGRATORS)
+"""MuJoCo integrators a multibody run may use (``RunConfig.integrator``)."""
 _HINGE = mujoco.mjtJoint.mjJNT_HINGE
 _UNIT_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
@@ -122,7 +124,7 @@ class MultibodyOptions:
     """Feature switches of the multibody model (ablations and test set-ups)."""
 
     timestep_s: float = 0.001
-    integrator: str = "RK4"  # measured in tests/test_multibody_physics.py: RK4 at 1 ms
+    integrator: str = "RK4"  # measured in tests/test_multibody_physics.py: RK4 at 1 ms; see RunConfig.integrator
     gravity: bool = True
     offset_masses: bool = True  # MyRIO off centre; False puts its mass at the body origin
     friction: bool = True  # joint damping b_out and Coulomb frictionloss (gearmotors and BLDC no-load loss)
