@@ -146,3 +146,10 @@ def test_bad_compare_options_give_one_line(tmp_path, args, expect):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and expect in lines[0], r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_fly_takes_the_integrator_and_records_it(tmp_path):
+    out = tmp_path / "run"
+    assert main(["fly", "--scenario", "hover", "--integrator", "implicitfast", "--out", str(out)]) == 0
+    doc = json.loads((out / "run.json").read_text())
+    assert doc["integrator"] == "implicitfast" and doc["fidelity"] == "multibody"

@@ -26,6 +26,7 @@ from twisttilt.sim.backends import Fidelity
 from twisttilt.sim.effects import Effects
 from twisttilt.studies.sweep import run_sweep
 from twisttilt.studies.tune import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS, run_tune
+from twisttilt.vehicle.builder import INTEGRATORS
 from twisttilt.vehicle.variations import PARAMETERS
 
 
@@ -94,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     fly.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     fly.add_argument("--seed", type=_non_negative_int, default=0)
+    fly.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
+                     help="multibody: MuJoCo integrator (RK4, validated; implicitfast: faster, see README)")
     fly.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
     fly.add_argument("--off", default="", metavar="EFFECT,...",
                      help=f"multibody effects to switch off, comma-separated: {', '.join(Effects.names())}")
@@ -120,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="NAME=±X%% or NAME=±X UNIT, repeatable (e.g. mass=±5%%, com_x=±5mm, supply_V=±1V); "
                           f"names: {', '.join(PARAMETERS)}")
     swp.add_argument("--controller", default="12-input", choices=[s.value for s in Scheme])
+    swp.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
+                     help="multibody: MuJoCo integrator (implicitfast: about 3× the throughput, see README)")
     swp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     swp.add_argument("--gains", type=Path, default=None, metavar="FILE", help="gain file; default: Table 5.1")
     swp.add_argument("--duration", type=_positive_float, default=None, metavar="S",
@@ -198,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             sw = run_sweep(scenario=args.scenario, runs=args.runs, vary=args.vary, out=out, controller=args.controller,
                            fidelity=args.fidelity, vehicle=args.vehicle, root_seed=args.seed, gains=gain_file,
                            duration_s=args.duration, scheduler=args.scheduler, workers=args.workers, progress=True,
+                           integrator=args.integrator,
                            command=" ".join(["twisttilt", *(argv if argv is not None else sys.argv[1:])]))
             print(f"{len(sw.table)} runs, {len(sw.table) - sw.failed} completed, {sw.failed} failed, "
                   f"{sw.wall_s:.1f} s wall")
@@ -216,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         outcome = run_fly(
             scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
             out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
-            effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains,
+            effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains, integrator=args.integrator,
         )
     except ValueError as e:  # every input error of twisttilt is a ValueError with a full sentence
         print(f"twisttilt: error: {e}", file=sys.stderr)

@@ -74,7 +74,7 @@ def run_fly(
     *, scenario: str = DEFAULT_SCENARIO, controller: str = "12-input", fidelity: str = "multibody", seed: int = 0,
     out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
     physics_hz: int | None = None, effects_off: tuple[str, ...] = (), effects_on: tuple[str, ...] = (),
-    gains: str | Path | None = None,
+    gains: str | Path | None = None, integrator: str = "RK4",
 ) -> FlyOutcome:
     """Fly a scenario and write log.parquet, metrics.json, tracking.png, actuators.png and run.json.
 
@@ -96,7 +96,7 @@ def run_fly(
         raise ValueError(f"effect {both[0]!r} is both in --on and --off")
     effects = replace(Effects(), **dict.fromkeys(effects_off, False), **dict.fromkeys(effects_on, True))
     config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz, effects=effects,
-                       gains=high_level)
+                       gains=high_level, integrator=integrator)
     config.rates  # noqa: B018 - validates the rates before the run starts
     if scen.kind == "single-arm" and config.fidelity != "multibody":
         raise ValueError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
@@ -132,6 +132,7 @@ def run_fly(
             "source": "dissertation Table 5.1"},
         "effects": {n: getattr(config.effects, n) for n in Effects.names()},
         "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
+        "integrator": config.integrator if config.fidelity == "multibody" else "RK4 (design model)",
         "package_version": __version__,
         "started_utc": started.isoformat(),
         "wall_time_s": wall,

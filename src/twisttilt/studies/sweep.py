@@ -148,6 +148,7 @@ def run_sweep(
     controller: str = "12-input", fidelity: str = "multibody", vehicle: str | Path | Vehicle = "twist-tilt-quad",
     root_seed: int = 0, gains: GainFile | None = None, duration_s: float | None = None,
     scheduler: str | None = None, workers: int = 2, progress: bool = False, command: str = "",
+    integrator: str = "RK4",
 ) -> SweepOutcome:
     """Run a sweep and write ``runs.parquet``, ``sweep.json`` and the plots into ``out``.
 
@@ -166,7 +167,7 @@ def run_sweep(
         raise ValueError(f"scenario {scen.name!r} is a {scen.kind} scenario; a sweep flies flight scenarios")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ValueError(f"workers must be an integer ≥ 0, got {workers!r}")
-    config = RunConfig(scheme=scheme, fidelity=fidelity, gains=gains_for(scheme, gains))
+    config = RunConfig(scheme=scheme, fidelity=fidelity, gains=gains_for(scheme, gains), integrator=integrator)
     task = SweepTask(vehicle=veh, scenario=scen, config=config, variations=variations, root_seed=root_seed)
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
@@ -191,6 +192,7 @@ def run_sweep(
     doc = {
         "command": command, "scenario": {"name": scen.name, "source": scen.source, "duration_s": scen.duration_s},
         "vehicle": {"name": veh.name, "source": veh.source}, "controller": scheme, "fidelity": fidelity,
+        "integrator": integrator,
         "runs": runs, "root_seed": root_seed,
         "seeding": "run i: SeedSequence(root_seed).spawn(runs)[i].spawn(2): [0] draws the variations, "
                    "[1].generate_state(1, uint32) is the noise seed",
