@@ -107,6 +107,18 @@ def design_batch(pkgs: dict[str, str], repeats: int, sim_s: float, ns: tuple[int
             row["max_abs_diff_to_baseline"] = {"p_WB_m": float(np.nanmax(np.abs(now.p_WB_m - base.p_WB_m))),
                                                "rpy_rad": float(np.nanmax(np.abs(now.rpy_rad - base.rpy_rad)))}
         rows.append(row)
+    # Both cores: the same batch split over two processes (fly_design_batch(workers=2)), against one process,
+    # interleaved. The baseline code has no workers option, so this row's reference is the one-process run.
+    n = max(ns)
+    batch, loop, scen = _mod(pkgs["now"], "sim.batch"), _mod(pkgs["now"], "sim.loop"), _mod(pkgs["now"], "scenarios")
+    vehicle = _mod(pkgs["now"], "").load_vehicle()
+    scenario = dataclasses.replace(scen.load_scenario("composite-40s"), duration_s=sim_s)
+    fns = {"now": lambda: batch.fly_design_batch(vehicle, scenario, loop.RunConfig(), n=n, workers=2),
+           "baseline": lambda: batch.fly_design_batch(vehicle, scenario, loop.RunConfig(), n=n)}
+    walls = _interleaved(fns, repeats)
+    row = _row(f"design batch, N = {n}, 2 worker processes (baseline column: 1 process, this code)",
+               "vehicle-s per wall-s", {k: n * sim_s / w for k, w in walls.items()})
+    rows.append(row)
     return rows
 
 

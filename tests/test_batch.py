@@ -183,3 +183,27 @@ def test_centre_of_mass_at_b_skips_only_rounding_noise(vehicle):
                                rk4_step(x, U, np.zeros(3), 0.01, plant=general), rtol=0, atol=1e-13)
     for a, b in zip(body_origin_kinematics(x, plant=plant), body_origin_kinematics(x, plant=general), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)
+
+
+def test_a_batch_split_over_two_processes_equals_the_one_process_batch(vehicle):
+    """workers=2 flies two groups in two processes; per-vehicle offsets, pushes and plants keep their vehicle."""
+    from twisttilt.vehicle.variations import scaled_vehicle
+
+    scenario = dc.replace(load_scenario("xy-disturbance"), duration_s=6.0)
+    n = 5
+    offsets = np.linspace(-0.02, 0.02, 3 * n).reshape(n, 3)
+    scales = np.linspace(0.0, 1.5, n)
+    plants = [scaled_vehicle(vehicle, body_mass=1 + 0.02 * i, thrust_coefficient=1 - 0.01 * i) for i in range(n)]
+    kwargs = dict(n=n, initial_offset_m=offsets, force_scale=scales, plant_vehicles=plants)
+    one = fly_design_batch(vehicle, scenario, RunConfig(), **kwargs)
+    two = fly_design_batch(vehicle, scenario, RunConfig(), workers=2, **kwargs)
+    np.testing.assert_array_equal(two.completed, one.completed)
+    # Groups of 3 and 2 vehicles instead of 5: stacked matrix products may round the last ulp differently.
+    np.testing.assert_allclose(two.p_WB_m, one.p_WB_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(two.rpy_rad, one.rpy_rad, rtol=0, atol=1e-12)
+    assert np.ptp(one.p_WB_m[:, :, 0], axis=1).max() > 1e-3  # the vehicles differ, so a mix-up would show
+
+
+def test_workers_must_be_a_positive_integer(vehicle):
+    with pytest.raises(ValueError, match="workers"):
+        fly_design_batch(vehicle, load_scenario("hover"), RunConfig(), n=2, workers=0)

@@ -9,6 +9,7 @@ nominal vehicle.
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -35,7 +36,7 @@ class BatchResult:
 def fly_design_batch(
     vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, n: int,
     initial_offset_m: np.ndarray | None = None, force_scale: np.ndarray | None = None,
-    plant_vehicles: Sequence[Vehicle] | None = None,
+    plant_vehicles: Sequence[Vehicle] | None = None, workers: int = 1,
 ) -> BatchResult:
     """Return the :class:`BatchResult` of ``n`` design-model vehicles flying ``scenario`` at once.
 
@@ -43,7 +44,17 @@ def fly_design_batch(
     ``(n,)`` scales the scenario's disturbance force per vehicle. A vehicle that diverges is frozen and
     reported in ``completed``; the others go on. ``plant_vehicles`` (n of them, one arm geometry) are the
     plants; the controller models ``vehicle``.
+
+    ``workers`` > 1 splits the vehicles into that many contiguous groups, each flown by this same function in its
+    own process (numpy holds the GIL between its calls, so threads would not run in parallel); the groups'
+    results are joined in vehicle order. Every vehicle is independent of the others, so this changes nothing
+    but the wall time (tested against ``workers=1``).
     """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer ≥ 1, got {workers!r}")
+    if workers > 1 and n > 1:
+        return _fly_in_processes(vehicle, scenario, config, n=n, initial_offset_m=initial_offset_m,
+                                 force_scale=force_scale, plant_vehicles=plant_vehicles, workers=workers)
     config = config or RunConfig()
     if str(config.fidelity) != "design":
         raise ValueError(f"fly_design_batch flies the design model, got fidelity {config.fidelity}")
@@ -93,3 +104,32 @@ def fly_design_batch(
             x_next = rk4_step(x, U, force, rates.physics_dt_s, plant=plant)
             x = x_next if all_alive else np.where(alive[:, None], x_next, x)
     return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=alive)
+
+
+def _fly_group(vehicle, scenario, config, n, offset, scale, plants) -> BatchResult:
+    return fly_design_batch(vehicle, scenario, config, n=n, initial_offset_m=offset, force_scale=scale,
+                            plant_vehicles=plants)
+
+
+def _fly_in_processes(
+    vehicle: Vehicle, scenario: Scenario, config: RunConfig | None, *, n: int, initial_offset_m, force_scale,
+    plant_vehicles, workers: int,
+) -> BatchResult:
+    """Return :func:`fly_design_batch`'s result with the vehicles split over ``workers`` processes."""
+    if plant_vehicles is not None and len(plant_vehicles) != n:
+        raise ValueError(f"expected {n} plant vehicles, got {len(plant_vehicles)}")
+    offset = None if initial_offset_m is None else np.asarray(initial_offset_m, float).reshape(n, 3)
+    scale = None if force_scale is None else np.asarray(force_scale, float).reshape(n)
+    groups = [g for g in np.array_split(np.arange(n), min(workers, n)) if g.size]
+    jobs = [(vehicle, scenario, config, int(g.size), None if offset is None else offset[g],
+             None if scale is None else scale[g], None if plant_vehicles is None else [plant_vehicles[i] for i in g])
+            for g in groups]
+    # fork where the platform has it: the children start with everything imported, in milliseconds.
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    with multiprocessing.get_context(method).Pool(len(jobs)) as pool:
+        parts = pool.starmap(_fly_group, jobs)
+    return BatchResult(
+        t_s=parts[0].t_s, p_WB_m=np.concatenate([r.p_WB_m for r in parts], axis=1),
+        rpy_rad=np.concatenate([r.rpy_rad for r in parts], axis=1),
+        completed=np.concatenate([r.completed for r in parts]),
+    )
