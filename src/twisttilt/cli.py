@@ -54,24 +54,23 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _noise_scale(text: str) -> float:
+def _finite_float(text: str, *, positive: bool) -> float:
+    what = "a finite number > 0" if positive else "a finite number ≥ 0"
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number ≥ 0, got {text!r}") from None
-    if not (v >= 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number ≥ 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not (v < float("inf") and (v > 0 if positive else v >= 0)):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
     return v
+
+
+def _non_negative_float(text: str) -> float:
+    return _finite_float(text, positive=False)
 
 
 def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
+    return _finite_float(text, positive=True)
 
 
 def _add_study_options(p: argparse.ArgumentParser) -> None:
@@ -155,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     syn = ssub.add_parser("synth", help="write a synthetic bench set from a known true vehicle (truth.toml)")
     syn.add_argument("--out", type=Path, required=True, help="folder for truth.toml and the bench CSV files")
     syn.add_argument("--seed", type=_non_negative_int, default=0)
-    syn.add_argument("--noise", type=_noise_scale, default=1.0, help="multiplies every noise level (default 1)")
+    syn.add_argument("--noise", type=_non_negative_float, default=1.0, help="multiplies every noise level (default 1)")
     syn.add_argument("--vehicle", default="twist-tilt-quad", help="base of the truth: built-in name or a .toml file")
     fit = ssub.add_parser("fit", help="fit a bench folder and write a vehicle file with provenance")
     fit.add_argument("bench_dir", type=Path, help="folder of bench CSV files (see README, System identification)")
