@@ -75,6 +75,14 @@ def _stack(vehicles: Sequence[Vehicle], arms_of, get) -> np.ndarray:
     return np.array([[get(x) for x in arms_of(v)] for v in vehicles], dtype=float)
 
 
+def _propeller_motors(vehicles: Sequence[Vehicle], rotors_of) -> SimpleNamespace:
+    """Return a duck-typed PropellerMotor whose constants are ``(n, n_arms)`` arrays, for the actuator functions."""
+    return SimpleNamespace(**{
+        f: _stack(vehicles, rotors_of, lambda r, f=f: getattr(r.motor, f))
+        for f in ("torque_constant_N_m_A", "resistance_ohm", "current_limit_A", "no_load_current_A")
+    })
+
+
 def _joint_inertia(arm, j: int) -> float:
     """Return the inertia about joint j of ``arm`` of everything it moves, at zero angles (from the Vehicle)."""
     total = 0.0
@@ -217,12 +225,7 @@ class MultibodyPlant:
         self._rad_per_count = _TWO_PI / self.motors.counts
         # Duck-typed PropellerMotor / Supply with per-vehicle (n, n_arms) / (n,) arrays for the actuator functions.
         props = lambda v: [a.rotor for a in arms_of(v)]  # noqa: E731
-        self.prop = SimpleNamespace(
-            torque_constant_N_m_A=_stack(vehicles, props, lambda r: r.motor.torque_constant_N_m_A),
-            resistance_ohm=_stack(vehicles, props, lambda r: r.motor.resistance_ohm),
-            current_limit_A=_stack(vehicles, props, lambda r: r.motor.current_limit_A),
-            no_load_current_A=_stack(vehicles, props, lambda r: r.motor.no_load_current_A),
-        )
+        self.prop = _propeller_motors(vehicles, props)
         self.C_p = _stack(vehicles, props, lambda r: r.thrust_coefficient_N_s2)
         self.C_tau = _stack(vehicles, props, lambda r: r.drag_coefficient_N_m_s2)
         # Spinning inertia about the spin axis (propeller + motor bell) for the welded-propeller ablation.
@@ -237,12 +240,7 @@ class MultibodyPlant:
         # The ESC's PWM→speed map is the controller's (DESIGN.md §5): built from the nominal vehicle, so a plant
         # with another supply voltage, C_τ or motor reaches another speed for the same duty (section 6.4.2).
         esc = [nominal_vehicle] * n if nominal_vehicle is not None else vehicles
-        self.esc_motor = SimpleNamespace(
-            torque_constant_N_m_A=_stack(esc, props, lambda r: r.motor.torque_constant_N_m_A),
-            resistance_ohm=_stack(esc, props, lambda r: r.motor.resistance_ohm),
-            current_limit_A=_stack(esc, props, lambda r: r.motor.current_limit_A),
-            no_load_current_A=_stack(esc, props, lambda r: r.motor.no_load_current_A),
-        )
+        self.esc_motor = _propeller_motors(esc, props)
         self.esc_C_tau = _stack(esc, props, lambda r: r.drag_coefficient_N_m_s2)
         self.esc_nominal_V = np.array([v.supply.nominal_V for v in esc])
 
