@@ -33,7 +33,7 @@ def _plants(vehicle):
     return [vehicle, heavy, com, motors]
 
 
-def _single(vehicle, scenario, config, *, plant, force_scale, noise_scale, monkeypatch=None):
+def _single(vehicle, scenario, config, *, plant, force_scale, noise_scale):
     """fly() with a scaled disturbance and a scaled sensor noise (``RunConfig.sensor_noise_scale``)."""
     s = dc.replace(scenario, disturbances=tuple(
         dc.replace(d, force_W_N=tuple(force_scale * np.array(d.force_W_N))) for d in scenario.disturbances))
@@ -41,7 +41,7 @@ def _single(vehicle, scenario, config, *, plant, force_scale, noise_scale, monke
     return fly(vehicle, s, config, plant_vehicle=plant).log.to_frame()
 
 
-def test_a_randomised_batch_gives_the_logs_of_single_runs(vehicle, tmp_path, monkeypatch):
+def test_a_randomised_batch_gives_the_logs_of_single_runs(vehicle, tmp_path):
     """Every column of every vehicle's log equals its single run bit for bit, on 2 threads.
 
     The plant (MuJoCo batch, low level, sensors) is elementwise over the vehicle axis, and the controller's
@@ -59,7 +59,7 @@ def test_a_randomised_batch_gives_the_logs_of_single_runs(vehicle, tmp_path, mon
     assert batch.completed.all(), batch.failure
     for i in range(4):
         f = _single(vehicle, scenario, dc.replace(MB, seed=seeds[i]), plant=plants[i], force_scale=scales[i],
-                    noise_scale=noise[i], monkeypatch=monkeypatch)
+                    noise_scale=noise[i])
         b = batch.log(i).to_frame()
         assert list(b.columns) == list(f.columns)
         for c in f.columns:
@@ -69,13 +69,12 @@ def test_a_randomised_batch_gives_the_logs_of_single_runs(vehicle, tmp_path, mon
     assert np.ptp(end[:, 2]) > 1e-4 and np.ptp(end[:, 0]) > 1e-4
 
 
-def test_a_batch_of_one_is_the_single_run_bit_for_bit(vehicle, monkeypatch):
+def test_a_batch_of_one_is_the_single_run_bit_for_bit(vehicle):
     s = _short(duration_s=1.0)
     plant = _plants(vehicle)[3]
     batch = fly_multibody_batch(vehicle, s, MB, n=1, plant_vehicles=[plant], seeds=[4], sensor_noise_scale=[0.5],
                                 full_log=True)
-    f = _single(vehicle, s, dc.replace(MB, seed=4), plant=plant, force_scale=1.0, noise_scale=0.5,
-                monkeypatch=monkeypatch)
+    f = _single(vehicle, s, dc.replace(MB, seed=4), plant=plant, force_scale=1.0, noise_scale=0.5)
     b = batch.log(0).to_frame()
     for c in f.columns:
         np.testing.assert_array_equal(b[c].to_numpy(), f[c].to_numpy(), err_msg=c)
