@@ -35,7 +35,7 @@ class RunConfig:
     # None: Table 5.1. Not compared: PID3 holds arrays, whose == is elementwise (see control/gains.py for files).
     gains: HighLevelGains | None = field(default=None, compare=False)
     sensor_noise_scale: float = 1.0  # multibody: factor on every pose-sensor noise std (robustness sweeps)
-    # multibody: MuJoCo's integrator. RK4 (the validated default) or implicitfast, which is 3.4× the batch
+    # multibody: MuJoCo's integrator. RK4 (the validated default) or implicitfast, which is 3.1–3.4× the batch
     # throughput and within 0.2 mm and 0.021° of RK4 at 2 kHz on composite-40s (tests/test_multibody_flight.py).
     integrator: str = "RK4"
 
@@ -79,11 +79,8 @@ def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, nominal
 
     return MultibodyBackend(
         vehicle, rates=config.rates, initial_pose=pose, effects=config.effects, seed=config.seed,
-        platform=scenario.platform, enclosure=scenario.enclosure,
-        # Only pass what differs from the defaults, so a backend without these keywords still flies nominal runs.
-        **({"sensor_noise_scale": config.sensor_noise_scale} if config.sensor_noise_scale != 1.0 else {}),
-        **({"nominal_vehicle": nominal} if nominal is not vehicle else {}),
-        **({"integrator": config.integrator} if config.integrator != "RK4" else {}),
+        platform=scenario.platform, enclosure=scenario.enclosure, sensor_noise_scale=config.sensor_noise_scale,
+        nominal_vehicle=nominal, integrator=config.integrator,
     )
 
 
