@@ -229,7 +229,7 @@ def run_tune(
     write_atomic(study_path, buf.getvalue())
     history_path = save_history(table, out_dir / f"{controller}-history.png",
                                 title=f"tune {controller} on {scen.name} (first {scen.duration_s:g} s, {fidelity}, "
-                                      f"{seeds} seeds)")
+                                      f"{seeds} seed{'s' if seeds != 1 else ''})")
     doc = {"command": command, **provenance, "batch": batch, "wall_time_s": wall,
            "scheduler": scheduler or (f"LocalCluster({workers} worker processes)" if workers else "serial"),
            "best_params": dict(best.params), "table_5_1_params": table_5_1_params(),
