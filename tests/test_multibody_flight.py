@@ -142,15 +142,41 @@ def _deflections(frame):
     return beta, alpha
 
 
-def test_bench_precession_couples_the_joints_when_the_propeller_spins(vehicle):
-    spinning = fly_bench(vehicle, load_scenario("single-arm-75"), RunConfig(fidelity="multibody")).log.to_frame()
-    still = fly_bench(vehicle, load_scenario("single-arm-off"), RunConfig(fidelity="multibody")).log.to_frame()
-    assert spinning["omega_rad_s_1"].iloc[-1] == pytest.approx(0.75 * 550.0, rel=0.02)
-    (b75, a75), (b0, a0) = _deflections(spinning), _deflections(still)
+@pytest.fixture(scope="module")
+def bench_deflections(vehicle):
+    """Return {"75": (β, α), "off": (β, α)} deflections in degrees of the two bench scenarios (product loop)."""
+    out = {}
+    for key, name in (("75", "single-arm-75"), ("off", "single-arm-off")):
+        frame = fly_bench(vehicle, load_scenario(name), RunConfig(fidelity="multibody")).log.to_frame()
+        if key == "75":
+            assert frame["omega_rad_s_1"].iloc[-1] == pytest.approx(0.75 * 550.0, rel=0.02)
+        out[key] = _deflections(frame)
+    print(f"\nbench, 30° steps: propeller at 75 % → β moves {out['75'][0]:.3f}° during the α step, "
+          f"α moves {out['75'][1]:.3f}° during the β step; propeller off → {out['off'][0]:.3f}°, {out['off'][1]:.3f}°")
+    return out
+
+
+def test_bench_precession_couples_the_joints_when_the_propeller_spins(bench_deflections):
+    (b75, a75), (b0, a0) = bench_deflections["75"], bench_deflections["off"]
     # The stiff loops keep the coupling small (tenths of a degree), but it is precession: a β step moves α
     # tens of times more with the propeller spinning, and an α step moves β more than without spin.
     assert a75 > 0.1 and a75 > 10 * a0, (a75, a0)
     assert b75 > b0, (b75, b0)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Section 4.3.3.1 / Fig. 4.9: alpha is deflected less than beta, 'because the alpha arm has a much "
+    "larger moment of inertia'. Not reproduced with Table 5.2's gains: beta's P gain is 2.8x alpha's, so the "
+    "held beta is the stiffer joint, and both joints move at the same rail-limited speed (same motor), so the "
+    "two precession torques are alike. A sweep of the assumed gearmotors (rotor inertia 0.2-2 g*cm^2, alpha "
+    "100-600:1 with beta 40-100:1) never flips the order while alpha still rises in < 0.3 s; only an alpha "
+    "gear ratio near 1000:1 (30 deg step rising in 0.39 s) does. Needs identified motors or the Fig. 4.9 "
+    "traces (issue 3 note).",
+)
+def test_alpha_step_deflects_beta_more_than_beta_step_deflects_alpha(bench_deflections):
+    beta_moved, alpha_moved = bench_deflections["75"]
+    assert beta_moved > alpha_moved
 
 
 @pytest.mark.parametrize(
