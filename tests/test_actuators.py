@@ -319,6 +319,56 @@ def test_joint_loops_rise_on_the_rail_with_slight_overshoot_like_fig_4_8(joint_m
     print("\n" + "\n".join(report))
 
 
+def _sampled_loop_pole_radius(motor, output_inertia, gains):
+    """Return max |z| of the 500 Hz PID on the ZOH plant J θ̈ = K V − B θ̇ (eq. 4.16, linear range, unfiltered D).
+
+    State (θ, θ̇, integral term in V, previous θ); the integral takes this step's error as joint_loop_step does.
+    """
+    J = output_inertia + motor.armature_kg_m2
+    B = motor.back_emf_damping_N_m_s_rad + motor.viscous_N_m_s_rad
+    Phi, Gam = _zoh(np.array([J]), np.array([B]), DT)
+    Gam = Gam[0] * motor.torque_per_volt_N_m_V
+    kp, ki, kd = (float(g) for g in (gains.kp, gains.ki, gains.kd))
+    # V_k = kp e_k + (I_{k-1} + ki e_k dt) − kd (θ_k − θ_{k−1}) / dt with e_k = −θ_k (reference 0)
+    v = np.array([-kp - ki * DT - kd / DT, 0.0, 1.0, kd / DT])
+    A = np.zeros((4, 4))
+    A[:2, :2] = Phi[0]
+    A[:2] += np.outer(Gam, v)
+    A[2] = [-ki * DT, 0.0, 1.0, 0.0]
+    A[3] = [1.0, 0.0, 0.0, 0.0]
+    return np.abs(np.linalg.eigvals(A)).max()
+
+
+def test_the_beta_loop_needs_the_reflected_rotor_inertia_at_500_hz(joint_motors):
+    """Why the vehicle file's N² J_in = 0.02 kg·m² dominates β (42.4 kg·mm² of its own): Table 5.2's β D gain,
+    read per degree (17 V·s/rad), makes the sampled loop unstable when β's inertia is a quarter of that.
+
+    The pole radius of the sampled linear loop is the analytic check; the simulated 0.2° step (joint_loop_step
+    on the exact ZOH plant) shows the same: it settles with the file's rotor, and with a quarter of the rotor
+    inertia it oscillates until the 7.4 V rail bounds it (a limit cycle, not a motor).
+    """
+    gains = JointLoopGains.table_5_2("beta")
+    small = math.radians(0.2)
+    radii = {}
+    for label, k in (("file", 1.0), ("quarter rotor", 0.25)):
+        file_beta = joint_motors["beta"]
+        beta = dataclasses.replace(file_beta, rotor_inertia_kg_m2=k * file_beta.rotor_inertia_kg_m2)
+        motors = dict(joint_motors, beta=beta)
+        radii[label] = _sampled_loop_pole_radius(beta, OUTPUT_INERTIA["beta"], gains)
+        t, th, v = _simulate(motors, ref=small, T=2.0)
+        late = t[1:] > 1.5
+        print(f"\nβ loop, {label}: pole radius {radii[label]:.4f}, late |V| max {np.abs(v[late, 1]).max():.2f} V, "
+              f"late ptp {np.degrees(np.ptp(th[1:][late, 1])):.3f}°")
+        if k == 1.0:
+            assert np.abs(v[:, 1]).max() < beta.supply_V  # linear throughout
+            assert abs(th[-1, 1] - small) < 0.01 * small  # settled
+        else:
+            assert np.abs(v[late, 1]).max() == pytest.approx(beta.supply_V)  # still hitting the rail at the end
+            assert np.ptp(th[1:][late, 1]) > 0.5 * small  # a sustained oscillation of the order of the step
+    # Stable (the largest radius is the slow real PI pole, 0.9996) against unstable.
+    assert radii["file"] < 1.0 < radii["quarter rotor"]
+
+
 def test_joint_loops_with_encoder_and_pwm_quantisation(joint_motors):
     """The full 500 Hz pipeline (encoder floor, duty rounding) keeps the Fig. 4.8 shape."""
     cpr = np.array([joint_motors[k].encoder_counts_per_rev for k in JOINT_KINDS])

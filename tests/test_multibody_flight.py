@@ -167,12 +167,13 @@ def test_bench_precession_couples_the_joints_when_the_propeller_spins(bench_defl
 @pytest.mark.xfail(
     strict=True,
     reason="Section 4.3.3.1 / Fig. 4.9: alpha is deflected less than beta, 'because the alpha arm has a much "
-    "larger moment of inertia'. Not reproduced with Table 5.2's gains: beta's P gain is 2.8x alpha's, so the "
-    "held beta is the stiffer joint, and both joints move at the same rail-limited speed (same motor), so the "
-    "two precession torques are alike. A sweep of the assumed gearmotors (rotor inertia 0.2-2 g*cm^2, alpha "
-    "100-600:1 with beta 40-100:1) never flips the order while alpha still rises in < 0.3 s; only an alpha "
-    "gear ratio near 1000:1 (30 deg step rising in 0.39 s) does. Needs identified motors or the Fig. 4.9 "
-    "traces (issue 3 note).",
+    "larger moment of inertia'. Not reproduced: Table 5.2's beta P gain is 2.8x alpha's, so the held beta is the "
+    "stiffer joint, and the same motor on both joints moves them at the same rail-limited speed. The bench with "
+    "quantization off (precession only; quantized, beta hunts by 2 counts) gives beta 0.09 deg vs alpha 0.29 deg; "
+    "separate gearheads (alpha 150-600:1, beta 50-70:1) keep the order (600/50: 0.04 vs 0.06 deg, alpha rising "
+    "in 0.35 s). Only a rotor inertia <= 5e-7 kg*m^2 flips it, and there the 500 Hz beta loop is unstable "
+    "(test_the_beta_loop_needs_the_reflected_rotor_inertia_at_500_hz). Needs identified motors or the Fig. 4.9 "
+    "traces.",
 )
 def test_alpha_step_deflects_beta_more_than_beta_step_deflects_alpha(bench_deflections):
     beta_moved, alpha_moved = bench_deflections["75"]
