@@ -31,6 +31,7 @@ from twisttilt.control.schemes import Command, Measurement
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
 from twisttilt.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
+from twisttilt.sim import lowlevel as ll
 from twisttilt.sim.clock import Rates
 from twisttilt.sim.effects import Effects
 from twisttilt.vehicle.builder import (
@@ -256,6 +257,7 @@ class MultibodyPlant:
         b.forward()
         mo = self.motors
         holding_V = self.qfrc_bias[:, ix.joint_qvel] / (mo.N * mo.kt / mo.R)
+        # The loop and supply states' arrays, and the per-tick arrays below, are updated in place by the low level.
         self.loop_state = act.JointLoopState.initial(self.qpos[:, ix.joint_qpos], integral_V=holding_V)
         self.supply_state = act.SupplyState.full((n,))
         self.stribeck_eps = np.array([[
@@ -272,6 +274,7 @@ class MultibodyPlant:
         self.joint_volts = np.zeros(shape)
         self.charge_As = np.zeros((n, self.n_arms))
         self.supply_charge_As = np.zeros(n)
+        self._low_level_tables()
         self.time_s = 0.0
         self.failures: list[str | None] = [None] * n
         self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
@@ -288,11 +291,11 @@ class MultibodyPlant:
         self.last_measurement: Measurement | None = None
 
     def _state_maps(self) -> None:
-        """Precompute columns of the batch's state rows: each 500 Hz tick is one gather and one scatter.
+        """Precompute columns of the batch's state rows, which the truth and the low level read and write.
 
-        qpos, qvel, ctrl and qfrc_applied are slices of one ``(n, nstate)`` row array, so the joint angles and
-        rates and the rotor speeds come out in one fancy index and every control goes in with one, instead of
-        a NumPy call (~1 µs each, the cost of a single run's Python side) per field and quantity.
+        qpos, qvel, ctrl and qfrc_applied are slices of one ``(n, nstate)`` row array, so the free joint comes out
+        in one fancy index, and the compiled low level finds every joint angle and rate, rotor speed and control
+        by its column.
         """
         ix, st = self.index, self.batch.state
 
@@ -300,20 +303,73 @@ class MultibodyPlant:
             return (view.ctypes.data - st.ctypes.data) // st.itemsize
 
         qpos0, qvel0, ctrl0, qfrc0 = col(self.qpos), col(self.qvel), col(self.ctrl), col(self.qfrc_applied)
-        self._nj = ix.joint_qpos.size
-        spinning = ix.prop_qvel[0] >= 0
-        self._gather = np.concatenate([qpos0 + ix.joint_qpos.ravel(), qvel0 + ix.joint_qvel.ravel()]
-                                      + ([qvel0 + ix.prop_qvel] if spinning else []))
         self._free = None if ix.free_qpos is None else np.concatenate([qpos0 + ix.free_qpos, qvel0 + ix.free_qvel])
-        # Scatter layout: joint controls, joint torques (friction or bias), ESC volts, thrust controls.
-        e = self.effects
-        parts = [ctrl0 + ix.joint_actuator.ravel()]
-        if e.ideal_actuators or e.friction:
-            parts.append(qfrc0 + ix.joint_qvel.ravel())
-        if spinning and not e.ideal_actuators:
-            parts.append(ctrl0 + ix.prop_actuator)
-        parts.append(ctrl0 + ix.thrust_actuator)
-        self._scatter = np.concatenate(parts)
+        # (5, n_arms · n_joints): angle, rate, actuator control, applied torque, dof (a column of qfrc_bias)
+        self._joint_cols = np.stack([qpos0 + ix.joint_qpos.ravel(), qvel0 + ix.joint_qvel.ravel(),
+                                     ctrl0 + ix.joint_actuator.ravel(), qfrc0 + ix.joint_qvel.ravel(),
+                                     ix.joint_qvel.ravel()]).astype(np.int64)
+        # (3, n_arms): rotor speed, ESC control (−1: welded propellers), thrust control
+        spinning = ix.prop_qvel[0] >= 0
+        none = np.full(ix.prop_qvel.shape, -1)
+        self._arm_cols = np.stack([qvel0 + ix.prop_qvel if spinning else none,
+                                   ctrl0 + ix.prop_actuator if spinning else none,
+                                   ctrl0 + ix.thrust_actuator]).astype(np.int64)
+
+    def _low_level_tables(self) -> None:
+        """Pack the constants of the compiled low level (:mod:`twisttilt.sim.lowlevel`) and its call's arguments.
+
+        Every array the kernel reads or updates is allocated here once and only ever changed in place, so one
+        tuple of arguments serves the whole run.
+        """
+        n, na, e, mo = self.n, self.n_arms, self.effects, self.motors
+        shape = (n, na, self.n_joints)
+        spinning = self._arm_cols[0, 0] >= 0
+        g = self.loop_gains
+        joint = np.empty((*shape, ll.J_COUNT))
+        columns = {
+            ll.J_COUNT_PER_RAD: self._count_per_rad, ll.J_RAD_PER_COUNT: self._rad_per_count,
+            ll.J_KP: g.kp, ll.J_KI: g.ki, ll.J_KD: g.kd,
+            ll.J_FILTER: self.low_dt_s / (g.derivative_filter_s + self.low_dt_s),
+            ll.J_INTEGRAL_LIMIT: g.integral_limit_V, ll.J_RAIL: np.abs(mo.supply_V), ll.J_SUPPLY: mo.supply_V,
+            ll.J_PWM_STEP: mo.supply_V * act.PWM_RESOLUTION, ll.J_PWM_RESOLUTION: act.PWM_RESOLUTION,
+            ll.J_STRIBECK: -mo.stribeck_N_m,
+        }
+        for c, value in columns.items():
+            joint[..., c] = value
+        pr = self.prop
+        arm = np.empty((n, na, ll.A_COUNT))
+        for c, value in {ll.A_KT: pr.torque_constant_N_m_A, ll.A_R: pr.resistance_ohm, ll.A_I_MAX: pr.current_limit_A,
+                         ll.A_I_NO_LOAD: pr.no_load_current_A, ll.A_C_P: self.C_p, ll.A_C_TAU: self.C_tau,
+                         ll.A_INERTIA: self.prop_inertia}.items():
+            arm[..., c] = value
+        su = self.supply
+        supply = np.stack([su.empty_V, su.nominal_V, su.internal_resistance_ohm, su.capacity_Ah], -1)
+        mode = ((ll.MODE_ENCODER if e.encoder_quantization else 0) | (ll.MODE_FRICTION if e.friction else 0)
+                | (0 if e.esc_asymmetry else ll.MODE_ESC_BRAKES) | (ll.MODE_BATTERY if e.battery else 0)
+                | (ll.MODE_IDEAL if e.ideal_actuators else 0) | (ll.MODE_SPINNING if spinning else 0))
+        # Stribeck excess: exp and tanh from NumPy (see lowlevel), on the joint rates gathered into a buffer.
+        self._stribeck = e.friction and not e.ideal_actuators
+        self._stribeck_exp = np.zeros((n, joint.shape[1] * joint.shape[2]))
+        self._stribeck_tanh = np.zeros_like(self._stribeck_exp)
+        self._joint_rate_rad_s = np.zeros_like(self._stribeck_exp)
+        self._stribeck_velocity_rad_s = mo.stribeck_velocity_rad_s.reshape(n, -1)
+        self._stribeck_smoothing_rad_s = self.stribeck_eps.reshape(n, -1)
+
+        def flat(a: np.ndarray) -> np.ndarray:
+            """Return the (n, n_arms · n_joints) view of a contiguous joint array (the kernel updates the original)."""
+            out = a.reshape(n, -1)
+            if not np.shares_memory(out, a):
+                raise RuntimeError("the low level's joint arrays must be contiguous")
+            return out
+
+        ls, ss = self.loop_state, self.supply_state
+        self._tick_args = (
+            self.batch.state, self._joint_cols, self._arm_cols, joint.reshape(n, -1, ll.J_COUNT), arm, supply, mode,
+            self.low_dt_s, flat(self.joint_ref), self.qfrc_bias, self._stribeck_exp, self._stribeck_tanh,
+            flat(ls.integral_V), flat(ls.previous_measured_rad), flat(ls.derivative_rad_s), flat(self.joint_volts),
+            self.duty, self.omega_cmd, self.omega_state, self.prop_current_A, self.charge_As,
+            self.terminal_V, self.supply_charge_As, ss.state_of_charge, ss.charge_drawn_As,
+        )
 
     # ------------------------------------------------------------------------------------------- interface
     def _truth_q(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -356,9 +412,10 @@ class MultibodyPlant:
 
     def set_references(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> None:
         """Hand new joint-angle ``(n, n_arms, n_joints)`` and rotor-speed ``(n, n_arms)`` references to the loops."""
-        self.joint_ref = np.asarray(joint_rad, dtype=float).reshape(self.joint_ref.shape)
-        self.omega_cmd = np.asarray(omega_rad_s, dtype=float).reshape(self.omega_cmd.shape)
-        self.duty = act.esc_duty_for_speed(
+        # In place: the low level's arguments hold these arrays.
+        self.joint_ref[...] = np.reshape(joint_rad, self.joint_ref.shape)
+        self.omega_cmd[...] = np.reshape(omega_rad_s, self.omega_cmd.shape)
+        self.duty[...] = act.esc_duty_for_speed(
             self.omega_cmd, motor=self.esc_motor, drag_coefficient=self.esc_C_tau,
             nominal_supply_V=self.esc_nominal_V[:, None],
         )
@@ -385,70 +442,18 @@ class MultibodyPlant:
         self._check_health()
 
     def _low_level(self) -> None:
-        """One 500 Hz tick of the MyRIO's joint loops and the ESCs (writes ctrl and qfrc_applied)."""
-        e, mo, n = self.effects, self.motors, self.n
-        g = self.batch.state[:, self._gather]
-        nj = self._nj
-        q, qd = g[:, :nj].reshape(self.joint_ref.shape), g[:, nj:2 * nj].reshape(self.joint_ref.shape)
-        out = []
-        if e.ideal_actuators:
-            out.append(self.joint_ref.reshape(n, -1))
-            # Cancel gravity and velocity-product torques on the joints, so the servos hold the commands.
-            out.append(self.qfrc_bias[:, self.index.joint_qvel].reshape(n, -1))
-        else:
-            # act.encoder_angle with the count factors precomputed (same floor(θ·c/2π)·2π/c arithmetic)
-            measured = np.floor(q * self._count_per_rad) * self._rad_per_count if e.encoder_quantization else q
-            volts, self.loop_state = act.joint_loop_step(
-                self.joint_ref, measured, self.loop_state, gains=self.loop_gains, dt_s=self.low_dt_s,
-                supply_V=mo.supply_V,
-            )
-            # The MyRIO writes a quantised PWM duty; the H-bridge turns it into an average voltage.
-            volts = act.quantised_volts(volts, supply_V=mo.supply_V)
-            self.joint_volts = volts
-            out.append(volts.reshape(n, -1))
-            if e.friction:
-                out.append(act.stribeck_excess(
-                    qd, excess_N_m=mo.stribeck_N_m, velocity_rad_s=mo.stribeck_velocity_rad_s,
-                    smoothing_rad_s=self.stribeck_eps,
-                ).reshape(n, -1))
-
-        motor_V = self.duty * self.terminal_V[:, None]
-        spinning = g.shape[1] > 2 * nj
-        omega = g[:, 2 * nj:] if spinning else self.omega_state.copy()
-        p = self.prop
-        if e.esc_asymmetry:
-            current = act.bldc_current(motor_V, omega, motor=p)
-        else:
-            current = act._clip((motor_V - p.torque_constant_N_m_A * omega) / p.resistance_ohm,
-                                -p.current_limit_A, p.current_limit_A)
-        self.prop_current_A = current
-        supply_current = act.esc_supply_current(self.duty, current).sum(-1)
-        if e.battery:
-            self.terminal_V, self.supply_state = act.supply_step(
-                self.supply_state, supply_current, supply=self.supply, dt_s=self.low_dt_s
-            )
-        self.charge_As += current * self.low_dt_s
-        self.supply_charge_As += supply_current * self.low_dt_s
-
-        if e.ideal_actuators:
-            self.omega_state[...] = self.omega_cmd
-            omega = self.omega_state
-        elif not spinning:  # welded propellers: integrate the ESC + rotor ODE here
-            self.omega_state[...] = self._integrate_omega(self.omega_state, motor_V)
-            omega = self.omega_state
-        else:
-            out.append(motor_V)
-        out.append(self.C_p * omega * omega)
-        self.batch.state[:, self._scatter] = np.concatenate(out, axis=1) if len(out) > 1 else out[0]
-
-    def _integrate_omega(self, omega: np.ndarray, motor_V: np.ndarray) -> np.ndarray:
-        n_sub = 4
-        h = self.low_dt_s / n_sub
-        for _ in range(n_sub):
-            omega = np.maximum(omega + h * act.propeller_speed_derivative(
-                omega, motor_V, inertia_kg_m2=self.prop_inertia, motor=self.prop,
-                drag_coefficient=self.C_tau), 0.0)
-        return omega
+        """One 500 Hz tick of the MyRIO's joint loops and the ESCs (writes ctrl and qfrc_applied), compiled."""
+        if self._stribeck:
+            # actuators.stribeck_excess's exp(−(ω/v_s)²) and tanh(ω/ε) with NumPy's exp and tanh (same bits)
+            w, x, t = self._joint_rate_rad_s, self._stribeck_exp, self._stribeck_tanh
+            np.take(self.batch.state, self._joint_cols[1], axis=1, out=w)
+            np.divide(w, self._stribeck_velocity_rad_s, out=x)
+            np.square(x, out=x)
+            np.negative(x, out=x)
+            np.exp(x, out=x)
+            np.divide(w, self._stribeck_smoothing_rad_s, out=t)
+            np.tanh(t, out=t)
+        ll.low_level_tick(*self._tick_args)
 
     def rotor_speeds(self) -> np.ndarray:
         """Return the ``(n, n_arms)`` rotor speeds in rad/s (the spin joints' speeds, or the separate state)."""
