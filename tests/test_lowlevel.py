@@ -75,7 +75,8 @@ def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
         volts, loop = act.joint_loop_step(plant.joint_ref, measured, plant.loop_state, gains=plant.loop_gains,
                                           dt_s=dt, supply_V=mo.supply_V)
         out["joint ctrl"] = out["joint volts"] = act.quantised_volts(volts, supply_V=mo.supply_V)
-        out["integral"], out["previous"], out["rate"] = loop.integral_V, loop.previous_measured_rad, loop.derivative_rad_s
+        out["integral"], out["previous"] = loop.integral_V, loop.previous_measured_rad
+        out["rate"] = loop.derivative_rad_s
         if e.friction:
             out["joint torque"] = act.stribeck_excess(qd, excess_N_m=mo.stribeck_N_m,
                                                       velocity_rad_s=mo.stribeck_velocity_rad_s,

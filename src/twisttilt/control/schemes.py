@@ -42,12 +42,27 @@ class Measurement:
 
 @dataclass(frozen=True, slots=True)
 class Reference:
-    """Desired position, velocity, Z-Y-X attitude (roll, pitch, yaw) and its rates; ``(..., 3)`` each."""
+    """Desired position, velocity, Z-Y-X attitude (roll, pitch, yaw) and its rates; ``(..., 3)`` each.
+
+    ``R_WB`` ``(..., 3, 3)`` and ``w_B_rad_s`` ``(..., 3)``, optional, are the attitude and body rate those angles
+    and rates give (:func:`reference_attitude`), when the caller has them for the whole trajectory at once.
+    """
 
     p_W_m: np.ndarray
     v_W_m_s: np.ndarray
     rpy_rad: np.ndarray
     rpy_rate_rad_s: np.ndarray
+    R_WB: np.ndarray | None = None
+    w_B_rad_s: np.ndarray | None = None
+
+
+def reference_attitude(rpy_rad: np.ndarray, rpy_rate_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (R_ref_WB ``(..., 3, 3)``, w_ref_B ``(..., 3)`` rad/s) of Z-Y-X reference angles and their rates.
+
+    Elementwise, so a whole trajectory ``(K, 3)`` at once gives each tick the bits it would get alone: the run
+    loops compute it once instead of once per tick (≈ 25 µs a tick at n = 1).
+    """
+    return euler_zyx2mat(rpy_rad), euler_rates2body_rates(rpy_rad, rpy_rate_rad_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,8 +135,10 @@ def controller_step(
         meas.p_WB_m, meas.v_WB_m_s, meas.R_WB, ref.p_W_m, ref.v_W_m_s, memory.position_integral_m_s,
         gains=g.position, model=params.model, dt_s=params.dt_s,
     )
-    R_ref = euler_zyx2mat(ref.rpy_rad)
-    w_ref_B = euler_rates2body_rates(ref.rpy_rad, ref.rpy_rate_rad_s)
+    if ref.R_WB is None or ref.w_B_rad_s is None:
+        R_ref, w_ref_B = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
+    else:
+        R_ref, w_ref_B = ref.R_WB, ref.w_B_rad_s
     u_tau, att_int = attitude_law(
         meas.R_WB, meas.w_WB_B_rad_s, R_ref, w_ref_B, memory.attitude_integral_rad_s,
         gains=g.attitude, model=params.model, dt_s=params.dt_s,

@@ -40,10 +40,13 @@ class DesignBackend:
         self.joint_rad = np.zeros((arms.R_BA.shape[0], len(arms.joint_axes)))
         self.omega_rad_s = np.zeros(arms.R_BA.shape[0])
         self.wrench_B = np.zeros(6)
+        self._measured: Measurement | None = None  # observe() of this tick, until advance() moves on
 
     def observe(self) -> Measurement:
-        p, v, R = body_origin_kinematics(self.x, plant=self.plant)
-        return Measurement(p_WB_m=p, v_WB_m_s=v, R_WB=R, w_WB_B_rad_s=self.x[10:13].copy())
+        if self._measured is None:
+            p, v, R = body_origin_kinematics(self.x, plant=self.plant)
+            self._measured = Measurement(p_WB_m=p, v_WB_m_s=v, R_WB=R, w_WB_B_rad_s=self.x[10:13].copy())
+        return self._measured
 
     def actuate(self, command: Command) -> None:
         self.joint_rad = command.joint_rad
@@ -51,6 +54,7 @@ class DesignBackend:
         self.wrench_B = rotor_wrench_B(self.joint_rad, self.omega_rad_s, plant=self.plant)
 
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
+        self._measured = None
         for _ in range(n_ticks):
             self.x = rk4_step(self.x, self.wrench_B, force_W_N, self.dt_s, plant=self.plant)
 

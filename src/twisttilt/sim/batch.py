@@ -15,7 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.control.schemes import Measurement, Reference, controller_params, controller_step, initial_memory
+from twisttilt.control.schemes import (
+    Measurement,
+    Reference,
+    controller_params,
+    controller_step,
+    initial_memory,
+    reference_attitude,
+)
 from twisttilt.dynamics import body_origin_kinematics, design_plant, design_plant_batch, rk4_step, rotor_wrench_B
 from twisttilt.rotations import euler_zyx2mat, mat2euler_zyx, mat2quat_wxyz
 from twisttilt.scenarios import Scenario, reference_trajectory
@@ -69,6 +76,7 @@ def fly_design_batch(
         plant = design_plant_batch(plant_vehicles, offset_masses=config.offset_masses)
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
     offset = np.zeros((n, 3)) if initial_offset_m is None else np.asarray(initial_offset_m, float).reshape(n, 3)
     scale = np.ones(n) if force_scale is None else np.asarray(force_scale, float).reshape(n)
 
@@ -96,7 +104,7 @@ def fly_design_batch(
             break
         meas = Measurement(p, v, R, x[:, 10:13])
         # One reference row for all vehicles: the laws broadcast it, so R_ref and Ω_ref are computed once.
-        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k])
+        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k], R_ref[k], w_ref[k])
         cmd, memory = controller_step(meas, reference, memory, params=params)
         U = rotor_wrench_B(cmd.joint_rad, cmd.omega_rad_s, plant=plant)
         force = scale[:, None] * ref.force_W_N[k]

@@ -7,7 +7,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twisttilt.control.laws import HighLevelGains
-from twisttilt.control.schemes import Reference, Scheme, controller_params, controller_step, initial_memory
+from twisttilt.control.schemes import (
+    Reference,
+    Scheme,
+    controller_params,
+    controller_step,
+    initial_memory,
+    reference_attitude,
+)
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import Scenario, reference_trajectory
 from twisttilt.sim.backends import DEFAULT_PHYSICS_HZ, DesignBackend, Fidelity
@@ -101,6 +108,7 @@ def fly(
     rates = config.rates
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
     backend = _backend(plant_vehicle or vehicle, scenario, config, nominal=vehicle)
     memory = initial_memory(params)
 
@@ -126,7 +134,7 @@ def fly(
     k_done = 0
     for k in range(K):
         meas = backend.observe()
-        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k])
+        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k], R_ref[k], w_ref[k])
         cmd, memory = controller_step(meas, reference, memory, params=params)
         backend.actuate(cmd)
         joint_act[k], omega_act[k] = backend.actuator_state()

@@ -286,8 +286,10 @@ class MultibodyPlant:
         self.noise_scale = None if np.all(noise_scale == 1.0) else noise_scale
         # One stream per vehicle, drawn in blocks of ticks: the numbers of one draw per tick, fewer calls.
         self.rng = NormalBlocks([np.random.default_rng(s) for s in seeds])
+        self._truth_now: tuple[np.ndarray, ...] | None = None
         p, v, R, w = self._truth()
         self.sensor_state = initial_sensor_state(p, R, params=self.sensor_params, v_WB_m_s=v, w_WB_B_rad_s=w)
+        self._truth_now = None  # a set-up may still poke the state (the bench spins the propellers up)
         self.last_measurement: Measurement | None = None
 
     def _state_maps(self) -> None:
@@ -372,28 +374,36 @@ class MultibodyPlant:
         )
 
     # ------------------------------------------------------------------------------------------- interface
-    def _truth_q(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Return the true (p_WB m, v_WB m/s, unit q_WB w first with w ≥ 0, w_B rad/s), each ``(n, …)``."""
+    def _read_truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the true (p_WB m, v_WB m/s, unit q_WB w first with w ≥ 0, w_B rad/s, R_WB) of every vehicle.
+
+        Read once per control tick: :meth:`observe` and :meth:`true_state` of one tick share it, until
+        :meth:`advance` moves the state on.
+        """
+        if self._truth_now is not None:
+            return self._truth_now
         if self._free is None:
             z = np.zeros((self.n, 3))
-            return z, z.copy(), np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy(), z.copy()
-        g = self.batch.state[:, self._free]
-        q = g[:, 3:7]
-        # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
-        # mat2quat_wxyz(R) would give for R below, without its cost.
-        q = q * (np.where(q[:, :1] < 0, -1.0, 1.0) / np.sqrt((q * q).sum(-1, keepdims=True)))
-        return g[:, :3], g[:, 7:10], q, g[:, 10:13]
+            p, v, q, w = z, z.copy(), np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy(), z.copy()
+        else:
+            g = self.batch.state[:, self._free]
+            q = g[:, 3:7]
+            # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
+            # mat2quat_wxyz(R) would give for R below, without its cost.
+            q = q * (np.where(q[:, :1] < 0, -1.0, 1.0) / np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True)))
+            p, v, w = g[:, :3], g[:, 7:10], g[:, 10:13]
+        # (n, 1, 4): a stacked product per vehicle, whose bits cannot depend on n (see sensors._exact_samples)
+        self._truth_now = (p, v, q, w, quat_wxyz2mat(q[:, None])[:, 0])
+        return self._truth_now
 
     def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the true (p_WB m, v_WB m/s, R_WB, w_B rad/s) of every vehicle, ``(n, …)``."""
-        p, v, q, w = self._truth_q()
-        # (n, 1, 4): a stacked product per vehicle, whose bits cannot depend on n (see sensors._exact_samples)
-        return p, v, quat_wxyz2mat(q[:, None])[:, 0], w
+        p, v, _, w, R = self._read_truth()
+        return p, v, R, w
 
     def observe(self) -> Measurement:
         """Return the controller's fused pose-sensor :class:`Measurement` of every vehicle, ``(n, …)``."""
-        p, v, q, w = self._truth_q()
-        R = quat_wxyz2mat(q[:, None])[:, 0]
+        p, v, q, w, R = self._read_truth()
         readings, self.sensor_state = sensor_step(p, v, R, w, self.sensor_state, params=self.sensor_params,
                                                   rng=self.rng, noise_scale=self.noise_scale, q_WB_wxyz=q)
         meas, info = fuse(readings, params=self.sensor_params, previous=self.last_measurement)
@@ -426,6 +436,7 @@ class MultibodyPlant:
         if ix.free_qpos is not None:
             self.xfrc_applied[:, ix.frame_body, :3] = force_W_N
         ids = None if self.alive.all() else self.alive
+        self._truth_now = None
         done = 0
         while done < n_ticks:
             self._low_level()

@@ -17,7 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.control.schemes import Reference, controller_params, controller_step, initial_memory
+from twisttilt.control.schemes import (
+    Reference,
+    controller_params,
+    controller_step,
+    initial_memory,
+    reference_attitude,
+)
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import ReferenceTrajectory, Scenario, reference_trajectory
 from twisttilt.sim.log import Log
@@ -140,6 +146,7 @@ def fly_multibody_batch(
 
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
     plant = MultibodyPlant(
         plant_vehicles, rates=rates, initial_poses=poses, effects=config.effects, seeds=seeds,
         platform=scenario.platform, enclosure=scenario.enclosure,
@@ -170,6 +177,8 @@ def fly_multibody_batch(
         reference = Reference(
             np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
             np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
+            # contiguous rows per vehicle, as the laws would have computed them from the broadcast angles
+            np.broadcast_to(R_ref[k], (n, 3, 3)).copy(), np.broadcast_to(w_ref[k], (n, 3)).copy(),
         )
         cmd, memory = controller_step(meas, reference, memory, params=params)
         plant.set_references(cmd.joint_rad, cmd.omega_rad_s)
