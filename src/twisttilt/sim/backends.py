@@ -1,9 +1,12 @@
-"""Plant backends the simulation loop drives. Each holds the plant state and exposes the same four calls.
+"""Plant backends the simulation loop drives. Each holds the plant state and exposes the same calls.
 
 - ``observe()`` → what the controller may see (a :class:`~twisttilt.control.Measurement`);
 - ``actuate(command)`` → hand the latest actuator commands to the plant;
 - ``advance(n_ticks, force_W_N)`` → step the physics ``n_ticks`` times under an external force;
-- ``actuator_state()`` → (joint angles, rotor speeds) actually reached, for the log.
+- ``actuator_state()`` → (joint angles, rotor speeds) actually reached, for the log;
+- ``applied_wrench_B(joint_rad, omega_rad_s)`` → the rotors' wrench at logged actuator states, all ticks at once;
+- ``log_names()`` → the names of the backend's extra per-tick signals, which ``log_values(out)`` writes into
+  a row (``log_signals()``: the same as a dict).
 """
 
 from __future__ import annotations
@@ -67,11 +70,24 @@ class DesignBackend:
     def failure(self) -> str | None:
         return None
 
+    def log_names(self) -> tuple[str, ...]:
+        return ()
+
+    def log_values(self, out: np.ndarray) -> None:
+        pass
+
     def log_signals(self) -> dict[str, float]:
         return {}
 
-    def applied_wrench_B(self) -> np.ndarray:
-        return self.wrench_B
+    def applied_wrench_B(self, joint_rad: np.ndarray | None = None, omega_rad_s: np.ndarray | None = None
+                         ) -> np.ndarray:
+        """Return the ``(..., 6)`` rotor wrench at the actuator states ``(..., n_arms, n_joints)``, ``(..., n_arms)``
+        (a whole log at once), by default the current one, which the plant flies with."""
+        if joint_rad is None or omega_rad_s is None:
+            return self.wrench_B
+        # A stacked (1, 3n) @ (3n, 6) product per tick has the bits of the (3n,) one that actuate() computed.
+        return rotor_wrench_B(np.asarray(joint_rad)[..., None, :, :], np.asarray(omega_rad_s)[..., None, :],
+                              plant=self.plant)[..., 0, :]
 
 
 # Ideal actuators hold the wrench constant between control ticks, so RK4 at the control rate is exact to

@@ -45,7 +45,8 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
     K = len(t)
     joints = np.full((K, len(names)), np.nan)
     omega = np.full(K, np.nan)
-    extras: dict[str, np.ndarray] = {}
+    extra_names = backend.log_names()
+    extras = np.full((K, len(extra_names)), np.nan)
     failure = None
     k_done = 0
     for k in range(K):
@@ -53,8 +54,7 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
         joint_now, omega_now = backend.actuator_state()
         joints[k] = joint_now[0]
         omega[k] = omega_now[0]
-        for name, value in backend.log_signals().items():
-            extras.setdefault(name, np.full(K, np.nan))[k] = value
+        backend.log_values(extras[k])
         k_done = k + 1
         failure = backend.failure()
         if failure is not None or k == K - 1:
@@ -68,7 +68,7 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
         cols[f"{name}_rad_1"] = joints[s, j]
     cols["omega_cmd_rad_s_1"] = np.full(k_done, omega_cmd)
     cols["omega_rad_s_1"] = omega[s]
-    for name, arr in extras.items():
-        cols[name] = arr[s]
+    for j, name in enumerate(extra_names):
+        cols[name] = extras[s, j]
     return RunResult(log=Log(cols), completed=failure is None, failure=failure, config=config,
                      scenario=scenario, vehicle_name=vehicle.name)

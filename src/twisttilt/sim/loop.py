@@ -129,7 +129,8 @@ def fly(
     singular = np.zeros(K, dtype=bool)
     p_meas = np.full((K, 3), np.nan)
     R_meas = np.full((K, 3, 3), np.nan)
-    extras: dict[str, np.ndarray] = {}
+    extra_names = backend.log_names()
+    extras = np.full((K, len(extra_names)), np.nan)  # the backend's extra signals, one row per tick
     failure: str | None = None
     k_done = 0
     for k in range(K):
@@ -141,11 +142,8 @@ def fly(
         truth = backend.true_state()
         p[k], v[k], R[k], w[k] = truth.p_WB_m, truth.v_WB_m_s, truth.R_WB, truth.w_WB_B_rad_s
         p_meas[k], R_meas[k] = meas.p_WB_m, meas.R_WB
-        for name, value in backend.log_signals().items():
-            if name not in extras:
-                extras[name] = np.full(K, np.nan)
-            extras[name][k] = value
-        wrench_cmd[k], wrench_applied[k] = cmd.wrench_B, backend.applied_wrench_B()
+        backend.log_values(extras[k])
+        wrench_cmd[k] = cmd.wrench_B
         joint_cmd[k], omega_cmd[k] = cmd.joint_rad, cmd.omega_rad_s
         saturated[k], singular[k] = cmd.saturated, cmd.singular
         k_done = k + 1
@@ -160,6 +158,8 @@ def fly(
             backend.advance(rates.physics_per_control, ref.force_W_N[k])
 
     s = slice(0, k_done)
+    # Derived from the logged actuator states once, not per tick (the same bits: see applied_wrench_B).
+    wrench_applied[s] = backend.applied_wrench_B(joint_act[s], omega_act[s])
     cols: dict[str, np.ndarray] = {"time_s": ref.t_s[s]}
     for i, c in enumerate("xyz"):
         cols[f"{c}_ref_m"] = ref.p_W_m[s, i]
@@ -192,8 +192,8 @@ def fly(
         cols[f"{c}_meas_m"] = p_meas[s, i]
     for i, a in enumerate(("roll", "pitch", "yaw")):
         cols[f"{a}_meas_rad"] = rpy_meas[:, i]
-    for name, arr in extras.items():
-        cols[name] = arr[s]
+    for j, name in enumerate(extra_names):
+        cols[name] = extras[s, j]
     cols["saturated"] = saturated[s]
     cols["singular"] = singular[s]
     return RunResult(

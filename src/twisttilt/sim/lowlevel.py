@@ -204,3 +204,31 @@ def low_level_tick(
             terminal_V[i] = v_oc - s[S_R_INT] * supply_current
             state_of_charge[i] = _clip(soc - supply_current * dt_s / (3600.0 * s[S_CAPACITY_AH]), 0.0, 1.0)
         supply_charge_As[i] += supply_current * dt_s
+
+
+# Columns of the ESC map constants (n, n_arms, E_COUNT): the controller's nominal PWM→speed map (DESIGN.md §5)
+E_KT = 0  # torque constant k_t = k_e, N·m/A
+E_R = 1  # resistance, Ω
+E_C_TAU = 2  # drag coefficient, N·m·s²
+E_I_NO_LOAD = 3  # no-load current I_0, A
+E_NOMINAL_V = 4  # nominal supply voltage, V (> 0)
+E_COUNT = 5
+
+
+@numba.njit(cache=True)
+def esc_duty(omega_cmd, esc_par, duty):
+    """Write :func:`~twisttilt.actuators.esc_duty_for_speed` of every vehicle and arm into ``duty`` ``(n, A)``.
+
+    ``omega_cmd`` ``(n, A)`` rad/s; ``esc_par`` ``(n, A, E_COUNT)``. duty = clip(V_ss(ω) / V_nominal, 0, 1) with
+    V_ss = k_e ω + R (C_τ ω² / k_t + I_0) for ω > 0 and 0 otherwise, in that function's operation order.
+    """
+    n, na = omega_cmd.shape
+    for i in range(n):
+        for a in range(na):
+            p = esc_par[i, a]
+            w = omega_cmd[i, a]
+            kt = p[E_KT]
+            v = kt * w + p[E_R] * (p[E_C_TAU] * w * w / kt + p[E_I_NO_LOAD])
+            if not w > 0:
+                v = 0.0
+            duty[i, a] = _clip(v / p[E_NOMINAL_V], 0.0, 1.0)

@@ -344,6 +344,14 @@ class MultibodyPlant:
                          ll.A_I_NO_LOAD: pr.no_load_current_A, ll.A_C_P: self.C_p, ll.A_C_TAU: self.C_tau,
                          ll.A_INERTIA: self.prop_inertia}.items():
             arm[..., c] = value
+        esc = np.empty((n, na, ll.E_COUNT))
+        em = self.esc_motor
+        for c, value in {ll.E_KT: em.torque_constant_N_m_A, ll.E_R: em.resistance_ohm, ll.E_C_TAU: self.esc_C_tau,
+                         ll.E_I_NO_LOAD: em.no_load_current_A, ll.E_NOMINAL_V: self.esc_nominal_V[:, None]}.items():
+            esc[..., c] = value
+        if np.any(esc[..., ll.E_NOMINAL_V] <= 0):
+            raise ValueError(f"nominal supply must be > 0, got {self.esc_nominal_V}")
+        self._esc_par = esc
         su = self.supply
         supply = np.stack([su.empty_V, su.nominal_V, su.internal_resistance_ohm, su.capacity_Ah], -1)
         mode = ((ll.MODE_ENCODER if e.encoder_quantization else 0) | (ll.MODE_FRICTION if e.friction else 0)
@@ -425,10 +433,7 @@ class MultibodyPlant:
         # In place: the low level's arguments hold these arrays.
         self.joint_ref[...] = np.reshape(joint_rad, self.joint_ref.shape)
         self.omega_cmd[...] = np.reshape(omega_rad_s, self.omega_cmd.shape)
-        self.duty[...] = act.esc_duty_for_speed(
-            self.omega_cmd, motor=self.esc_motor, drag_coefficient=self.esc_C_tau,
-            nominal_supply_V=self.esc_nominal_V[:, None],
-        )
+        ll.esc_duty(self.omega_cmd, self._esc_par, self.duty)  # act.esc_duty_for_speed, compiled
 
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
         """Step the vehicles still alive ``n_ticks`` physics ticks under external forces ``(n, 3)`` or ``(3,)`` N."""
@@ -493,11 +498,19 @@ class MultibodyPlant:
         """Return (joint angles ``(n, n_arms, n_joints)`` rad, rotor speeds ``(n, n_arms)`` rad/s) reached."""
         return self.qpos[:, self.index.joint_qpos], self.rotor_speeds()
 
-    def applied_wrench_B(self) -> np.ndarray:
-        """Return the ``(n, 6)`` wrench about B in B of the rotors' actual thrust and drag (eq. 4.7–4.9)."""
-        joint, omega = self.actuator_state()
-        q_B = thrust_vectors_B(joint, omega, arms=self._arrays)
-        return (self._W @ q_B.reshape(self.n, -1, 1))[..., 0]
+    def applied_wrench_B(self, joint_rad: np.ndarray | None = None, omega_rad_s: np.ndarray | None = None
+                         ) -> np.ndarray:
+        """Return the ``(..., n, 6)`` wrench about B in B of the rotors' thrust and drag (eq. 4.7–4.9).
+
+        At the actuator states ``joint_rad`` ``(..., n, n_arms, n_joints)`` rad and ``omega_rad_s``
+        ``(..., n, n_arms)`` rad/s, by default the current ones (:meth:`actuator_state`): the leading axes let a
+        run evaluate its whole log at once, one stacked product per vehicle and tick, so with the bits of each
+        tick's own evaluation.
+        """
+        if joint_rad is None or omega_rad_s is None:
+            joint_rad, omega_rad_s = self.actuator_state()
+        q_B = thrust_vectors_B(joint_rad, omega_rad_s, arms=self._arrays)
+        return (self._W @ q_B.reshape(*q_B.shape[:-2], -1, 1))[..., 0]
 
     def log_arrays(self) -> dict[str, np.ndarray]:
         """Return the extra per-tick signals: joint currents and volts ``(n, n_arms, n_joints)``, prop current,
@@ -591,21 +604,36 @@ class MultibodyBackend:
         joint, omega = self.plant.actuator_state()
         return joint[0], omega[0]
 
-    def applied_wrench_B(self) -> np.ndarray:
-        """Return the ``(6,)`` wrench about B in B of the rotors' actual thrust and drag (eq. 4.7–4.9)."""
-        return self.plant.applied_wrench_B()[0]
+    def applied_wrench_B(self, joint_rad: np.ndarray | None = None, omega_rad_s: np.ndarray | None = None
+                         ) -> np.ndarray:
+        """Return the ``(..., 6)`` wrench about B in B of the rotors' thrust and drag (eq. 4.7–4.9), at the actuator
+        states ``(..., n_arms, n_joints)``, ``(..., n_arms)`` (a whole log at once), by default the current ones."""
+        if joint_rad is None or omega_rad_s is None:
+            return self.plant.applied_wrench_B()[0]
+        return self.plant.applied_wrench_B(np.asarray(joint_rad)[..., None, :, :],
+                                           np.asarray(omega_rad_s)[..., None, :])[..., 0, :]
 
-    def log_signals(self) -> dict[str, float]:
-        """Return the extra per-tick signals of the multibody plant (currents, supply, charge)."""
-        arrays = self.plant.log_arrays()
+    def log_names(self) -> tuple[str, ...]:
+        """Return the names of the extra per-tick signals (currents, supply, charge), in :meth:`log_values` order."""
         if self._log_order is None:
             # Name each entry once through log_columns (flat positions as values): then a tick is one
             # concatenate and one gather, not forty scalar indexings.
+            arrays = self.plant.log_arrays()
             sizes = np.cumsum([0] + [a.size for a in arrays.values()])
             marks = {k: np.arange(sizes[j], sizes[j + 1]).reshape(a.shape)
                      for j, (k, a) in enumerate(arrays.items())}
             cols = log_columns(marks, self.arms)
             self._log_order = (tuple(cols), np.array([int(v) for v in cols.values()]))
-        names, order = self._log_order
-        flat = np.concatenate([np.ravel(a) for a in arrays.values()])
-        return dict(zip(names, flat[order].tolist(), strict=True))
+        return self._log_order[0]
+
+    def log_values(self, out: np.ndarray) -> None:
+        """Write this tick's extra signals into ``out`` ``(len(log_names()),)``, in :meth:`log_names` order."""
+        self.log_names()
+        flat = np.concatenate([np.ravel(a) for a in self.plant.log_arrays().values()])
+        np.take(flat, self._log_order[1], out=out)
+
+    def log_signals(self) -> dict[str, float]:
+        """Return the extra per-tick signals of the multibody plant (currents, supply, charge) by name."""
+        values = np.empty(len(self.log_names()))
+        self.log_values(values)
+        return dict(zip(self.log_names(), values.tolist(), strict=True))

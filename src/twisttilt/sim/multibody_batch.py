@@ -188,7 +188,7 @@ def fly_multibody_batch(
         if full_log:
             joint_act, omega_act = plant.actuator_state()
             for name, value in (("v", v), ("w", w), ("p_meas", meas.p_WB_m), ("R_meas", meas.R_WB),
-                                ("wrench_cmd", cmd.wrench_B), ("wrench_applied", plant.applied_wrench_B()),
+                                ("wrench_cmd", cmd.wrench_B),
                                 ("joint_cmd", cmd.joint_rad), ("joint_act", joint_act),
                                 ("omega_cmd", cmd.omega_rad_s), ("omega_act", omega_act), ("force_W_N", force),
                                 ("saturated", cmd.saturated), ("singular", cmd.singular)):
@@ -210,6 +210,9 @@ def fly_multibody_batch(
         if k == K - 1 or not alive.any():
             break
         plant.advance(rates.physics_per_control, force)
+    if full_log:
+        # Derived from the logged actuator states once (NaN after a failure, as the rows it derives from).
+        signals["wrench_applied"][...] = plant.applied_wrench_B(signals["joint_act"], signals["omega_act"])
     return MultibodyBatchResult(
         t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=np.array([f is None for f in failure]),
         failure=tuple(failure), rows=rows, seeds=seeds, signals=signals, extras=extras, reference=ref,
