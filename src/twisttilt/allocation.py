@@ -140,7 +140,7 @@ class AllocationResult:
 
     joint_rad: np.ndarray  # (..., n, 2) joint angles after IK (and clamping to the limits)
     omega_rad_s: np.ndarray  # (..., n) propeller speeds after clipping to [0, max speed]
-    q_B: np.ndarray  # (..., n, 3) thrust vectors ω² R_BA t actually commanded, rad²/s² (eq. 4.9)
+    q_B: np.ndarray | None  # (..., n, 3) thrust vectors ω² R_BA t commanded, rad²/s² (eq. 4.9); None if not asked
     saturated: np.ndarray  # (...,) bool: some ω clipped or some joint clamped to its limits
     singular: np.ndarray  # (...,) bool: 6-input matrix near rank deficiency (always False for 12-input)
     phi_rad: np.ndarray  # (...,) 6-input polar angle of u_F from z_B (0 for 12-input)
@@ -203,13 +203,14 @@ def _prev(prev_joint_rad: np.ndarray | None, batch: tuple[int, ...], n: int) -> 
 
 
 def allocate_12(
-    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: AllocationModel
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: AllocationModel, thrust_vectors: bool = True
 ) -> AllocationResult:
     """Return the 12-input :class:`AllocationResult` for the body wrench ``U`` ``(..., 6)`` (eq. 5.7–5.11).
 
     ``U = (u_F [N], u_τ [N·m])`` in B. ``q = W⁺ U`` (minimum ``Σ|q_i|²``, eq. 5.10–5.11), then per-arm IK
     nearest ``prev_joint_rad`` ``(..., n, 2)`` (None: zeros) and ω clipped to the maximum speed.
-    ``singular`` is always False; ``phi_rad`` and ``theta_rad`` are 0.
+    ``singular`` is always False; ``phi_rad`` and ``theta_rad`` are 0. ``thrust_vectors=False`` leaves ``q_B``
+    None (the control loop does not use it; its forward kinematics cost ~12 µs a call at batch shape ()).
     """
     U = np.asarray(U, dtype=float)
     batch = U.shape[:-1]
@@ -224,7 +225,7 @@ def allocate_12(
     return AllocationResult(
         joint_rad=joint,
         omega_rad_s=omega,
-        q_B=_thrust_vectors_B_xy(joint, omega * omega, model.R_BA_block_T),
+        q_B=_thrust_vectors_B_xy(joint, omega * omega, model.R_BA_block_T) if thrust_vectors else None,
         saturated=np.logical_or.reduce(fast | clamped, axis=-1),
         singular=np.zeros(batch, dtype=bool),
         phi_rad=zeros,
@@ -233,7 +234,7 @@ def allocate_12(
 
 
 def allocate_6(
-    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: AllocationModel
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: AllocationModel, thrust_vectors: bool = True
 ) -> AllocationResult:
     """Return the 6-input :class:`AllocationResult` for the body wrench ``U`` ``(..., 6)`` (eq. 5.12–5.17).
 
@@ -253,8 +254,8 @@ def allocate_6(
     φ = π/2 the torque about the axis normal to n in the body plane, eq. 5.17) is then not produced.
 
     ``q_B`` is ``ω_i² n`` when every joint range spans 2π (no joint can be clamped, and the IK reaches n
-    to within ``LOCK_EPS_RAD``), otherwise the forward kinematics of the (clamped) joint angles. All outputs
-    are finite for finite U, including U = 0 and φ exactly π/2.
+    to within ``LOCK_EPS_RAD``), otherwise the forward kinematics of the (clamped) joint angles; None with
+    ``thrust_vectors=False``. All outputs are finite for finite U, including U = 0 and φ exactly π/2.
     """
     U = np.asarray(U, dtype=float)
     batch = U.shape[:-1]
@@ -286,7 +287,9 @@ def allocate_6(
     clipped = (omega2 < model.omega2_clip_low) | (omega2 > model.omega2_clip_high)
     omega2 = np.minimum(np.maximum(omega2, 0.0), model.omega2_max_rad2_s2)
     joint, _, clamped = _ik_xy(n_A, _prev(prev_joint_rad, batch, n), model.limits, None)
-    if model.limits.full_range:
+    if not thrust_vectors:
+        q_B = None
+    elif model.limits.full_range:
         # No joint can be clamped and the IK reaches n to within LOCK_EPS_RAD: the thrusts are ω² n.
         q_B = omega2[..., None] * n_B[..., None, :]
     else:

@@ -145,7 +145,7 @@ def controller_step(
     )
     U = np.concatenate([u_F, u_tau], axis=-1)
     allocate = allocate_12 if params.scheme is Scheme.TWELVE_INPUT else allocate_6
-    res = allocate(U, memory.joint_rad, model=params.allocation)
+    res = allocate(U, memory.joint_rad, model=params.allocation, thrust_vectors=False)
     cmd = Command(
         joint_rad=res.joint_rad, omega_rad_s=res.omega_rad_s, wrench_B=U, saturated=res.saturated,
         singular=res.singular,

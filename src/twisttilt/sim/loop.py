@@ -26,6 +26,7 @@ from twisttilt.vehicle.params import Vehicle
 # A run is declared diverged past these bounds (the design model has no enclosure to hit).
 MAX_DISTANCE_M = 100.0
 MAX_TILT_RAD = np.radians(120.0)
+COS_MAX_TILT = np.cos(MAX_TILT_RAD)
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,7 +149,7 @@ def fly(
         saturated[k], singular[k] = cmd.saturated, cmd.singular
         k_done = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
-        if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > np.cos(MAX_TILT_RAD)):
+        if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > COS_MAX_TILT):
             failure = _divergence(truth, ref.t_s[k])
             break
         failure = backend.failure()

@@ -480,6 +480,10 @@ class MultibodyPlant:
 
     def _check_health(self) -> None:
         number = self.batch.warning[..., 1]  # mjWarningStat: (lastinfo, number)
+        # The common case in two calls: no warning counted and no enclosure contact sensor counting (both ≥ 0).
+        sd = self.sensordata
+        if not number.any() and (sd is None or not sd[:, self.index.enclosure_sensordata].any()):
+            return
         warned = (number > 0).any(-1)
         side = enclosure_side_touched(self.sensordata, self.index) if self.sensordata is not None else None
         if not warned.any() and (side is None or (side < 0).all()):
