@@ -132,3 +132,19 @@ def test_the_compiled_low_level_is_the_actuator_models_bit_for_bit(vehicle, effe
         got = _after_tick(plant)
         for name, value in want.items():
             np.testing.assert_array_equal(got[name], value, err_msg=f"tick {tick}: {name}")
+
+
+def test_the_compiled_truth_read_is_the_numpy_formulation_bit_for_bit(vehicle):
+    """MultibodyPlant's true attitude: the free joint's quaternion normalised with w ≥ 0, and its rotation matrix."""
+    from twisttilt.rotations import quat_wxyz2mat
+
+    plant = _plant(vehicle, Effects())
+    rng = np.random.default_rng(3)
+    raw = rng.normal(size=(plant.n, 4)) * rng.uniform(0.9, 1.1, (plant.n, 1))
+    raw[0, 0] = -abs(raw[0, 0])  # w < 0: the sign flips
+    plant.qpos[:, plant.index.free_qpos[3:]] = raw
+    q = raw * (np.where(raw[:, :1] < 0, -1.0, 1.0) / np.sqrt((raw * raw).sum(-1, keepdims=True)))
+    plant._truth_now = None
+    _, _, q_got, _, R_got = plant._read_truth()
+    np.testing.assert_array_equal(q_got, q)
+    np.testing.assert_array_equal(R_got, quat_wxyz2mat(q[:, None])[:, 0])

@@ -23,13 +23,14 @@ from types import SimpleNamespace
 
 import mujoco
 import mujoco.batch
+import numba
 import numpy as np
 
 from twisttilt import actuators as act
 from twisttilt.allocation import wrench_matrix
 from twisttilt.control.schemes import Command, Measurement
 from twisttilt.kinematics import thrust_vectors_B
-from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
+from twisttilt.rotations import _QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
 from twisttilt.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
 from twisttilt.sim import lowlevel as ll
 from twisttilt.sim.clock import Rates
@@ -395,12 +396,15 @@ class MultibodyPlant:
             p, v, q, w = z, z.copy(), np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy(), z.copy()
         else:
             g = self.batch.state[:, self._free]
-            q = g[:, 3:7]
             # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
             # mat2quat_wxyz(R) would give for R below, without its cost.
-            q = q * (np.where(q[:, :1] < 0, -1.0, 1.0) / np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True)))
+            q, outer = _unit_quaternions(g[:, 3:7])
             p, v, w = g[:, :3], g[:, 7:10], g[:, 10:13]
-        # (n, 1, 4): a stacked product per vehicle, whose bits cannot depend on n (see sensors._exact_samples)
+            # quat_wxyz2mat's product of the outer products: (n, 1, 16) @ (16, 9), stacked per vehicle, whose bits
+            # cannot depend on n (see sensors._exact_samples)
+            R = (outer.reshape(self.n, 1, 16) @ _QUAT_TO_MAT).reshape(self.n, 3, 3)
+            self._truth_now = (p, v, q, w, R)
+            return self._truth_now
         self._truth_now = (p, v, q, w, quat_wxyz2mat(q[:, None])[:, 0])
         return self._truth_now
 
@@ -462,7 +466,7 @@ class MultibodyPlant:
         if self._stribeck:
             # actuators.stribeck_excess's exp(−(ω/v_s)²) and tanh(ω/ε) with NumPy's exp and tanh (same bits)
             w, x, t = self._joint_rate_rad_s, self._stribeck_exp, self._stribeck_tanh
-            np.take(self.batch.state, self._joint_cols[1], axis=1, out=w)
+            self.batch.state.take(self._joint_cols[1], axis=1, out=w)
             np.divide(w, self._stribeck_velocity_rad_s, out=x)
             np.square(x, out=x)
             np.negative(x, out=x)
@@ -526,6 +530,28 @@ class MultibodyPlant:
             "prop_current_A": self.prop_current_A, "prop_charge_As": self.charge_As.copy(), "esc_duty": self.duty,
             "supply_V": self.terminal_V, "supply_charge_As": self.supply_charge_As.copy(),
         }
+
+
+@numba.njit(cache=True)
+def _unit_quaternions(q_raw):
+    """Return (q ``(n, 4)``, q qᵀ flattened ``(n, 16)``): the quaternions ``q_raw`` normalised with w ≥ 0.
+
+    q = q_raw · (±1 / |q_raw|), then the outer products of rotations.quat_wxyz2mat, in NumPy's operation order.
+    """
+    n = q_raw.shape[0]
+    q = np.empty((n, 4))
+    outer = np.empty((n, 16))
+    for i in range(n):
+        ss = 0.0
+        for c in range(4):
+            ss += q_raw[i, c] * q_raw[i, c]
+        f = (-1.0 if q_raw[i, 0] < 0 else 1.0) / np.sqrt(ss)
+        for c in range(4):
+            q[i, c] = q_raw[i, c] * f
+        for a in range(4):
+            for b in range(4):
+                outer[i, 4 * a + b] = q[i, a] * q[i, b]
+    return q, outer
 
 
 def log_columns(arrays: dict[str, np.ndarray], arms, i: int = 0) -> dict[str, np.ndarray | float]:
@@ -633,8 +659,8 @@ class MultibodyBackend:
     def log_values(self, out: np.ndarray) -> None:
         """Write this tick's extra signals into ``out`` ``(len(log_names()),)``, in :meth:`log_names` order."""
         self.log_names()
-        flat = np.concatenate([np.ravel(a) for a in self.plant.log_arrays().values()])
-        np.take(flat, self._log_order[1], out=out)
+        flat = np.concatenate([a.ravel() for a in self.plant.log_arrays().values()])
+        flat.take(self._log_order[1], out=out)
 
     def log_signals(self) -> dict[str, float]:
         """Return the extra per-tick signals of the multibody plant (currents, supply, charge) by name."""
