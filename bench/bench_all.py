@@ -153,7 +153,7 @@ def multibody_single(repeats: int, sim_s: float) -> list[dict]:
     import bench_multibody
 
     measured, sim_s, facts = bench_multibody.measure(repeats, sim_s)
-    return [_row(f"multibody single run, {what} ({sim_s:.0f} s, RK4 {facts['rk4_hz']:.0f} Hz)", "real-time factor",
+    return [_row(f"multibody single run, {what} ({sim_s:.0f} s, {facts['physics_hz']:.0f} Hz)", "real-time factor",
                  {"now": sim_s / wall}) for what, wall in measured]
 
 
