@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
                           f"names: {', '.join(PARAMETERS)}")
     swp.add_argument("--controller", default="12-input", choices=[s.value for s in Scheme])
     swp.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
-                     help="multibody: MuJoCo integrator (implicitfast: each run about 1.25× faster, see README)")
+                     help="multibody: MuJoCo integrator (implicitfast: each run about 1.8× faster, see README)")
     swp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     swp.add_argument("--gains", type=Path, default=None, metavar="FILE", help="gain file; default: Table 5.1")
     swp.add_argument("--duration", type=_positive_float, default=None, metavar="S",
