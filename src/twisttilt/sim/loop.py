@@ -7,7 +7,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twisttilt.control.laws import HighLevelGains
-from twisttilt.control.schemes import Reference, Scheme, controller_params, controller_step, initial_memory
+from twisttilt.control.schemes import (
+    Reference,
+    Scheme,
+    controller_params,
+    controller_step,
+    initial_memory,
+    reference_attitude,
+)
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import Scenario, reference_trajectory
 from twisttilt.sim.backends import DEFAULT_PHYSICS_HZ, DesignBackend, Fidelity
@@ -19,6 +26,7 @@ from twisttilt.vehicle.params import Vehicle
 # A run is declared diverged past these bounds (the design model has no enclosure to hit).
 MAX_DISTANCE_M = 100.0
 MAX_TILT_RAD = np.radians(120.0)
+COS_MAX_TILT = np.cos(MAX_TILT_RAD)
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +109,7 @@ def fly(
     rates = config.rates
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
     backend = _backend(plant_vehicle or vehicle, scenario, config, nominal=vehicle)
     memory = initial_memory(params)
 
@@ -121,28 +130,26 @@ def fly(
     singular = np.zeros(K, dtype=bool)
     p_meas = np.full((K, 3), np.nan)
     R_meas = np.full((K, 3, 3), np.nan)
-    extras: dict[str, np.ndarray] = {}
+    extra_names = backend.log_names()
+    extras = np.full((K, len(extra_names)), np.nan)  # the backend's extra signals, one row per tick
     failure: str | None = None
     k_done = 0
     for k in range(K):
         meas = backend.observe()
-        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k])
+        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k], R_ref[k], w_ref[k])
         cmd, memory = controller_step(meas, reference, memory, params=params)
         backend.actuate(cmd)
         joint_act[k], omega_act[k] = backend.actuator_state()
         truth = backend.true_state()
         p[k], v[k], R[k], w[k] = truth.p_WB_m, truth.v_WB_m_s, truth.R_WB, truth.w_WB_B_rad_s
         p_meas[k], R_meas[k] = meas.p_WB_m, meas.R_WB
-        for name, value in backend.log_signals().items():
-            if name not in extras:
-                extras[name] = np.full(K, np.nan)
-            extras[name][k] = value
-        wrench_cmd[k], wrench_applied[k] = cmd.wrench_B, backend.applied_wrench_B()
+        backend.log_values(extras[k])
+        wrench_cmd[k] = cmd.wrench_B
         joint_cmd[k], omega_cmd[k] = cmd.joint_rad, cmd.omega_rad_s
         saturated[k], singular[k] = cmd.saturated, cmd.singular
         k_done = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
-        if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > np.cos(MAX_TILT_RAD)):
+        if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > COS_MAX_TILT):
             failure = _divergence(truth, ref.t_s[k])
             break
         failure = backend.failure()
@@ -152,6 +159,8 @@ def fly(
             backend.advance(rates.physics_per_control, ref.force_W_N[k])
 
     s = slice(0, k_done)
+    # Derived from the logged actuator states once, not per tick (the same bits: see applied_wrench_B).
+    wrench_applied[s] = backend.applied_wrench_B(joint_act[s], omega_act[s])
     cols: dict[str, np.ndarray] = {"time_s": ref.t_s[s]}
     for i, c in enumerate("xyz"):
         cols[f"{c}_ref_m"] = ref.p_W_m[s, i]
@@ -184,8 +193,8 @@ def fly(
         cols[f"{c}_meas_m"] = p_meas[s, i]
     for i, a in enumerate(("roll", "pitch", "yaw")):
         cols[f"{a}_meas_rad"] = rpy_meas[:, i]
-    for name, arr in extras.items():
-        cols[name] = arr[s]
+    for j, name in enumerate(extra_names):
+        cols[name] = extras[s, j]
     cols["saturated"] = saturated[s]
     cols["singular"] = singular[s]
     return RunResult(

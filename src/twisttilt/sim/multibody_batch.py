@@ -17,7 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.control.schemes import Reference, controller_params, controller_step, initial_memory
+from twisttilt.control.schemes import (
+    Reference,
+    controller_params,
+    controller_step,
+    initial_memory,
+    reference_attitude,
+)
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import ReferenceTrajectory, Scenario, reference_trajectory
 from twisttilt.sim.log import Log
@@ -140,6 +146,7 @@ def fly_multibody_batch(
 
     params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
+    R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
     plant = MultibodyPlant(
         plant_vehicles, rates=rates, initial_poses=poses, effects=config.effects, seeds=seeds,
         platform=scenario.platform, enclosure=scenario.enclosure,
@@ -170,6 +177,8 @@ def fly_multibody_batch(
         reference = Reference(
             np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
             np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
+            # contiguous rows per vehicle, as the laws would have computed them from the broadcast angles
+            np.broadcast_to(R_ref[k], (n, 3, 3)).copy(), np.broadcast_to(w_ref[k], (n, 3)).copy(),
         )
         cmd, memory = controller_step(meas, reference, memory, params=params)
         plant.set_references(cmd.joint_rad, cmd.omega_rad_s)
@@ -179,7 +188,7 @@ def fly_multibody_batch(
         if full_log:
             joint_act, omega_act = plant.actuator_state()
             for name, value in (("v", v), ("w", w), ("p_meas", meas.p_WB_m), ("R_meas", meas.R_WB),
-                                ("wrench_cmd", cmd.wrench_B), ("wrench_applied", plant.applied_wrench_B()),
+                                ("wrench_cmd", cmd.wrench_B),
                                 ("joint_cmd", cmd.joint_rad), ("joint_act", joint_act),
                                 ("omega_cmd", cmd.omega_rad_s), ("omega_act", omega_act), ("force_W_N", force),
                                 ("saturated", cmd.saturated), ("singular", cmd.singular)):
@@ -201,6 +210,9 @@ def fly_multibody_batch(
         if k == K - 1 or not alive.any():
             break
         plant.advance(rates.physics_per_control, force)
+    if full_log:
+        # Derived from the logged actuator states once (NaN after a failure, as the rows it derives from).
+        signals["wrench_applied"][...] = plant.applied_wrench_B(signals["joint_act"], signals["omega_act"])
     return MultibodyBatchResult(
         t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=np.array([f is None for f in failure]),
         failure=tuple(failure), rows=rows, seeds=seeds, signals=signals, extras=extras, reference=ref,
