@@ -25,6 +25,7 @@ from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 INTEGRATORS = ("RK4", "implicitfast")
+RESTART_S = 2.0  # the bare runs restart from hover this often (simulated s)
 
 
 def measure(
@@ -48,18 +49,28 @@ def measure(
         n_steps = round(sim_s / model.opt.timestep)
         facts = {"physics_hz": 1 / model.opt.timestep, "nv": model.nv}
 
-        def bare(model=model, ix=ix, n_steps=n_steps):
-            data = mujoco.MjData(model)
-            data.qvel[ix.prop_qvel] = 410.0
-            data.ctrl[ix.thrust_actuator] = hover_N
-            mujoco.mj_step(model, data, nstep=n_steps)
+        # Uncontrolled, the vehicle drifts off hover and, after ~10 s with implicitfast, diverges (MuJoCo's
+        # QACC warning and reset): the bare runs restart from hover every RESTART_S of simulated time.
+        chunk = round(RESTART_S / model.opt.timestep)
+        chunks = [chunk] * (n_steps // chunk) + ([n_steps % chunk] if n_steps % chunk else [])
 
-        def bare_batch(model=model, ix=ix, n_steps=n_steps):
+        def bare(model=model, ix=ix, chunks=chunks):
+            data = mujoco.MjData(model)
+            for nstep in chunks:
+                mujoco.mj_resetData(model, data)
+                data.qvel[ix.prop_qvel] = 410.0
+                data.ctrl[ix.thrust_actuator] = hover_N
+                mujoco.mj_step(model, data, nstep=nstep)
+                assert data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0  # (reset clears the counters)
+
+        def bare_batch(model=model, ix=ix, chunks=chunks):
             batch = mujoco.batch.Batch(model, nsim=1, nthread=1)
-            batch.bind("qvel")[:, ix.prop_qvel] = 410.0
-            batch.bind("ctrl")[:, ix.thrust_actuator] = hover_N
-            for _ in range(n_steps // 2):
-                batch.step(nstep=2)
+            for nstep in chunks:
+                batch.reset()
+                batch.bind("qvel")[:, ix.prop_qvel] = 410.0
+                batch.bind("ctrl")[:, ix.thrust_actuator] = hover_N
+                for _ in range(nstep // 2):
+                    batch.step(nstep=2)
 
         cases += [(f"{integrator}: bare mj_step, same model (baseline)", bare),
                   (f"{integrator}: bare mujoco.batch, n = 1, 2 substeps a call (the plant's stepping)", bare_batch)]
