@@ -15,6 +15,17 @@ POS = ["x_m", "y_m", "z_m"]
 ATT = ["roll_rad", "pitch_rad", "yaw_rad"]
 
 
+def test_effects_switches_and_the_ideal_servo_bandwidth():
+    assert "ideal_servo_bandwidth_rad_s" not in Effects.names()  # a parameter, not an on/off switch
+    assert {"friction", "ideal_actuators", "battery"} <= set(Effects.names())
+    ideal = Effects.ideal(servo_bandwidth_rad_s=1200.0)
+    assert ideal.ideal_actuators and ideal.ideal_servo_bandwidth_rad_s == 1200.0
+    assert not any(getattr(ideal, n) for n in Effects.names() if n != "ideal_actuators")
+    for bad in (0.0, -1.0, float("nan"), float("inf"), True, "600"):
+        with pytest.raises(ValueError, match="ideal_servo_bandwidth_rad_s"):
+            Effects(ideal_servo_bandwidth_rad_s=bad)
+
+
 def test_ideal_multibody_follows_the_design_model(vehicle):
     """Ideal actuators, ideal sensors, no MyRIO offset, no platform: the first 10 s of composite-40s.
 
@@ -48,7 +59,7 @@ def _light_moving_parts(vehicle, k):
     return dc.replace(vehicle, arms=arms, body=dc.replace(vehicle.body, mass_kg=vehicle.body.mass_kg + moved))
 
 
-def test_ideal_multibody_converges_to_the_design_model_under_its_assumptions(vehicle, monkeypatch):
+def test_ideal_multibody_converges_to_the_design_model_under_its_assumptions(vehicle):
     """Parity within 1 mm and 0.05°, once the multibody model makes the design model's two idealisations.
 
     The design model (a) has joints that carry no angular momentum of their own and (b) moves them with no lag.
@@ -58,15 +69,13 @@ def test_ideal_multibody_converges_to_the_design_model_under_its_assumptions(veh
     position gap and the 12-input yaw gap (its ζ ≈ 0.02 yaw loop amplifies any lag in the α joints that yaw it).
     At ω_s = 2400 rad/s and 4 kHz both gaps are inside the issue's bound.
     """
-    import twisttilt.sim.multibody as mb
-
     light = _light_moving_parts(vehicle, 0.01)
     s = dc.replace(load_scenario("composite-40s"), duration_s=10.0, platform=False)
     fd = fly(light, s, RunConfig(fidelity="design")).log.to_frame()
     gaps = {}
     for bandwidth_rad_s, physics_hz in ((1200.0, 2000), (2400.0, 4000)):
-        monkeypatch.setattr(mb, "IDEAL_SERVO_BANDWIDTH_RAD_S", bandwidth_rad_s)
-        r = fly(light, s, RunConfig(fidelity="multibody", physics_hz=physics_hz, effects=Effects.ideal()))
+        effects = Effects.ideal(servo_bandwidth_rad_s=bandwidth_rad_s)
+        r = fly(light, s, RunConfig(fidelity="multibody", physics_hz=physics_hz, effects=effects))
         assert r.completed, r.failure
         fm = r.log.to_frame()
         gaps[bandwidth_rad_s] = (

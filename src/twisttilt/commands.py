@@ -130,7 +130,9 @@ def run_fly(
         "seed": config.seed,
         "gains": dict(gain_file.provenance) | {"file": gain_file.path} if gain_file else {
             "source": "dissertation Table 5.1"},
-        "effects": {n: getattr(config.effects, n) for n in Effects.names()},
+        "effects": {n: getattr(config.effects, n) for n in Effects.names()}
+        | ({"ideal_servo_bandwidth_rad_s": config.effects.ideal_servo_bandwidth_rad_s}
+           if config.effects.ideal_actuators else {}),
         "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
         "integrator": config.integrator if config.fidelity == "multibody" else "RK4 (design model)",
         "package_version": __version__,

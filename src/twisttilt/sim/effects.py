@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 
@@ -20,12 +21,22 @@ class Effects:
     offset_masses: bool = True  # the MyRIO off centre
     gyroscopic: bool = True  # False: propellers welded to the beta arm, ω a separate state
     ideal_actuators: bool = False  # joints track commands through stiff servos and ω = command (no gyroscopics)
+    # Ideal actuators only: the servos are critically damped at this bandwidth (an explicit servo of bandwidth ω_s
+    # needs physics steps well under 2/ω_s: 1 kHz serves the default, faster servos need faster physics).
+    ideal_servo_bandwidth_rad_s: float = 600.0
+
+    def __post_init__(self) -> None:
+        b = self.ideal_servo_bandwidth_rad_s
+        if isinstance(b, bool) or not isinstance(b, int | float) or not (math.isfinite(b) and b > 0):
+            raise ValueError(f"ideal_servo_bandwidth_rad_s must be a finite number > 0, got {b!r}")
 
     @classmethod
-    def ideal(cls) -> Effects:
-        """Return the effects of the design model: everything off, ideal actuators."""
-        return cls(**{f.name: False for f in fields(cls)} | {"ideal_actuators": True})
+    def ideal(cls, *, servo_bandwidth_rad_s: float = 600.0) -> Effects:
+        """Return the effects of the design model: every switch off, ideal actuators at the given bandwidth."""
+        return cls(**{n: False for n in cls.names()} | {"ideal_actuators": True},
+                   ideal_servo_bandwidth_rad_s=servo_bandwidth_rad_s)
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))
+        """Return the names of the on/off switches (every field but the servo bandwidth)."""
+        return tuple(f.name for f in fields(cls) if f.type in ("bool", bool))

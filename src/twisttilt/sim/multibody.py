@@ -48,9 +48,6 @@ from twisttilt.vehicle.params import Vehicle
 MAX_STALE_TICKS = 50
 """A run fails when both pose sensors have been silent this many 100 Hz ticks (0.5 s)."""
 
-IDEAL_SERVO_BANDWIDTH_RAD_S = 600.0
-"""Ideal-actuator ablation: joints follow their commands through critically damped servos this fast."""
-
 DERIVATIVE_FILTER_S = 0.004
 """Low-pass on the joint loops' measured rate (assumed): one encoder count per 2 ms tick would otherwise kick
 the stiff Table 5.2 D term by volts."""
@@ -94,14 +91,15 @@ def _joint_inertia(arm, j: int) -> float:
     return total
 
 
-def _make_ideal_servos(model: mujoco.MjModel, index: ModelIndex, arms) -> None:
-    """Turn every gearmotor of ``model`` into a stiff, critically damped position servo (ctrl = angle)."""
+def _make_ideal_servos(model: mujoco.MjModel, index: ModelIndex, arms, bandwidth_rad_s: float) -> None:
+    """Turn every gearmotor of ``model`` into a stiff position servo (ctrl = angle), critically damped at
+    ``bandwidth_rad_s``."""
     for a, arm in enumerate(arms):
         for j in range(len(arm.joints)):
             act_id = index.joint_actuator[a, j]
             inertia = _joint_inertia(arm, j) + model.dof_armature[index.joint_qvel[a, j]]
-            kp = inertia * IDEAL_SERVO_BANDWIDTH_RAD_S**2
-            kv = 2.0 * inertia * IDEAL_SERVO_BANDWIDTH_RAD_S
+            kp = inertia * bandwidth_rad_s**2
+            kv = 2.0 * inertia * bandwidth_rad_s
             model.actuator_dyntype[act_id] = mujoco.mjtDyn.mjDYN_NONE
             model.actuator_gainprm[act_id, :3] = [kp, 0, 0]
             model.actuator_biasprm[act_id, :3] = [0, -kp, -kv]
@@ -114,7 +112,7 @@ def plant_model(vehicle: Vehicle, options: MultibodyOptions, effects: Effects) -
     model, index = build_model(vehicle, options)
     arms = vehicle.arms[:1] if options.single_arm else vehicle.arms
     if effects.ideal_actuators:
-        _make_ideal_servos(model, index, arms)
+        _make_ideal_servos(model, index, arms, effects.ideal_servo_bandwidth_rad_s)
     if not effects.esc_asymmetry:
         lim = model.actuator_forcerange[index.prop_actuator, 1].copy()
         model.actuator_forcerange[index.prop_actuator, 0] = -lim
