@@ -148,3 +148,33 @@ def test_the_compiled_truth_read_is_the_numpy_formulation_bit_for_bit(vehicle):
     _, _, q_got, _, R_got = plant._read_truth()
     np.testing.assert_array_equal(q_got, q)
     np.testing.assert_array_equal(R_got, quat_wxyz2mat(q[:, None])[:, 0])
+
+
+def test_open_loop_volts_drive_a_joint_to_the_gearmotor_steady_speed(vehicle):
+    """The bench's open-loop hook (sysid's friction experiment): β on a constant voltage reaches eq. 4.15's
+    no-friction steady speed N k_t V / R / (N² k_t k_e / R); α stays in its closed loop; NaN closes β's again."""
+    from twisttilt.sim.multibody import MultibodyBackend
+
+    effects = dc.replace(Effects(), friction=False)
+    bench = MultibodyBackend(vehicle, rates=Rates(physics_hz=1000, control_hz=500), initial_pose=np.zeros(6),
+                             effects=effects, seed=0, single_arm=True, low_level_hz=500)
+    hold, _ = bench.actuator_state()
+    bench.set_references(hold, np.zeros(1))
+    motor = vehicle.arms[0].joints[1].motor
+    volts = float(act.quantised_volts(np.array(2.0), supply_V=motor.supply_V))
+    drive = np.full(hold.shape, np.nan)
+    drive[0, 1] = volts
+    bench.set_open_loop_volts(drive)
+    angles = []
+    for _ in range(500):  # 1 s
+        bench.advance(bench.physics_per_low, np.zeros(3))
+        angles.append(bench.actuator_state()[0][0].copy())
+    angles = np.array(angles)
+    speed = (angles[-1, 1] - angles[-101, 1]) / 0.2  # the last 0.2 s
+    expected = motor.torque_per_volt_N_m_V * volts / motor.back_emf_damping_N_m_s_rad
+    assert speed == pytest.approx(expected, rel=2e-3)
+    assert np.abs(angles[:, 0]).max() < np.radians(0.1)  # α held by its loop meanwhile
+    bench.set_open_loop_volts(np.full(hold.shape, np.nan))
+    for _ in range(1000):  # 2 s back under Table 5.2's β loop
+        bench.advance(bench.physics_per_low, np.zeros(3))
+    assert abs(bench.actuator_state()[0][0, 1]) < np.radians(0.1)

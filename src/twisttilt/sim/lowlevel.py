@@ -94,7 +94,7 @@ def _clip(x: float, lo: float, hi: float) -> float:
 @numba.njit(cache=True)
 def low_level_tick(
     state, joint_cols, arm_cols, joint_par, arm_par, supply_par, mode, dt_s,
-    joint_ref, qfrc_bias, stribeck_exp, stribeck_tanh,
+    joint_ref, open_loop_V, qfrc_bias, stribeck_exp, stribeck_tanh,
     integral_V, previous_rad, rate_rad_s, joint_volts,
     duty, omega_cmd, omega_state, prop_current_A, charge_As,
     terminal_V, supply_charge_As, state_of_charge, supply_drawn_As,
@@ -108,7 +108,9 @@ def low_level_tick(
     ``joint_par`` ``(n, J, J_COUNT)``, ``arm_par`` ``(n, A, A_COUNT)``, ``supply_par`` ``(n, S_COUNT)``: constants.
     ``mode``: ``MODE_*`` bits. ``dt_s``: the low-level period.
 
-    Inputs: ``joint_ref`` ``(n, J)`` rad; ``qfrc_bias`` ``(n, nv)`` N·m (ideal actuators: MuJoCo's bias forces);
+    Inputs: ``joint_ref`` ``(n, J)`` rad; ``open_loop_V`` ``(n, J)`` V, NaN where the loop is closed (else the
+    joint gets these volts, PWM-quantised, in place of its PID's; the PID state still advances); ``qfrc_bias``
+    ``(n, nv)`` N·m (ideal actuators: MuJoCo's bias forces);
     ``stribeck_exp``, ``stribeck_tanh`` ``(n, J)`` (friction: exp(−(ω/v_s)²) and tanh(ω/ε)); ``duty`` ``(n, A)``,
     the ESC duty; ``omega_cmd`` ``(n, A)`` rad/s. State, updated: the joint loops' ``integral_V``,
     ``previous_rad`` and ``rate_rad_s`` ``(n, J)``; ``omega_state`` ``(n, A)`` rad/s (welded or ideal propellers);
@@ -150,6 +152,8 @@ def low_level_tick(
             else:
                 integral = trial
             volts = _clip(pd + integral, -vmax, vmax)
+            if open_loop_V[i, j] == open_loop_V[i, j]:  # not NaN: driven open loop (bench experiments)
+                volts = open_loop_V[i, j]
             integral_V[i, j] = integral
             previous_rad[i, j] = y
             rate_rad_s[i, j] = rate

@@ -265,6 +265,7 @@ class MultibodyPlant:
              for j in range(self.n_joints)] for a in arms_of(v)] for v in vehicles
         ])
         self.joint_ref = np.zeros(shape)
+        self.open_loop_V = np.full(shape, np.nan)  # NaN: the joint's loop is closed (see set_open_loop_volts)
         self.omega_cmd = np.zeros((n, self.n_arms))
         self.duty = np.zeros((n, self.n_arms))
         self.omega_state = np.zeros((n, self.n_arms))  # only used when the propellers do not spin in MuJoCo
@@ -374,7 +375,8 @@ class MultibodyPlant:
         ls, ss = self.loop_state, self.supply_state
         self._tick_args = (
             self.batch.state, self._joint_cols, self._arm_cols, joint.reshape(n, -1, ll.J_COUNT), arm, supply, mode,
-            self.low_dt_s, flat(self.joint_ref), self.qfrc_bias, self._stribeck_exp, self._stribeck_tanh,
+            self.low_dt_s, flat(self.joint_ref), flat(self.open_loop_V), self.qfrc_bias, self._stribeck_exp,
+            self._stribeck_tanh,
             flat(ls.integral_V), flat(ls.previous_measured_rad), flat(ls.derivative_rad_s), flat(self.joint_volts),
             self.duty, self.omega_cmd, self.omega_state, self.prop_current_A, self.charge_As,
             self.terminal_V, self.supply_charge_As, ss.state_of_charge, ss.charge_drawn_As,
@@ -436,6 +438,11 @@ class MultibodyPlant:
         self.joint_ref[...] = np.reshape(joint_rad, self.joint_ref.shape)
         self.omega_cmd[...] = np.reshape(omega_rad_s, self.omega_cmd.shape)
         ll.esc_duty(self.omega_cmd, self._esc_par, self.duty)  # act.esc_duty_for_speed, compiled
+
+    def set_open_loop_volts(self, volts_V: np.ndarray) -> None:
+        """Drive joints open loop: ``(n, n_arms, n_joints)`` volts (PWM-quantised as the H-bridge applies them),
+        NaN where the joint's Table 5.2 loop stays closed. Bench experiments (sysid) use it; flights never do."""
+        self.open_loop_V[...] = np.reshape(volts_V, self.open_loop_V.shape)  # in place: a low-level argument
 
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
         """Step the vehicles still alive ``n_ticks`` physics ticks under external forces ``(n, 3)`` or ``(3,)`` N."""
@@ -616,6 +623,10 @@ class MultibodyBackend:
     def set_references(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> None:
         """Hand new joint-angle and rotor-speed references to the low-level loops and the ESCs."""
         self.plant.set_references(joint_rad, omega_rad_s)
+
+    def set_open_loop_volts(self, volts_V: np.ndarray) -> None:
+        """Drive joints open loop with ``(n_arms, n_joints)`` volts, NaN where the loop stays closed."""
+        self.plant.set_open_loop_volts(volts_V)
 
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
         self.plant.advance(n_ticks, force_W_N)

@@ -329,71 +329,32 @@ def open_loop_bench(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return (time ``(K,)`` s, true joint angle ``(K,)`` rad) of the MuJoCo single-arm bench driven open loop.
 
-    ``joint`` gets the voltages ``volts_V[k]`` (PWM-quantised, as the H-bridge applies them) over each 500 Hz
-    period; the other joints hold their initial angles with their Table 5.2 loops on the encoder (integrators
-    primed with the gravity-holding voltage); the propeller is off. Friction is the plant's: MuJoCo ``damping``
-    and ``frictionloss`` and the Stribeck excess as :class:`~twisttilt.sim.multibody.MultibodyBackend`
-    applies it. The angle is sampled at the start of each period, before its voltage is applied.
+    The multibody plant's bench (:class:`~twisttilt.sim.multibody.MultibodyBackend`, ``single_arm=True``, every
+    effect on) with ``joint`` driven by ``volts_V[k]`` (PWM-quantised, as the H-bridge applies them) over each
+    500 Hz period; the other joints hold their initial angles with their Table 5.2 loops on the encoder
+    (integrators primed with the gravity-holding voltage); the propeller is off. Friction is the plant's:
+    MuJoCo ``damping`` and ``frictionloss`` and the Stribeck excess. The angle is sampled at the start of each
+    period, before its voltage is applied.
     """
-    import mujoco
+    from twisttilt.sim.clock import Rates
+    from twisttilt.sim.effects import Effects
+    from twisttilt.sim.multibody import MultibodyBackend
 
-    from twisttilt.sim.multibody import DERIVATIVE_FILTER_S
-    from twisttilt.vehicle.builder import MultibodyOptions, build_model
-
-    arm = vehicle.arms[0]
     j = _joint_index(vehicle, joint, 0)
-    options = MultibodyOptions(timestep_s=1.0 / physics_hz, single_arm=True)
-    model, ix = build_model(vehicle, options)
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    qadr, vadr, aid = ix.joint_qpos[0], ix.joint_qvel[0], ix.joint_actuator[0]
-    motors = [jt.motor for jt in arm.joints]
-    held = [i for i in range(len(motors)) if i != j]
-    per_volt = np.array([m.torque_per_volt_N_m_V for m in motors])
-    rails = np.array([m.supply_V for m in motors])
-    counts = np.array([m.encoder_counts_per_rev for m in motors])
-    gains = [act.JointLoopGains.table_5_2(arm.joints[i].name, derivative_filter_s=DERIVATIVE_FILTER_S) for i in held]
-    gains = act.JointLoopGains(
-        *(
-            np.array([getattr(g, f) for g in gains])
-            for f in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s")
-        )
-    )
-    holding = data.qfrc_bias[vadr[held]] / per_volt[held]
-    state = act.JointLoopState.initial(data.qpos[qadr[held]], integral_V=holding)
-    ref = data.qpos[qadr[held]].copy()
-    dt = 1.0 / low_level_hz
-    full_M = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, full_M)
-    inertia = full_M[vadr, vadr]  # each joint's total inertia about its axis, armature included
-    eps = np.array(
-        [
-            act.stribeck_smoothing_velocity(motor=m, inertia_kg_m2=float(inertia[i]), dt_s=dt)
-            for i, m in enumerate(motors)
-        ]
-    )
-    excess = np.array([m.stribeck_N_m for m in motors])
-    v_s = np.array([m.stribeck_velocity_rad_s for m in motors])
-    if ix.prop_actuator[0] >= 0:
-        data.ctrl[ix.prop_actuator[0]] = 0.0
-    data.ctrl[ix.thrust_actuator[0]] = 0.0
-    n_sub = physics_hz // low_level_hz
+    bench = MultibodyBackend(vehicle, rates=Rates(physics_hz=physics_hz, control_hz=low_level_hz),
+                             initial_pose=np.zeros(6), effects=Effects(), seed=0, single_arm=True,
+                             low_level_hz=low_level_hz)
+    hold, _ = bench.actuator_state()
+    bench.set_references(hold, np.zeros(1))
     V = np.asarray(volts_V, dtype=float)
+    drive = np.full(hold.shape, np.nan)
     theta = np.empty(len(V))
-    ctrl = np.zeros(len(motors))
     for k in range(len(V)):
-        q = data.qpos[qadr]
-        theta[k] = q[j]
-        measured = act.encoder_angle(q[held], counts_per_rev=counts[held])
-        volts, state = act.joint_loop_step(ref, measured, state, gains=gains, dt_s=dt, supply_V=rails[held])
-        ctrl[held] = volts
-        ctrl[j] = V[k]
-        data.ctrl[aid] = act.quantised_volts(ctrl, supply_V=rails)
-        data.qfrc_applied[vadr] = act.stribeck_excess(
-            data.qvel[vadr], excess_N_m=excess, velocity_rad_s=v_s, smoothing_rad_s=eps
-        )
-        mujoco.mj_step(model, data, nstep=n_sub)
-    return np.arange(len(V)) * dt, theta
+        theta[k] = bench.actuator_state()[0][0, j]
+        drive[0, j] = V[k]
+        bench.set_open_loop_volts(drive)
+        bench.advance(bench.physics_per_low, np.zeros(3))
+    return np.arange(len(V)) / low_level_hz, theta
 
 
 @functools.lru_cache(maxsize=4)
