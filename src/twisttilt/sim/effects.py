@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+IDEAL_SERVO_BANDWIDTH_RAD_S = 600.0
+"""Default bandwidth of the ideal-actuator servos (critically damped); 1 kHz physics serves it."""
+
 
 @dataclass(frozen=True, slots=True)
 class Effects:
@@ -23,7 +26,7 @@ class Effects:
     ideal_actuators: bool = False  # joints track commands through stiff servos and ω = command (no gyroscopics)
     # Ideal actuators only: the servos are critically damped at this bandwidth (an explicit servo of bandwidth ω_s
     # needs physics steps well under 2/ω_s: 1 kHz serves the default, faster servos need faster physics).
-    ideal_servo_bandwidth_rad_s: float = 600.0
+    ideal_servo_bandwidth_rad_s: float = IDEAL_SERVO_BANDWIDTH_RAD_S
 
     def __post_init__(self) -> None:
         b = self.ideal_servo_bandwidth_rad_s
@@ -31,7 +34,7 @@ class Effects:
             raise ValueError(f"ideal_servo_bandwidth_rad_s must be a finite number > 0, got {b!r}")
 
     @classmethod
-    def ideal(cls, *, servo_bandwidth_rad_s: float = 600.0) -> Effects:
+    def ideal(cls, *, servo_bandwidth_rad_s: float = IDEAL_SERVO_BANDWIDTH_RAD_S) -> Effects:
         """Return the effects of the design model: every switch off, ideal actuators at the given bandwidth."""
         return cls(**{n: False for n in cls.names()} | {"ideal_actuators": True},
                    ideal_servo_bandwidth_rad_s=servo_bandwidth_rad_s)
