@@ -15,7 +15,7 @@ import numpy as np
 from _common import median_time, print_table
 from twisttilt import load_vehicle
 from twisttilt.control import Measurement, Reference, controller_params, controller_step, initial_memory
-from twisttilt.dynamics import design_plant, rk4_step, state_at_rest
+from twisttilt.models.design.dynamics import design_plant, rk4_step, state_at_rest
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
 

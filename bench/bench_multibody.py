@@ -20,9 +20,9 @@ import mujoco.batch
 
 from _common import median_time, print_table
 from twisttilt import load_vehicle
+from twisttilt.models.multibody.builder import MultibodyOptions, build_model
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
-from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 INTEGRATORS = ("RK4", "implicitfast")
 RESTART_S = 2.0  # the bare runs restart from hover this often (simulated s)

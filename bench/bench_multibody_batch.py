@@ -22,10 +22,10 @@ import mujoco.batch
 import numpy as np
 
 from twisttilt import load_vehicle
+from twisttilt.models.multibody.builder import MultibodyOptions, build_model
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig
 from twisttilt.sim.multibody_batch import fly_multibody_batch
-from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 
 def bare_rate(n: int, sim_s: float, *, threads: int = 2, vehicle=None, integrator: str = "RK4") -> tuple[float, float]:

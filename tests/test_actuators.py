@@ -11,7 +11,7 @@ from scipy import signal
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from twisttilt.actuators import (
+from twisttilt.models.actuators import (
     JOINT_KINDS,
     PWM_RESOLUTION,
     JointLoopGains,

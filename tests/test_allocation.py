@@ -10,7 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import twisttilt
-from twisttilt.allocation import (
+from twisttilt.control.allocation import (
     AllocationResult,
     _arrays,
     allocate_6,

@@ -116,7 +116,13 @@ def test_sin_cos_from_the_half_angle_tangent_matches_numpy():
 
 def test_design_model_on_any_batch_shape_equals_the_loop(vehicle):
     """The column layout flattens leading axes: a (2, 3) batch equals six single calls."""
-    from twisttilt.dynamics import body_origin_kinematics, design_plant, rk4_step, rotor_wrench_B, state_derivative
+    from twisttilt.models.design.dynamics import (
+        body_origin_kinematics,
+        design_plant,
+        rk4_step,
+        rotor_wrench_B,
+        state_derivative,
+    )
 
     plant = design_plant(vehicle, offset_masses=True)  # a centre of mass off B exercises every term
     rng = np.random.default_rng(11)
@@ -142,7 +148,7 @@ def test_design_model_on_any_batch_shape_equals_the_loop(vehicle):
 
 def test_stage_rotation_is_the_homogeneous_quadratic_form(vehicle):
     """RK4 stages carry non-unit quaternions; the force rotation must use R(q) = Σ C q_k q_m as before."""
-    from twisttilt.dynamics import design_plant, state_derivative
+    from twisttilt.models.design.dynamics import design_plant, state_derivative
     from twisttilt.rotations import quat_wxyz2mat
 
     plant = design_plant(vehicle)
@@ -166,7 +172,7 @@ def test_centre_of_mass_at_b_skips_only_rounding_noise(vehicle):
     """Gerber's model puts C at B up to ≈ 1e-17 m of rounding; the shortcut must equal the general terms."""
     import dataclasses
 
-    from twisttilt.dynamics import COM_AT_ORIGIN_M, body_origin_kinematics, design_plant, rk4_step
+    from twisttilt.models.design.dynamics import COM_AT_ORIGIN_M, body_origin_kinematics, design_plant, rk4_step
 
     plant = design_plant(vehicle)
     assert plant.com_at_origin and np.abs(plant.com_B_m).max() <= COM_AT_ORIGIN_M

@@ -13,9 +13,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 from twisttilt.kinematics import thrust_direction  # noqa: E402
-from twisttilt.rotations import quat_wxyz2mat  # noqa: E402
-from twisttilt.vehicle import lumped_mass_properties  # noqa: E402
-from twisttilt.vehicle.builder import (  # noqa: E402
+from twisttilt.models.multibody.builder import (  # noqa: E402
     ENCLOSURE_LABELS,
     ENCLOSURE_TRAVEL_XY_M,
     ENCLOSURE_TRAVEL_Z_M,
@@ -27,6 +25,8 @@ from twisttilt.vehicle.builder import (  # noqa: E402
     enclosure_contact,
     set_thrust_from_spin,
 )
+from twisttilt.rotations import quat_wxyz2mat  # noqa: E402
+from twisttilt.vehicle import lumped_mass_properties  # noqa: E402
 
 TABLE_2_1_AXIS_INERTIA = {"alpha": 9368.3e-6, "beta": 42.4e-6, "propeller": 244.9e-6}  # kg·m²
 TABLE_2_1_MASS = {"alpha": 0.251, "beta": 0.227, "propeller": 0.023}  # kg

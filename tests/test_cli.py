@@ -7,8 +7,8 @@ import sys
 import pandas as pd
 import pytest
 
-from twisttilt.cli import main
-from twisttilt.commands import OUTPUT_FILES
+from twisttilt.app.cli import main
+from twisttilt.app.commands import OUTPUT_FILES
 
 SHORT = 'schema = 1\nname = "short"\ndescription = "test"\nduration_s = 3.0\n[[setpoints]]\nt_s = 0.5\nz_m = 0.1\n'
 
@@ -92,7 +92,7 @@ def test_diverging_run_exits_1_and_still_writes(tmp_path):
 
 
 def test_bench_run_writes_its_files(tmp_path):
-    from twisttilt.commands import BENCH_OUTPUT_FILES
+    from twisttilt.app.commands import BENCH_OUTPUT_FILES
 
     scen = tmp_path / "bench.toml"
     scen.write_text('schema = 1\nname = "b"\nkind = "single-arm"\nduration_s = 1.0\n[bench]\n'

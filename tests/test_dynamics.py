@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from twisttilt.dynamics import (
+from twisttilt.models.design.dynamics import (
     body_origin_kinematics,
     design_plant,
     rk4_step,

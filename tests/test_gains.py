@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from twisttilt.cli import main
+from twisttilt.app.cli import main
 from twisttilt.control.gains import (
     GainFile,
     GainFileError,

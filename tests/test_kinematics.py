@@ -377,7 +377,7 @@ def _ik_xy_numpy(
 @pytest.mark.parametrize("limited", [False, True], ids=["full range", "limited joints"])
 @pytest.mark.parametrize("zero_eps", [K.ZERO_EPS_RAD2_S2, None], ids=["thrust", "unit directions"])
 def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zero_eps):
-    """kinematics._ik_xy (compiled kernels around NumPy's tan and arctan2) equals the plain NumPy IK it replaced."""
+    """kinematics.ik_xy (compiled kernels around NumPy's tan and arctan2) equals the plain NumPy IK it replaced."""
     rng = np.random.default_rng(11)
     q = rng.normal(size=(300, 4, 3)) * 10.0 ** rng.uniform(-6, 6, size=(300, 4, 1))
     q[0] = 0.0  # zero thrust
@@ -391,7 +391,7 @@ def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zer
         np.tile([-1.0, -2.0], (4, 1)), np.tile([1.2, 0.5], (4, 1)))
     limits = K.joint_limits(lower, upper)
     assert limits.full_range is not limited
-    got = K._ik_xy(q, prev, limits, zero_eps)
+    got = K.ik_xy(q, prev, limits, zero_eps)
     want = _ik_xy_numpy(q, prev, limits, zero_eps)
     for g, w, name in zip(got, want, ("joint", "omega", "clamped"), strict=True):
         if w is None:
@@ -400,6 +400,6 @@ def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zer
             np.testing.assert_array_equal(g, w, err_msg=name)
     # broadcasting: one q for every prev, and one prev row for every q
     for qq, pp in ((q[:1], prev), (q, prev[:1]), (q[:, :1], prev[:, :1])):
-        for g, w in zip(K._ik_xy(qq, pp, limits, zero_eps), _ik_xy_numpy(qq, pp, limits, zero_eps), strict=True):
+        for g, w in zip(K.ik_xy(qq, pp, limits, zero_eps), _ik_xy_numpy(qq, pp, limits, zero_eps), strict=True):
             if w is not None:
                 np.testing.assert_array_equal(g, w)

@@ -7,10 +7,10 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
-from twisttilt import actuators as act
-from twisttilt.sim.clock import Rates
-from twisttilt.sim.effects import Effects
-from twisttilt.sim.multibody import MultibodyPlant
+from twisttilt.clock import Rates
+from twisttilt.models import actuators as act
+from twisttilt.models.effects import Effects
+from twisttilt.models.multibody.plant import MultibodyPlant
 from twisttilt.vehicle.variations import scaled_vehicle
 
 EFFECTS = {
@@ -63,7 +63,7 @@ def _plant(vehicle, effects: Effects) -> MultibodyPlant:
 
 
 def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
-    """Return what one low-level tick gives with the functions of twisttilt.actuators (the pre-kernel plant)."""
+    """Return what one low-level tick gives with the functions of twisttilt.models.actuators (the pre-kernel plant)."""
     e, mo, ix, dt = plant.effects, plant.motors, plant.index, plant.low_dt_s
     q, qd = plant.qpos[:, ix.joint_qpos], plant.qvel[:, ix.joint_qvel]
     out: dict[str, np.ndarray] = {}
@@ -153,7 +153,7 @@ def test_the_compiled_truth_read_is_the_numpy_formulation_bit_for_bit(vehicle):
 def test_open_loop_volts_drive_a_joint_to_the_gearmotor_steady_speed(vehicle):
     """The bench's open-loop hook (sysid's friction experiment): β on a constant voltage reaches eq. 4.15's
     no-friction steady speed N k_t V / R / (N² k_t k_e / R); α stays in its closed loop; NaN closes β's again."""
-    from twisttilt.sim.multibody import MultibodyBackend
+    from twisttilt.models.multibody.plant import MultibodyBackend
 
     effects = dc.replace(Effects(), friction=False)
     bench = MultibodyBackend(vehicle, rates=Rates(physics_hz=1000, control_hz=500), initial_pose=np.zeros(6),

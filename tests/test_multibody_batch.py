@@ -6,13 +6,13 @@ import mujoco
 import numpy as np
 import pytest
 
+from twisttilt.models.effects import Effects
+from twisttilt.models.multibody.builder import MultibodyOptions, build_model, enclosure_contact, enclosure_side_touched
+from twisttilt.models.multibody.plant import MultibodyBackend, MultibodyPlant, log_columns
+from twisttilt.models.sensors import NormalBlocks
 from twisttilt.scenarios import load_scenario
-from twisttilt.sensors import NormalBlocks
-from twisttilt.sim.effects import Effects
 from twisttilt.sim.loop import RunConfig, fly
-from twisttilt.sim.multibody import MultibodyBackend, MultibodyPlant, log_columns
 from twisttilt.sim.multibody_batch import fly_multibody_batch
-from twisttilt.vehicle.builder import MultibodyOptions, build_model, enclosure_contact, enclosure_side_touched
 from twisttilt.vehicle.variations import scaled_vehicle
 
 MB = RunConfig(fidelity="multibody", scheme="6-input")

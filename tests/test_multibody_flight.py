@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from twisttilt.analysis.metrics import step_response, tracking_metrics
+from twisttilt.models.effects import Effects
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.bench import fly_bench
-from twisttilt.sim.effects import Effects
 from twisttilt.sim.loop import RunConfig, fly
 
 POS = ["x_m", "y_m", "z_m"]

@@ -29,7 +29,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from twisttilt.vehicle.builder import (  # noqa: E402
+from twisttilt.models.multibody.builder import (  # noqa: E402
     MultibodyOptions,
     build_model,
     build_spec,

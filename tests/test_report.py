@@ -20,7 +20,7 @@ from twisttilt.analysis.report import (
     verdict,
     write_report,
 )
-from twisttilt.experiments import Progress, experiment_scenarios, run_compare, run_experiments
+from twisttilt.app.experiments import Progress, experiment_scenarios, run_compare, run_experiments
 
 PNG = b"\x89PNG\r\n\x1a\n"
 SHORT = """schema = 1

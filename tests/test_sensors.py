@@ -10,11 +10,9 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from twisttilt import sensors as S
 from twisttilt.control.schemes import Measurement
-from twisttilt.rotations import mat2quat_wxyz as mat2quat_fast
-from twisttilt.rotations import quat_wxyz2mat
-from twisttilt.sensors import (
+from twisttilt.models import sensors as S
+from twisttilt.models.sensors import (
     SensorParams,
     SensorParamsError,
     SensorReadings,
@@ -23,6 +21,8 @@ from twisttilt.sensors import (
     sensor_step,
     spawn_generators,
 )
+from twisttilt.rotations import mat2quat_wxyz as mat2quat_fast
+from twisttilt.rotations import quat_wxyz2mat
 
 vec = arrays(float, 3, elements=st.floats(-5, 5, allow_nan=False, width=64))
 quat = arrays(float, 4, elements=st.floats(-1, 1, allow_nan=False)).filter(lambda q: np.linalg.norm(q) > 0.1)

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from twisttilt.analysis.metrics import tracking_metrics
+from twisttilt.clock import Rates
 from twisttilt.control import Measurement, Reference, controller_params, controller_step, initial_memory
 from twisttilt.kinematics import thrust_direction
 from twisttilt.rotations import euler_zyx2mat
 from twisttilt.scenarios import load_scenario
-from twisttilt.sim.clock import Rates
 from twisttilt.sim.loop import RunConfig, fly
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from twisttilt.cli import main
+from twisttilt.app.cli import main
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.studies.engine import NONDETERMINISTIC_COLUMNS, dask_client, run_tasks

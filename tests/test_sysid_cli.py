@@ -11,7 +11,7 @@ import pytest
 
 from twisttilt import load_vehicle
 from twisttilt.analysis.metrics import tracking_metrics
-from twisttilt.cli import main
+from twisttilt.app.cli import main
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from twisttilt import load_vehicle
-from twisttilt.actuators import bldc_steady_speed, esc_duty_for_speed, propeller_spin_inertia_kg_m2
+from twisttilt.models.actuators import bldc_steady_speed, esc_duty_for_speed, propeller_spin_inertia_kg_m2
 from twisttilt.sysid import fits, synth
 from twisttilt.sysid.csvio import read_bench_table, write_bench_csv
 from twisttilt.sysid.result import IllConditionedFit

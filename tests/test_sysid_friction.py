@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from twisttilt import actuators as act
+from twisttilt.models import actuators as act
+from twisttilt.models.multibody.builder import MultibodyOptions, build_model
 from twisttilt.sysid import friction as fr
 from twisttilt.sysid.csvio import write_bench_csv
 from twisttilt.sysid.result import BenchDataError, IllConditionedFit
-from twisttilt.vehicle.builder import MultibodyOptions, build_model
 
 TOLERANCE = {1.0: 0.15, 3.0: 0.20, 10.0: 0.35}
 """Largest relative error of every friction parameter allowed at each noise scale (issue 5: 15 % at 1×)."""

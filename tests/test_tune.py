@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from twisttilt.cli import main
+from twisttilt.app.cli import main
 from twisttilt.control.gains import load_gains
 from twisttilt.control.laws import HighLevelGains
 from twisttilt.scenarios import load_scenario

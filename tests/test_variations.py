@@ -5,10 +5,10 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
-from twisttilt import actuators as act
+from twisttilt.clock import Rates
+from twisttilt.models import actuators as act
+from twisttilt.models.effects import Effects
 from twisttilt.rotations import mat2euler_zyx
-from twisttilt.sim.clock import Rates
-from twisttilt.sim.effects import Effects
 from twisttilt.vehicle import lumped_mass_properties
 from twisttilt.vehicle.variations import (
     PARAMETERS,
@@ -139,7 +139,7 @@ def test_a_draw_that_makes_an_impossible_supply_is_an_error_naming_it(vehicle):
 def test_a_low_supply_lowers_the_rotor_speed_because_the_esc_map_stays_nominal(vehicle):
     """The ESC's PWM→speed map is the controller's (nominal 24 V): the same duty on 0.9 × 24 V reaches the lower
     steady speed of bldc_steady_speed(duty · 21.6 V), as a sagging battery does (section 6.4.2)."""
-    from twisttilt.sim.multibody import MultibodyBackend
+    from twisttilt.models.multibody.plant import MultibodyBackend
 
     plant = varied_vehicle(vehicle, parse_variations(["supply_V=±20%"]), {"supply_V_factor": 0.9})
     effects = dc.replace(Effects(), gyroscopic=False)  # ω as a separate ODE state: the ESC + rotor alone
@@ -163,7 +163,7 @@ def test_a_low_supply_lowers_the_rotor_speed_because_the_esc_map_stays_nominal(v
 def test_sensor_noise_scale_scales_every_noise_std_of_the_multibody_sensors(vehicle):
     """Same seed, noise × 2.5: what the controller measures minus the truth is 2.5 times larger (the same
     normal draws, scaled; small-angle attitude noise maps linearly through the sensors' lever arms)."""
-    from twisttilt.sim.multibody import MultibodyBackend
+    from twisttilt.models.multibody.plant import MultibodyBackend
 
     rates = Rates(physics_hz=1000, control_hz=100)
     effects = dc.replace(Effects(), latency=False, dropouts=False)

@@ -1,5 +1,5 @@
 import sys
 
-from twisttilt.cli import main
+from twisttilt.app.cli import main
 
 sys.exit(main())

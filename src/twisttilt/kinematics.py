@@ -117,7 +117,7 @@ def ik_supported(joint_axes: Sequence[str]) -> bool:
     return tuple(joint_axes) == XY_CHAIN
 
 
-def _require_ik(joint_axes: Sequence[str]) -> None:
+def require_ik(joint_axes: Sequence[str]) -> None:
     if not ik_supported(joint_axes):
         raise NotImplementedError(
             f"inverse kinematics is implemented for the twist-tilt chain {XY_CHAIN} only, got "
@@ -170,7 +170,7 @@ def thrust_vectors_B(joint_rad: np.ndarray, omega_rad_s: np.ndarray, *, arms: Ar
     return np.einsum("aij,...aj->...ai", arms.R_BA, t_A) * (w * w)[..., None]
 
 
-def _thrust_vectors_B_xy(
+def thrust_vectors_B_xy(
     joint_rad: np.ndarray, omega2_rad2_s2: np.ndarray, R_BA_block_T: np.ndarray
 ) -> np.ndarray:
     """Return :func:`thrust_vectors_B` of an x–y chain from squared speeds, with no checks (hot path).
@@ -306,7 +306,7 @@ def _ik_branches(P, angles, r, lower, upper, cand_lower, cand_upper, full_range,
     return joint, omega, clamped
 
 
-def _ik_xy(
+def ik_xy(
     q_A: np.ndarray,
     prev_joint_rad: np.ndarray,
     limits: JointLimits,
@@ -369,9 +369,9 @@ def inverse_kinematics(
     limits. ``|q| ≤ zero_eps_rad2_s2`` holds the previous angles (ω = 0); at gimbal lock α is held (module
     docstring). Only the x–y chain is supported (:func:`ik_supported`); others raise NotImplementedError.
     """
-    _require_ik(joint_axes)
+    require_ik(joint_axes)
     limits = _limits_of(lower_rad, upper_rad)
-    joint, omega, _ = _ik_xy(q_A, prev_joint_rad, limits, zero_eps_rad2_s2, lock_eps_rad)
+    joint, omega, _ = ik_xy(q_A, prev_joint_rad, limits, zero_eps_rad2_s2, lock_eps_rad)
     return joint, omega
 
 
@@ -389,8 +389,8 @@ def inverse_kinematics_B(
     (rad²/s²); they are rotated into the arm frames (``R_BA,iᵀ q_i``) and solved by
     :func:`inverse_kinematics` with the arms' joint limits.
     """
-    _require_ik(arms.joint_axes)
+    require_ik(arms.joint_axes)
     q_A = (np.swapaxes(arms.R_BA, -1, -2) @ np.asarray(q_B, float)[..., None])[..., 0]
     limits = _limits_of(arms.lower_rad, arms.upper_rad)
-    joint, omega, _ = _ik_xy(q_A, prev_joint_rad, limits, zero_eps_rad2_s2, lock_eps_rad)
+    joint, omega, _ = ik_xy(q_A, prev_joint_rad, limits, zero_eps_rad2_s2, lock_eps_rad)
     return joint, omega

@@ -27,13 +27,14 @@ def vee(m: np.ndarray) -> np.ndarray:
     return np.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], -1)
 
 
-_CYC1 = np.array([1, 2, 0])
-_CYC2 = np.array([2, 0, 1])
+# Index cycles of the cross product: (a × b)_i = a_{next(i)} b_{prev(i)} − a_{prev(i)} b_{next(i)}.
+CROSS_NEXT = np.array([1, 2, 0])
+CROSS_PREV = np.array([2, 0, 1])
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Return ``a × b`` over the last axis; cheaper than ``np.cross`` on small arrays."""
-    return a[..., _CYC1] * b[..., _CYC2] - a[..., _CYC2] * b[..., _CYC1]
+    return a[..., CROSS_NEXT] * b[..., CROSS_PREV] - a[..., CROSS_PREV] * b[..., CROSS_NEXT]
 
 
 def sin_cos(angle_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,7 +84,8 @@ def _quat_quadratic_form() -> np.ndarray:
     return C.reshape(16, 9)
 
 
-_QUAT_TO_MAT = _quat_quadratic_form()
+QUAT_TO_MAT = _quat_quadratic_form()
+"""(16, 9): vec(R) = vec(q qᵀ) @ QUAT_TO_MAT for a unit quaternion q (w first)."""
 
 
 def quat_wxyz2mat(q_wxyz: np.ndarray) -> np.ndarray:
@@ -94,7 +96,7 @@ def quat_wxyz2mat(q_wxyz: np.ndarray) -> np.ndarray:
     """
     q = np.asarray(q_wxyz, dtype=float)
     outer = (q[..., :, None] * q[..., None, :]).reshape(*q.shape[:-1], 16)
-    return (outer @ _QUAT_TO_MAT).reshape(*q.shape[:-1], 3, 3)
+    return (outer @ QUAT_TO_MAT).reshape(*q.shape[:-1], 3, 3)
 
 
 def _shepperd_tables() -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from twisttilt.sim.log import write_atomic
+from twisttilt.files import write_atomic
 
 
 def _save(fig, path: Path) -> None:

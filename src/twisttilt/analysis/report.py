@@ -45,7 +45,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from twisttilt.sim.log import write_atomic
+from twisttilt.files import write_atomic
 
 KNOWN_SECTIONS = {"rms_error": "RMS error", "max_error": "Maximum error"}
 SECTION_ORDER = ("rms_error", "max_error")

@@ -2,16 +2,15 @@
 
 from twisttilt.control.laws import PID3, HighLevelGains, controller_model
 from twisttilt.control.schemes import (
-    Command,
     ControllerMemory,
     ControllerParams,
-    Measurement,
     Reference,
     Scheme,
     controller_params,
     controller_step,
     initial_memory,
 )
+from twisttilt.models.signals import Command, Measurement
 
 __all__ = [
     "PID3", "Command", "ControllerMemory", "ControllerParams", "HighLevelGains", "Measurement", "Reference",

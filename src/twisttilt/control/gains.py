@@ -38,7 +38,7 @@ import numpy as np
 
 from twisttilt.control.laws import PID3, HighLevelGains
 from twisttilt.control.schemes import Scheme
-from twisttilt.sim.log import write_atomic
+from twisttilt.files import write_atomic
 
 SCHEMA = 1
 _LAWS = ("position", "attitude")

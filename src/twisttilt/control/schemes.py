@@ -11,7 +11,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from twisttilt.allocation import AllocationModel, allocate_6, allocate_12, allocation_model
+from twisttilt.control.allocation import AllocationModel, allocate_6, allocate_12, allocation_model
 from twisttilt.control.laws import (
     ControllerModel,
     HighLevelGains,
@@ -19,6 +19,7 @@ from twisttilt.control.laws import (
     controller_model,
     position_law,
 )
+from twisttilt.models.signals import Command, Measurement
 from twisttilt.rotations import euler_rates2body_rates, euler_zyx2mat
 from twisttilt.vehicle.params import Vehicle
 
@@ -28,16 +29,6 @@ class Scheme(StrEnum):
 
     TWELVE_INPUT = "12-input"
     SIX_INPUT = "6-input"
-
-
-@dataclass(frozen=True, slots=True)
-class Measurement:
-    """What the controller sees of the vehicle: pose and twist of the body origin B."""
-
-    p_WB_m: np.ndarray  # (..., 3)
-    v_WB_m_s: np.ndarray  # (..., 3)
-    R_WB: np.ndarray  # (..., 3, 3)
-    w_WB_B_rad_s: np.ndarray  # (..., 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,17 +63,6 @@ class ControllerMemory:
     position_integral_m_s: np.ndarray  # (..., 3)
     attitude_integral_rad_s: np.ndarray  # (..., 3)
     joint_rad: np.ndarray  # (..., n_arms, n_joints): last commanded joint angles (IK continuity)
-
-
-@dataclass(frozen=True, slots=True)
-class Command:
-    """Actuator commands and what the high level asked for."""
-
-    joint_rad: np.ndarray  # (..., n_arms, n_joints)
-    omega_rad_s: np.ndarray  # (..., n_arms)
-    wrench_B: np.ndarray  # (..., 6) u_F (N) and u_τ (N·m) in B, as requested by the laws
-    saturated: np.ndarray  # (...,) bool
-    singular: np.ndarray  # (...,) bool
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt.datafiles import builtin_names, resolve
+from twisttilt.files import builtin_names, resolve
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 _SETPOINT_KEYS = {"x_m": 0, "y_m": 1, "z_m": 2, "roll_deg": 3, "pitch_deg": 4, "yaw_deg": 5}

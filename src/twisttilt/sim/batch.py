@@ -23,7 +23,13 @@ from twisttilt.control.schemes import (
     initial_memory,
     reference_attitude,
 )
-from twisttilt.dynamics import body_origin_kinematics, design_plant, design_plant_batch, rk4_step, rotor_wrench_B
+from twisttilt.models.design.dynamics import (
+    body_origin_kinematics,
+    design_plant,
+    design_plant_batch,
+    rk4_step,
+    rotor_wrench_B,
+)
 from twisttilt.rotations import euler_zyx2mat, mat2euler_zyx, mat2quat_wxyz
 from twisttilt.scenarios import Scenario, reference_trajectory
 from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from twisttilt.clock import Rates
 from twisttilt.scenarios import Scenario, ScenarioError
-from twisttilt.sim.clock import Rates
 from twisttilt.sim.log import Log
 from twisttilt.sim.loop import RunConfig, RunResult
 from twisttilt.vehicle.params import Vehicle
@@ -19,7 +19,7 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
     The first arm of ``vehicle`` is mounted on the bench. The propeller starts at its commanded speed
     (``propeller_speed_fraction`` of the rotor's maximum), as on the bench where it is spun up first.
     """
-    from twisttilt.sim.multibody import MultibodyBackend
+    from twisttilt.models.multibody.plant import MultibodyBackend
 
     config = config or RunConfig(fidelity="multibody")
     if scenario.bench is None:

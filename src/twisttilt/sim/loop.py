@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from twisttilt.clock import Rates
 from twisttilt.control.laws import HighLevelGains
 from twisttilt.control.schemes import (
     Reference,
@@ -15,11 +16,11 @@ from twisttilt.control.schemes import (
     initial_memory,
     reference_attitude,
 )
+from twisttilt.models import DEFAULT_PHYSICS_HZ, Fidelity
+from twisttilt.models.design.plant import DesignBackend
+from twisttilt.models.effects import Effects
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import Scenario, reference_trajectory
-from twisttilt.sim.backends import DEFAULT_PHYSICS_HZ, DesignBackend, Fidelity
-from twisttilt.sim.clock import Rates
-from twisttilt.sim.effects import Effects
 from twisttilt.sim.log import Log
 from twisttilt.vehicle.params import Vehicle
 
@@ -57,7 +58,7 @@ class RunConfig:
         s = self.sensor_noise_scale
         if isinstance(s, bool) or not isinstance(s, int | float) or not (np.isfinite(s) and s >= 0):
             raise ValueError(f"sensor_noise_scale must be a finite number ≥ 0, got {s!r}")
-        from twisttilt.vehicle.builder import INTEGRATORS
+        from twisttilt.models.multibody.builder import INTEGRATORS
 
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
@@ -83,7 +84,7 @@ def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, nominal
     pose = np.array(scenario.initial, dtype=float)
     if config.fidelity is Fidelity.DESIGN:
         return DesignBackend(vehicle, rates=config.rates, initial_pose=pose, offset_masses=config.offset_masses)
-    from twisttilt.sim.multibody import MultibodyBackend
+    from twisttilt.models.multibody.plant import MultibodyBackend
 
     return MultibodyBackend(
         vehicle, rates=config.rates, initial_pose=pose, effects=config.effects, seed=config.seed,

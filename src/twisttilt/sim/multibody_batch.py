@@ -1,6 +1,6 @@
 """Many multibody vehicles in one run, on ``mujoco.batch`` with its thread pool (issue 6, domain randomisation).
 
-Batch = single: :func:`fly_multibody_batch` drives a :class:`~twisttilt.sim.multibody.MultibodyPlant` of ``n``
+Batch = single: :func:`fly_multibody_batch` drives a :class:`~twisttilt.models.multibody.plant.MultibodyPlant` of ``n``
 vehicles exactly as :func:`twisttilt.sim.loop.fly` drives the ``n = 1`` plant of its backend: observe (sensors
 and fusion on ``(n, …)`` arrays), one controller call on ``(n, …)`` arrays, actuate, log, check, advance
 (the 500 Hz low level on ``(n, …)`` arrays and one ``Batch.step`` per low-level tick). Vehicles differ by
@@ -24,11 +24,11 @@ from twisttilt.control.schemes import (
     initial_memory,
     reference_attitude,
 )
+from twisttilt.models.multibody.plant import MultibodyPlant, log_columns
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import ReferenceTrajectory, Scenario, reference_trajectory
 from twisttilt.sim.log import Log
 from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig, _divergence
-from twisttilt.sim.multibody import MultibodyPlant, log_columns
 from twisttilt.vehicle.params import Vehicle
 
 _FULL = ("v", "w", "p_meas", "R_meas", "wrench_cmd", "wrench_applied", "joint_cmd", "joint_act", "omega_cmd",

@@ -38,9 +38,9 @@ import pandas as pd
 from twisttilt.analysis.metrics import METRIC_KEYS
 from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
+from twisttilt.files import write_atomic
+from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, load_scenario
-from twisttilt.sim.backends import Fidelity
-from twisttilt.sim.log import write_atomic
 from twisttilt.sim.loop import RunConfig
 from twisttilt.studies.engine import METRIC_COLUMNS, dask_client, flight_row, run_tasks
 from twisttilt.vehicle import Vehicle, load_vehicle

@@ -43,9 +43,9 @@ import pandas as pd
 from twisttilt.control.gains import GainFile, write_gains
 from twisttilt.control.laws import PID3, HighLevelGains
 from twisttilt.control.schemes import Scheme
+from twisttilt.files import write_atomic
+from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, load_scenario
-from twisttilt.sim.backends import Fidelity
-from twisttilt.sim.log import write_atomic
 from twisttilt.sim.loop import RunConfig
 from twisttilt.studies.engine import FAILURE_COST, METRIC_COLUMNS, dask_client, flight_row, run_tasks, tracking_cost
 from twisttilt.studies.sweep import shortened

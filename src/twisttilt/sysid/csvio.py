@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt.sim.log import write_atomic
+from twisttilt.files import write_atomic
 from twisttilt.sysid.result import BenchDataError
 
 _HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*\[([^\]]*)\]\s*$")

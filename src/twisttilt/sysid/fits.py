@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
-from twisttilt.actuators import bldc_steady_speed, propeller_speed_derivative
+from twisttilt.models.actuators import bldc_steady_speed, propeller_speed_derivative
 from twisttilt.sysid.formats import DRAG, ENCODER, ESC, GEARMOTOR, INDUCTANCE, THRUST
 from twisttilt.sysid.result import BenchDataError, FittedParameter, IllConditionedFit
 from twisttilt.vehicle.params import PropellerMotor
@@ -521,7 +521,7 @@ def simulate_esc(
 ) -> np.ndarray:
     """Return ω ``(n, m)`` rad/s of m propellers driven by duty ``(n, m)`` (held between samples) at supply ``(m,)``.
 
-    RK4 of :func:`twisttilt.actuators.propeller_speed_derivative` (the simulator's ESC/BLDC physics) with at
+    RK4 of :func:`twisttilt.models.actuators.propeller_speed_derivative` (the simulator's ESC/BLDC physics) with at
     most ``substep_s`` steps; ω is clipped at 0 (the ESC cannot reverse). Batch = the m files at once.
     """
     duty = np.atleast_2d(np.asarray(duty, float).T).T if duty.ndim == 1 else np.asarray(duty, float)
@@ -620,7 +620,7 @@ def fit_esc(
     """Return the ESC/BLDC fit from the step files at several supply voltages (section 4.3.1, Fig. 4.6).
 
     1. PWM→speed map: on every plateau duty·V_s = k_e ω + (R C_τ/k_t) ω² + R I_0 (the steady state of
-       :func:`~twisttilt.actuators.bldc_steady_speed`), linear in (k_e, R C_τ/k_t, R I_0) over all supplies;
+       :func:`~twisttilt.models.actuators.bldc_steady_speed`), linear in (k_e, R C_τ/k_t, R I_0) over all supplies;
        k_e gives Kv, and with the drag coefficient (from drag.csv) the ω² term gives R.
     2. Spin-down while coasting (ESC current 0 while k_e ω > V): J ω̇ = −C_τ ω² − k_t I_0, fitted in closed
        form (tan) to every coasting sample → spin inertia J and no-load current I_0; the motor's bell inertia is

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt import actuators as act
+from twisttilt.models import actuators as act
 from twisttilt.rotations import AXIS_INDEX, axis_rotation
 from twisttilt.sysid.csvio import write_bench_csv
 from twisttilt.sysid.formats import BenchFormat
@@ -329,16 +329,16 @@ def open_loop_bench(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return (time ``(K,)`` s, true joint angle ``(K,)`` rad) of the MuJoCo single-arm bench driven open loop.
 
-    The multibody plant's bench (:class:`~twisttilt.sim.multibody.MultibodyBackend`, ``single_arm=True``, every
+    The multibody plant's bench (:class:`~twisttilt.models.multibody.plant.MultibodyBackend`, ``single_arm=True``, every
     effect on) with ``joint`` driven by ``volts_V[k]`` (PWM-quantised, as the H-bridge applies them) over each
     500 Hz period; the other joints hold their initial angles with their Table 5.2 loops on the encoder
     (integrators primed with the gravity-holding voltage); the propeller is off. Friction is the plant's:
     MuJoCo ``damping`` and ``frictionloss`` and the Stribeck excess. The angle is sampled at the start of each
     period, before its voltage is applied.
     """
-    from twisttilt.sim.clock import Rates
-    from twisttilt.sim.effects import Effects
-    from twisttilt.sim.multibody import MultibodyBackend
+    from twisttilt.clock import Rates
+    from twisttilt.models.effects import Effects
+    from twisttilt.models.multibody.plant import MultibodyBackend
 
     j = _joint_index(vehicle, joint, 0)
     bench = MultibodyBackend(vehicle, rates=Rates(physics_hz=physics_hz, control_hz=low_level_hz),

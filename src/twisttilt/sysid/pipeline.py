@@ -15,7 +15,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from twisttilt.sim.log import write_atomic
+from twisttilt.files import write_atomic
 from twisttilt.sysid import fits
 from twisttilt.sysid.formats import FORMATS
 from twisttilt.sysid.result import BenchDataError, FittedParameter

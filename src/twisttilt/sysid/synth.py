@@ -3,7 +3,7 @@
 The true vehicle is a base vehicle with its motor and rotor values scaled by seeded factors in
 1 ± ``TRUTH_SPREAD``; it is written as ``truth.toml`` next to the CSVs so a fit can be compared with it.
 Each file is made from the project's own models (eq. 4.1–4.2 for thrust and drag, the gearmotor of
-eq. 4.10–4.14, the RL circuit of eq. 4.20, :func:`twisttilt.actuators.propeller_speed_derivative` for the ESC)
+eq. 4.10–4.14, the RL circuit of eq. 4.20, :func:`twisttilt.models.actuators.propeller_speed_derivative` for the ESC)
 and then measured: Gaussian noise, the quantization of the instrument (scale 1 g, current ADC 10 mA,
 8-bit oscilloscope, tachometer 1 rpm, whole encoder counts), a bias (tare, bias current) and a few outliers.
 ``noise_scale`` multiplies every noise level (not the quantization steps or the outliers).
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt.actuators import propeller_spin_inertia_kg_m2
+from twisttilt.models.actuators import propeller_spin_inertia_kg_m2
 from twisttilt.sysid.csvio import write_bench_csv
 from twisttilt.sysid.fits import simulate_esc
 from twisttilt.sysid.writer import SysidTargets, base_text, replace_name, replace_values, write_vehicle_text

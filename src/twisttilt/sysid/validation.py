@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt import actuators as act
+from twisttilt.files import write_atomic
+from twisttilt.models import actuators as act
 from twisttilt.scenarios import BenchSpec, JointSetpoint, Scenario, load_scenario
-from twisttilt.sim.log import write_atomic
 from twisttilt.sysid.csvio import BenchTable, write_bench_csv
 from twisttilt.sysid.formats import BenchFormat
 from twisttilt.sysid.result import BenchDataError

@@ -10,7 +10,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from twisttilt.datafiles import builtin_names, resolve
+from twisttilt.files import builtin_names, resolve
 from twisttilt.rotations import AXIS_INDEX
 from twisttilt.vehicle.params import (
     Arm,

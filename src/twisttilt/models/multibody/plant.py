@@ -26,16 +26,12 @@ import mujoco.batch
 import numba
 import numpy as np
 
-from twisttilt import actuators as act
-from twisttilt.allocation import wrench_matrix
-from twisttilt.control.schemes import Command, Measurement
+from twisttilt.clock import Rates
 from twisttilt.kinematics import thrust_vectors_B
-from twisttilt.rotations import _QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
-from twisttilt.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
-from twisttilt.sim import lowlevel as ll
-from twisttilt.sim.clock import Rates
-from twisttilt.sim.effects import Effects
-from twisttilt.vehicle.builder import (
+from twisttilt.models import actuators as act
+from twisttilt.models import kernels as ll
+from twisttilt.models.effects import Effects
+from twisttilt.models.multibody.builder import (
     ENCLOSURE_LABELS,
     SENSOR_SITES_B_M,
     ModelIndex,
@@ -43,6 +39,10 @@ from twisttilt.vehicle.builder import (
     build_model,
     enclosure_side_touched,
 )
+from twisttilt.models.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
+from twisttilt.models.signals import Command, Measurement
+from twisttilt.models.wrench import wrench_matrix
+from twisttilt.rotations import QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
 from twisttilt.vehicle.params import Vehicle
 
 MAX_STALE_TICKS = 50
@@ -318,7 +318,7 @@ class MultibodyPlant:
                                    ctrl0 + ix.thrust_actuator]).astype(np.int64)
 
     def _low_level_tables(self) -> None:
-        """Pack the constants of the compiled low level (:mod:`twisttilt.sim.lowlevel`) and its call's arguments.
+        """Pack the constants of the compiled low level (:mod:`twisttilt.models.kernels`) and its call's arguments.
 
         Every array the kernel reads or updates is allocated here once and only ever changed in place, so one
         tuple of arguments serves the whole run.
@@ -402,7 +402,7 @@ class MultibodyPlant:
             p, v, w = g[:, :3], g[:, 7:10], g[:, 10:13]
             # quat_wxyz2mat's product of the outer products: (n, 1, 16) @ (16, 9), stacked per vehicle, whose bits
             # cannot depend on n (see sensors._exact_samples)
-            R = (outer.reshape(self.n, 1, 16) @ _QUAT_TO_MAT).reshape(self.n, 3, 3)
+            R = (outer.reshape(self.n, 1, 16) @ QUAT_TO_MAT).reshape(self.n, 3, 3)
             self._truth_now = (p, v, q, w, R)
             return self._truth_now
         self._truth_now = (p, v, q, w, quat_wxyz2mat(q[:, None])[:, 0])

@@ -11,22 +11,19 @@
 
 from __future__ import annotations
 
-from enum import StrEnum
-
 import numpy as np
 
-from twisttilt.control.schemes import Command, Measurement
-from twisttilt.dynamics import body_origin_kinematics, design_plant, rk4_step, rotor_wrench_B, state_at_rest
+from twisttilt.clock import Rates
+from twisttilt.models.design.dynamics import (
+    body_origin_kinematics,
+    design_plant,
+    rk4_step,
+    rotor_wrench_B,
+    state_at_rest,
+)
+from twisttilt.models.signals import Command, Measurement
 from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz
-from twisttilt.sim.clock import Rates
 from twisttilt.vehicle.params import Vehicle
-
-
-class Fidelity(StrEnum):
-    """Which plant model a run uses."""
-
-    DESIGN = "design"
-    MULTIBODY = "multibody"
 
 
 class DesignBackend:
@@ -88,9 +85,3 @@ class DesignBackend:
         # A stacked (1, 3n) @ (3n, 6) product per tick has the bits of the (3n,) one that actuate() computed.
         return rotor_wrench_B(np.asarray(joint_rad)[..., None, :, :], np.asarray(omega_rad_s)[..., None, :],
                               plant=self.plant)[..., 0, :]
-
-
-# Ideal actuators hold the wrench constant between control ticks, so RK4 at the control rate is exact to
-# ~3e-11 m against 1 kHz on composite-40s (tests/test_sim.py checks the step-halving bound).
-# The multibody model runs RK4 at 1 ms (tests/test_multibody_physics.py compares it with 0.1 ms).
-DEFAULT_PHYSICS_HZ = {Fidelity.DESIGN: 100, Fidelity.MULTIBODY: 1000}

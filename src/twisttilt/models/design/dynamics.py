@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twisttilt.kinematics import thrust_direction
-from twisttilt.rotations import _CYC1, _CYC2, _QUAT_TO_MAT, skew
+from twisttilt.rotations import CROSS_NEXT, CROSS_PREV, QUAT_TO_MAT, skew
 from twisttilt.vehicle.params import ArmArrays, Vehicle, lumped_mass_properties
 
 COM_AT_ORIGIN_M = 1e-15
@@ -79,7 +79,7 @@ _LEVI_CIVITA = _levi_civita()
 def design_plant(vehicle: Vehicle, *, offset_masses: bool = False) -> DesignPlant:
     """Return the design-model constants; ``offset_masses`` keeps the MyRIO off centre (default: Gerber's
     model, which has the centre of mass at B)."""
-    from twisttilt.allocation import wrench_matrix
+    from twisttilt.models.wrench import wrench_matrix
 
     mp = lumped_mass_properties(vehicle, include_offset_masses=offset_masses)
     return DesignPlant(
@@ -174,9 +174,9 @@ def _quat_rate_form() -> np.ndarray:
 
 
 _QUAT_RATE = _quat_rate_form()
-# (R(q) f)_i = Σ_km C[k, m, i, j] q_k q_m f_j (rotations._QUAT_TO_MAT): rows (k, i), columns (m, j).
-_QUAT_ROTATE = np.ascontiguousarray(_QUAT_TO_MAT.reshape(4, 4, 3, 3).transpose(0, 2, 1, 3).reshape(12, 12))
-_QUAT_TO_MAT_T = np.ascontiguousarray(_QUAT_TO_MAT.T)  # (9, 16): vec(R) = _QUAT_TO_MAT_T vec(q qᵀ)
+# (R(q) f)_i = Σ_km C[k, m, i, j] q_k q_m f_j (rotations.QUAT_TO_MAT): rows (k, i), columns (m, j).
+_QUAT_ROTATE = np.ascontiguousarray(QUAT_TO_MAT.reshape(4, 4, 3, 3).transpose(0, 2, 1, 3).reshape(12, 12))
+_QUAT_TO_MAT_T = np.ascontiguousarray(QUAT_TO_MAT.T)  # (9, 16): vec(R) = _QUAT_TO_MAT_T vec(q qᵀ)
 
 
 def _step_constants(U: np.ndarray, F: np.ndarray, plant: DesignPlant) -> tuple[np.ndarray, ...]:
@@ -276,7 +276,7 @@ def body_origin_kinematics(x: np.ndarray, *, plant: DesignPlant) -> tuple[np.nda
         R3 = R9.reshape(3, 3, M)
         c = plant.com_cols_m
         w = xs[10:13]
-        w_x_c = w[_CYC1] * c[_CYC2] - w[_CYC2] * c[_CYC1]
+        w_x_c = w[CROSS_NEXT] * c[CROSS_PREV] - w[CROSS_PREV] * c[CROSS_NEXT]
         p_WB = xs[0:3] - np.add.reduce(R3 * c[None], axis=1)
         v_WB = xs[3:6] - np.add.reduce(R3 * w_x_c[None], axis=1)
     return (

@@ -49,8 +49,8 @@ import numba
 import numpy as np
 from scipy.special import ndtri
 
-from twisttilt.control.schemes import Measurement
-from twisttilt.rotations import _QUAT_TO_MAT, mat2quat_wxyz
+from twisttilt.models.signals import Measurement
+from twisttilt.rotations import QUAT_TO_MAT, mat2quat_wxyz
 
 # Layout of one packed sample (last axis): position, quaternion, velocity, gyro, valid flag.
 _P, _Q, _V, _W, _OK = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), 13
@@ -570,7 +570,7 @@ def fuse(
     q = packed[..., _Q]
     qm = (signed[..., None, :] @ q)[..., 0, :]
     # quat_wxyz2mat of the normalised mean: its outer product from a kernel, its matrix product as there
-    R = (_normalised_outer(qm.reshape(m, 4)).reshape(*batch, 1, 16) @ _QUAT_TO_MAT).reshape(*batch, 3, 3)
+    R = (_normalised_outer(qm.reshape(m, 4)).reshape(*batch, 1, 16) @ QUAT_TO_MAT).reshape(*batch, 3, 3)
     mean = (wt[..., None, :] @ packed)[..., 0, :]
     w_B = mean[..., _W]
     lever = (wt[..., None, :] @ params._mount_skew)[..., 0, :]  # (..., 12): r̄ and Σ wt_i [r_i]× (stacked)

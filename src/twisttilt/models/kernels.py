@@ -1,13 +1,14 @@
 """The multibody plant's 500 Hz low level as one compiled kernel over the ``(n, …)`` batch (numba).
 
-:func:`low_level_tick` does, for every vehicle of a :class:`~twisttilt.sim.multibody.MultibodyPlant`, what the
-reference models of :mod:`twisttilt.actuators` do in one low-level tick: encoder quantization
-(:func:`~twisttilt.actuators.encoder_angle`) → joint PID with clamping anti-windup
-(:func:`~twisttilt.actuators.joint_loop_step`) → PWM-quantised H-bridge volts
-(:func:`~twisttilt.actuators.quantised_volts`); the ESCs' motor volts, the BLDC current
-(:func:`~twisttilt.actuators.bldc_current`), the supply current (:func:`~twisttilt.actuators.esc_supply_current`)
-and the battery (:func:`~twisttilt.actuators.supply_step`); the coulomb counters; the welded-propeller ODE
-(:func:`~twisttilt.actuators.propeller_speed_derivative`, four Euler substeps); the thrust controls ``C_p ω²``.
+:func:`low_level_tick` does, for every vehicle of a :class:`~twisttilt.models.multibody.plant.MultibodyPlant`, what the
+reference models of :mod:`twisttilt.models.actuators` do in one low-level tick: encoder quantization
+(:func:`~twisttilt.models.actuators.encoder_angle`) → joint PID with clamping anti-windup
+(:func:`~twisttilt.models.actuators.joint_loop_step`) → PWM-quantised H-bridge volts
+(:func:`~twisttilt.models.actuators.quantised_volts`); the ESCs' motor volts, the BLDC current
+(:func:`~twisttilt.models.actuators.bldc_current`), the supply current
+(:func:`~twisttilt.models.actuators.esc_supply_current`)
+and the battery (:func:`~twisttilt.models.actuators.supply_step`); the coulomb counters; the welded-propeller ODE
+(:func:`~twisttilt.models.actuators.propeller_speed_derivative`, four Euler substeps); the thrust controls ``C_p ω²``.
 It reads the joint angles and rates and the rotor speeds from MuJoCo's state rows and writes the controls and
 joint torques back into them, in place.
 
@@ -221,7 +222,7 @@ E_COUNT = 5
 
 @numba.njit(cache=True)
 def esc_duty(omega_cmd, esc_par, duty):
-    """Write :func:`~twisttilt.actuators.esc_duty_for_speed` of every vehicle and arm into ``duty`` ``(n, A)``.
+    """Write :func:`~twisttilt.models.actuators.esc_duty_for_speed` of every vehicle and arm into ``duty`` ``(n, A)``.
 
     ``omega_cmd`` ``(n, A)`` rad/s; ``esc_par`` ``(n, A, E_COUNT)``. duty = clip(V_ss(ω) / V_nominal, 0, 1) with
     V_ss = k_e ω + R (C_τ ω² / k_t + I_0) for ω > 0 and 0 otherwise, in that function's operation order.

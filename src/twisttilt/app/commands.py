@@ -13,10 +13,10 @@ from twisttilt.analysis.metrics import joint_tracking_metrics, json_safe, run_me
 from twisttilt.analysis.plots import save_actuators, save_bench, save_tracking
 from twisttilt.control.gains import gains_for, load_gains
 from twisttilt.control.schemes import Scheme
+from twisttilt.files import write_atomic
+from twisttilt.models.effects import Effects
 from twisttilt.scenarios import builtin_scenarios, load_scenario
 from twisttilt.sim.bench import fly_bench
-from twisttilt.sim.effects import Effects
-from twisttilt.sim.log import write_atomic
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import load_vehicle
 

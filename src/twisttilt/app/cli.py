@@ -8,7 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from twisttilt.commands import (
+from twisttilt.app.commands import (
     DEFAULT_SCENARIO,
     charge_section,
     list_scenarios,
@@ -19,14 +19,14 @@ from twisttilt.commands import (
     sysid_fit_summary,
     sysid_synth,
 )
+from twisttilt.app.experiments import run_compare, run_experiments
 from twisttilt.control.gains import load_gains, load_tuned
 from twisttilt.control.schemes import Scheme
-from twisttilt.experiments import run_compare, run_experiments
-from twisttilt.sim.backends import Fidelity
-from twisttilt.sim.effects import Effects
+from twisttilt.models import Fidelity
+from twisttilt.models.effects import Effects
+from twisttilt.models.multibody.builder import INTEGRATORS
 from twisttilt.studies.sweep import run_sweep
 from twisttilt.studies.tune import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS, run_tune
-from twisttilt.vehicle.builder import INTEGRATORS
 from twisttilt.vehicle.variations import PARAMETERS
 
 

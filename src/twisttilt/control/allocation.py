@@ -25,13 +25,13 @@ import numpy as np
 
 from twisttilt.kinematics import (
     JointLimits,
-    _ik_xy,
-    _require_ik,
-    _thrust_vectors_B_xy,
     block_diagonal,
+    ik_xy,
     joint_limits,
+    require_ik,
+    thrust_vectors_B_xy,
 )
-from twisttilt.rotations import skew
+from twisttilt.models.wrench import torque_blocks, wrench_matrix
 from twisttilt.vehicle.params import ArmArrays, Vehicle
 
 SINGULAR_RATIO = 1e-2
@@ -53,26 +53,6 @@ def _arrays(vehicle_or_arrays: Vehicle | ArmArrays | AllocationModel) -> ArmArra
     raise TypeError(f"expected a Vehicle, ArmArrays or AllocationModel, got {type(vehicle_or_arrays)!r}")
 
 
-def _torque_blocks(arms: ArmArrays) -> np.ndarray:
-    """Return the ``(n, 3, 3)`` blocks ``J_i = C_p,i [d_i]× − spin_i C_τ,i I`` in N·m·s² (eq. 5.9)."""
-    cp = arms.thrust_coefficient_N_s2[:, None, None]
-    ct = (arms.spin * arms.drag_coefficient_N_m_s2)[:, None, None]
-    return cp * skew(arms.p_BA_m) - ct * np.eye(3)
-
-
-def wrench_matrix(vehicle: Vehicle | ArmArrays) -> np.ndarray:
-    """Return the ``(6, 3n)`` wrench map W with ``U = W q`` (eq. 5.7–5.9), rows in N and N·m per rad²/s².
-
-    ``W = [[C_p,1 I … C_p,n I], [J_1 … J_n]]``, ``J_i = C_p,i [d_i]× − spin_i C_τ,i I`` with ``d_i`` the
-    rotor centre in B (eq. 4.7–4.8); ``q`` stacks the body-frame ``q_i = ω_i² R_BA,i t_i`` arm by arm.
-    """
-    arms = _arrays(vehicle)
-    n = arms.R_BA.shape[0]
-    top = arms.thrust_coefficient_N_s2[:, None, None] * np.eye(3)  # (n, 3, 3)
-    blocks = np.concatenate([top, _torque_blocks(arms)], axis=1)  # (n, 6, 3)
-    return blocks.transpose(1, 0, 2).reshape(6, 3 * n)
-
-
 def _parallel_pieces(arms: ArmArrays) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(A0 (4, n), G (4n, 3))`` with ``A(n̂) = A0 + (G n̂).reshape(4, n)`` for a unit ``n̂``.
 
@@ -82,7 +62,7 @@ def _parallel_pieces(arms: ArmArrays) -> tuple[np.ndarray, np.ndarray]:
     A0 = np.zeros((4, n))
     A0[0] = arms.thrust_coefficient_N_s2
     G = np.zeros((4 * n, 3))
-    G[n:] = _torque_blocks(arms).transpose(1, 0, 2).reshape(3 * n, 3)
+    G[n:] = torque_blocks(arms).transpose(1, 0, 2).reshape(3 * n, 3)
     return A0, G
 
 
@@ -157,7 +137,7 @@ def allocation_model(
     ``singular_ratio`` and ``force_eps_N`` are the 6-input thresholds of :func:`allocate_6`.
     """
     arms = _arrays(vehicle)
-    _require_ik(arms.joint_axes)
+    require_ik(arms.joint_axes)
     n = arms.R_BA.shape[0]
     W = wrench_matrix(arms)
     if np.linalg.matrix_rank(W) == 6:
@@ -218,14 +198,14 @@ def allocate_12(
     # einsum, not BLAS: a GEMM's FMA kernels round a batch row differently from a single vector, and the
     # allocators are bit-identical for one vehicle and for a batch (tests/test_allocation.py).
     q_A = np.einsum("...j,jk->...k", U, model.W_pinv_A_T).reshape(*batch, n, 3)
-    joint, omega, clamped = _ik_xy(q_A, _prev(prev_joint_rad, batch, n), model.limits)
+    joint, omega, clamped = ik_xy(q_A, _prev(prev_joint_rad, batch, n), model.limits)
     fast = omega > model.omega_max_rad_s
     omega = np.minimum(omega, model.omega_max_rad_s)
     zeros = np.zeros(batch)
     return AllocationResult(
         joint_rad=joint,
         omega_rad_s=omega,
-        q_B=_thrust_vectors_B_xy(joint, omega * omega, model.R_BA_block_T) if thrust_vectors else None,
+        q_B=thrust_vectors_B_xy(joint, omega * omega, model.R_BA_block_T) if thrust_vectors else None,
         saturated=np.logical_or.reduce(fast | clamped, axis=-1),
         singular=np.zeros(batch, dtype=bool),
         phi_rad=zeros,
@@ -286,14 +266,14 @@ def allocate_6(
     omega2 = (c[..., None, :] @ Vt)[..., 0, :]
     clipped = (omega2 < model.omega2_clip_low) | (omega2 > model.omega2_clip_high)
     omega2 = np.minimum(np.maximum(omega2, 0.0), model.omega2_max_rad2_s2)
-    joint, _, clamped = _ik_xy(n_A, _prev(prev_joint_rad, batch, n), model.limits, None)
+    joint, _, clamped = ik_xy(n_A, _prev(prev_joint_rad, batch, n), model.limits, None)
     if not thrust_vectors:
         q_B = None
     elif model.limits.full_range:
         # No joint can be clamped and the IK reaches n to within LOCK_EPS_RAD: the thrusts are ω² n.
         q_B = omega2[..., None] * n_B[..., None, :]
     else:
-        q_B = _thrust_vectors_B_xy(joint, omega2, model.R_BA_block_T)
+        q_B = thrust_vectors_B_xy(joint, omega2, model.R_BA_block_T)
     return AllocationResult(
         joint_rad=joint,
         omega_rad_s=np.sqrt(omega2),

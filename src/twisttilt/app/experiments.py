@@ -29,12 +29,12 @@ from typing import TextIO
 import pandas as pd
 
 from twisttilt.analysis.report import larger_than_spread_count, slug, write_index, write_report
-from twisttilt.commands import metrics_document
+from twisttilt.app.commands import metrics_document
 from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
+from twisttilt.files import write_atomic
+from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, builtin_scenarios, load_scenario
-from twisttilt.sim.backends import Fidelity
-from twisttilt.sim.log import write_atomic
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import Vehicle, load_vehicle
 
@@ -200,7 +200,7 @@ def run_compare(
     written. ``progress``: True draws a bar on stderr, a :class:`Progress` is advanced (and left open),
     None/False is silent. ``charge``: Markdown, or a callable given the seed-0 log of every scheme that returns
     Markdown (or None), added to the report as the "Charge consumption" section. ``metrics_fn`` makes each
-    run's ``metrics.json`` (default: :func:`twisttilt.commands.metrics_document`); the report tabulates
+    run's ``metrics.json`` (default: :func:`twisttilt.app.commands.metrics_document`); the report tabulates
     whatever sections of numbers it holds. ``gains`` maps a scheme to its gain file (e.g. from
     :func:`twisttilt.control.gains.load_tuned`); a scheme without one flies Table 5.1, and the report says which
     gains each scheme flew.
