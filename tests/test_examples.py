@@ -1,0 +1,37 @@
+"""Every script in examples/ runs as a user would run it, and says what it promises."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+# What each example must print (a run that completes but says nothing useful is a failure too).
+EXPECTED = {
+    "fly_and_plot.py": "completed: True",
+    "custom_scenario.py": "6-input: completed True",
+    "custom_vehicle.py": "heavy-quad: total mass 6.188 kg",
+    "batch.py": "64/64 completed",
+    "own_controller.py": "completed",
+}
+
+
+def test_every_example_is_checked():
+    assert sorted(p.name for p in EXAMPLES.glob("*.py")) == sorted(EXPECTED)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_example_runs(name: str, tmp_path: Path):
+    if not (EXAMPLES / name).exists():
+        pytest.fail(f"examples/{name} is missing")
+    done = subprocess.run([sys.executable, str(EXAMPLES / name), str(tmp_path)], capture_output=True, text=True,
+                          timeout=600, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert EXPECTED[name] in done.stdout
+    if name == "fly_and_plot.py":
+        assert (tmp_path / "tracking.png").stat().st_size > 10_000
+        assert (tmp_path / "actuators.png").stat().st_size > 10_000
