@@ -65,7 +65,7 @@ GOOD = gains_toml(GainFile.table_5_1("12-input"))
     (lambda t: t.replace("[position]", "[position]\nkq = [1.0, 1.0, 1.0]"), "'position.kq'", "expected kp, ki"),
     (lambda t: t + "[extra]\na = 1\n", "'extra'", "expected schema"),
     (lambda t: t.replace("[position]", "position = 3\n[posit]"), "'posit'", "unknown key"),
-    (lambda t: t.replace("schema = 1", "schema = = 1"), "not valid TOML", ""),
+    (lambda t: t.replace("schema = 1", "schema = = 1"), "not a valid TOML", ""),
 ])
 def test_bad_gain_files_are_errors_naming_the_file_and_the_key(tmp_path, edit, key, expected):
     p = _write(tmp_path, edit(GOOD))

@@ -106,7 +106,7 @@ def _mutated(tmp_path: Path, old: str, new: str) -> Path:
         ("value = [-180.0, 180.0]", "value = [180.0, -180.0]", r"limits_deg.*lower limit"),
         ("principal_inertia_kg_m2 = { value = [0.13343, 0.13343, 0.26605]",
          "principal_inertia_kg_m2 = { value = [0.13343, 0.13343]", r"list of 3 numbers"),
-        ("schema = 1", "schema = 1\n[broken", r"not valid TOML"),
+        ("schema = 1", "schema = 1\n[broken", r"not a valid TOML"),
     ],
 )
 def test_bad_vehicle_file_names_file_key_and_expectation(tmp_path, old, new, expect):

@@ -1,12 +1,24 @@
-"""Files: built-in data files (vehicles, scenarios) shipped as ``<package>/data/*.toml``, found by name or path,
-and atomic writes (a crash never leaves half a file)."""
+"""Files: built-in data files (vehicles, scenarios, gains, sensors) shipped as ``<package>/data/*.toml``, found by
+name or path; the one TOML reader every data file goes through; and atomic writes (a crash never leaves half a file).
+
+Reading is two steps: :func:`read_toml` turns a file into a document (every failure an ``error`` naming the file),
+and a :class:`TableReader` takes typed values out of it, each number a ``{ value = ..., source = "..." }`` table
+whose source is recorded under its dotted key (every failure an ``error`` naming the file and the key).
+"""
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
+import tomllib
 from importlib import resources
 from pathlib import Path
+from typing import Any
+
+SOURCE_PREFIXES = ("dissertation", "assumed", "fitted")
+"""How a ``source`` starts: read from the dissertation (table, section or figure named), assumed (the reason
+follows), or fitted by ``twisttilt sysid fit``."""
 
 
 def builtin_names(package: str) -> list[str]:
@@ -31,6 +43,116 @@ def resolve(name_or_path: str | Path, *, package: str, kind: str, error: type[Ex
             f"unknown {kind} {str(name_or_path)!r}: expected one of {builtin_names(package)} or a .toml path"
         )
     return Path(str(candidate))
+
+
+def read_toml(path: str | Path, *, kind: str, error: type[Exception]) -> dict[str, Any]:
+    """Return the parsed TOML document of the ``kind`` file at ``path`` (a UTF-8 byte-order mark is accepted).
+
+    Raises ``error`` with a one-line message naming the file when it cannot be read, is not UTF-8 text or is
+    not valid TOML.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise error(f"{path}: cannot read the {kind} file: {e.strerror or e}") from None
+    try:
+        # utf-8-sig: editors on Windows save UTF-8 with a byte-order mark, which tomllib rejects as a character.
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise error(f"{path}: not a UTF-8 text file: {e}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{path}: not a valid TOML file: {e}") from None
+
+
+class TableReader:
+    """Reads typed, provenance-carrying values out of the nested tables of one TOML document.
+
+    ``where`` arguments are dotted key prefixes ending in ``.`` (``"body."``, ``"arms[0]."``, ``""`` at the top);
+    every error is ``error(f"{path}: key '{where}{key}': ...")``. :attr:`provenance` maps the dotted key of each
+    ``{value, source}`` number read to its source.
+    """
+
+    def __init__(self, path: str | Path, *, error: type[Exception]) -> None:
+        self.path = Path(path) if not isinstance(path, Path) else path
+        self.error = error
+        self.provenance: dict[str, str] = {}
+
+    def fail(self, key: str, msg: str) -> Exception:
+        """Return (to be raised) the reader's error for dotted ``key``."""
+        return self.error(f"{self.path}: key '{key}': {msg}")
+
+    def table(self, tbl: dict, key: str, where: str) -> dict:
+        """Return the sub-table ``key`` of ``tbl`` (missing or not a table: an error)."""
+        if key not in tbl:
+            raise self.fail(f"{where}{key}", "missing table")
+        if not isinstance(tbl[key], dict):
+            raise self.fail(f"{where}{key}", f"expected a table, got {tbl[key]!r}")
+        return tbl[key]
+
+    def tables(self, tbl: dict, key: str, where: str) -> list[dict]:
+        """Return the array of tables ``[[key]]`` of ``tbl`` (absent: empty)."""
+        raw = tbl.get(key, [])
+        if not isinstance(raw, list) or not all(isinstance(t, dict) for t in raw):
+            raise self.fail(f"{where}{key}", f"expected an array of tables [[...{key}]], got {raw!r}")
+        return raw
+
+    def string(self, tbl: dict, key: str, where: str, choices: tuple[str, ...] | None = None) -> str:
+        """Return the string ``key`` of ``tbl``, one of ``choices`` when given."""
+        if key not in tbl:
+            raise self.fail(f"{where}{key}", "missing" + (f"; expected one of {list(choices)}" if choices else ""))
+        val = tbl[key]
+        if not isinstance(val, str) or (choices is not None and val not in choices):
+            expected = f"one of {list(choices)}" if choices else "a string"
+            raise self.fail(f"{where}{key}", f"expected {expected}, got {val!r}")
+        return val
+
+    def number(
+        self, tbl: dict, key: str, where: str, *, size: int | None = None, lo: float = -math.inf,
+        hi: float = math.inf, lo_open: bool = False, unit: str = "",
+    ) -> Any:
+        """Return a float (``size=None``) or a tuple of ``size`` floats from ``{value, source}``, in [lo, hi]."""
+        full = f"{where}{key}"
+        if key not in tbl:
+            raise self.fail(full, f"missing; expected {{ value = ..., source = ... }} in {unit}")
+        entry = tbl[key]
+        if not isinstance(entry, dict) or set(entry) != {"value", "source"}:
+            raise self.fail(full, f"expected {{ value = ..., source = \"...\" }}, got {entry!r}")
+        source = entry["source"]
+        if not isinstance(source, str) or not source.startswith(SOURCE_PREFIXES):
+            raise self.fail(full, f"source must start with one of {list(SOURCE_PREFIXES)}, got {source!r}")
+        raw = entry["value"]
+        values = raw if isinstance(raw, list) else [raw]
+        want = 1 if size is None else size
+        if (size is None) == isinstance(raw, list) or len(values) != want:
+            shape = "a number" if size is None else f"a list of {size} numbers"
+            raise self.fail(full, f"expected {shape} in {unit}, got {raw!r}")
+        out = []
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise self.fail(full, f"expected a finite number in {unit}, got {v!r}")
+            bad = v <= lo if lo_open else v < lo
+            if bad or v > hi:
+                rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
+                raise self.fail(full, f"value {v} is outside the allowed range {rng} {unit}")
+            out.append(float(v))
+        self.provenance[full] = source
+        return out[0] if size is None else tuple(out)
+
+    def whole(self, tbl: dict, key: str, where: str, *, lo: int = 0, hi: float = math.inf, unit: str = "") -> int:
+        """Return a whole number from ``{value, source}`` (an integer count: ticks, hertz, encoder counts)."""
+        v = self.number(tbl, key, where, lo=lo, hi=hi, unit=unit)
+        if v != int(v):
+            raise self.fail(f"{where}{key}", f"expected a whole number of {unit}, got {v}")
+        return int(v)
+
+    def only(self, tbl: dict, allowed: set[str], where: str) -> None:
+        """Raise the reader's error on the first key of ``tbl`` outside ``allowed``."""
+        extra = sorted(set(tbl) - allowed)
+        if extra:
+            raise self.fail(f"{where}{extra[0]}", f"unknown key; expected one of {sorted(allowed)}")
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,7 @@ import numpy as np
 
 from twisttilt.control.laws import PID3, HighLevelGains
 from twisttilt.control.schemes import Scheme
-from twisttilt.files import write_atomic
+from twisttilt.files import read_toml, write_atomic
 
 SCHEMA = 1
 _LAWS = ("position", "attitude")
@@ -136,15 +135,7 @@ def parse_gains(doc: Mapping, *, path: Path | str = "<memory>") -> GainFile:
 def load_gains(path: Path | str) -> GainFile:
     """Return the validated :class:`GainFile` at ``path`` (:class:`GainFileError` names the file and key)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise GainFileError(f"{path}: cannot read the gain file: {e.strerror or e}") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise GainFileError(f"{path}: not valid TOML: {e}") from None
-    return parse_gains(doc, path=path)
+    return parse_gains(read_toml(path, kind="gain", error=GainFileError), path=path)
 
 
 def gains_document(gain_file: GainFile) -> dict:

@@ -9,13 +9,12 @@ high-level rate, with the velocity feed-forward that the slew limiter implies.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from twisttilt.files import builtin_names, resolve
+from twisttilt.files import builtin_names, read_toml, resolve
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 _SETPOINT_KEYS = {"x_m": 0, "y_m": 1, "z_m": 2, "roll_deg": 3, "pitch_deg": 4, "yaw_deg": 5}
@@ -154,10 +153,7 @@ def _setpoint_time(sp: dict, where: str, path: Path, *, duration: float, previou
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Return the :class:`Scenario` of a built-in name (see :func:`builtin_scenarios`) or a TOML path."""
     path = _scenario_path(name_or_path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ScenarioError(f"{path}: not a valid TOML file: {e}") from None
+    doc = read_toml(path, kind="scenario", error=ScenarioError)
     _only(doc, {"schema", "name", "description", "kind", "duration_s", "initial", "slew", "setpoints",
                 "disturbances", "bench", "environment"}, "", path)
     env = doc.get("environment", {})

@@ -6,11 +6,9 @@ Every error names the file, the dotted key, the value found and what was expecte
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
-from typing import Any
 
-from twisttilt.files import builtin_names, resolve
+from twisttilt.files import TableReader, builtin_names, read_toml, resolve
 from twisttilt.rotations import AXIS_INDEX
 from twisttilt.vehicle.params import (
     Arm,
@@ -25,7 +23,6 @@ from twisttilt.vehicle.params import (
     VehicleError,
 )
 
-SOURCE_PREFIXES = ("dissertation", "assumed", "fitted")
 _SPIN = {"ccw": 1, "cw": -1}
 
 
@@ -43,75 +40,10 @@ def vehicle_path(name_or_path: str | Path) -> Path:
     return resolve(name_or_path, package="twisttilt.vehicle", kind="vehicle", error=VehicleFileError)
 
 
-class _Reader:
-    """Reads typed, provenance-carrying values out of nested TOML tables."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.provenance: dict[str, str] = {}
-
-    def fail(self, key: str, msg: str) -> VehicleFileError:
-        return VehicleFileError(f"{self.path}: key '{key}': {msg}")
-
-    def table(self, tbl: dict, key: str, where: str) -> dict:
-        if key not in tbl:
-            raise self.fail(f"{where}{key}", "missing table")
-        if not isinstance(tbl[key], dict):
-            raise self.fail(f"{where}{key}", f"expected a table, got {tbl[key]!r}")
-        return tbl[key]
-
-    def string(self, tbl: dict, key: str, where: str, choices: tuple[str, ...] | None = None) -> str:
-        if key not in tbl:
-            raise self.fail(f"{where}{key}", "missing" + (f"; expected one of {list(choices)}" if choices else ""))
-        val = tbl[key]
-        if not isinstance(val, str) or (choices is not None and val not in choices):
-            expected = f"one of {list(choices)}" if choices else "a string"
-            raise self.fail(f"{where}{key}", f"expected {expected}, got {val!r}")
-        return val
-
-    def number(
-        self, tbl: dict, key: str, where: str, *, size: int | None = None, lo: float = -math.inf,
-        hi: float = math.inf, lo_open: bool = False, unit: str = "",
-    ) -> Any:
-        """Return a float (``size=None``) or a tuple of ``size`` floats from ``{value, source}``."""
-        full = f"{where}{key}"
-        if key not in tbl:
-            raise self.fail(full, f"missing; expected {{ value = ..., source = ... }} in {unit}")
-        entry = tbl[key]
-        if not isinstance(entry, dict) or set(entry) != {"value", "source"}:
-            raise self.fail(full, f"expected {{ value = ..., source = \"...\" }}, got {entry!r}")
-        source = entry["source"]
-        if not isinstance(source, str) or not source.startswith(SOURCE_PREFIXES):
-            raise self.fail(full, f"source must start with one of {list(SOURCE_PREFIXES)}, got {source!r}")
-        raw = entry["value"]
-        values = raw if isinstance(raw, list) else [raw]
-        want = 1 if size is None else size
-        if (size is None) == isinstance(raw, list) or len(values) != want:
-            shape = "a number" if size is None else f"a list of {size} numbers"
-            raise self.fail(full, f"expected {shape} in {unit}, got {raw!r}")
-        out = []
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise self.fail(full, f"expected a finite number in {unit}, got {v!r}")
-            bad = v <= lo if lo_open else v < lo
-            if bad or v > hi:
-                rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
-                raise self.fail(full, f"value {v} is outside the allowed range {rng} {unit}")
-            out.append(float(v))
-        self.provenance[full] = source
-        return out[0] if size is None else tuple(out)
-
-    @staticmethod
-    def only(tbl: dict, allowed: set[str], where: str, fail) -> None:
-        extra = sorted(set(tbl) - allowed)
-        if extra:
-            raise fail(f"{where}{extra[0]}", f"unknown key; expected one of {sorted(allowed)}")
-
-
 _PART_KEYS = {"mass_kg", "axis_inertia_kg_m2", "com_m", "transverse_inertia_kg_m2"}
 
 
-def _part(r: _Reader, tbl: dict, where: str, name: str, axis: str) -> Inertial:
+def _part(r: TableReader, tbl: dict, where: str, name: str, axis: str) -> Inertial:
     """Build an Inertial whose inertia about the joint ``axis`` (through the origin) equals the table's.
 
     The principal moment along ``axis`` is the tabulated axis inertia minus the parallel-axis term of the
@@ -149,7 +81,7 @@ _BLDC_KEYS = {
 }
 
 
-def _motors(r: _Reader, doc: dict) -> dict[str, GearMotor | PropellerMotor]:
+def _motors(r: TableReader, doc: dict) -> dict[str, GearMotor | PropellerMotor]:
     out: dict[str, GearMotor | PropellerMotor] = {}
     for name, tbl in doc.get("motors", {}).items():
         w = f"motors.{name}."
@@ -157,7 +89,7 @@ def _motors(r: _Reader, doc: dict) -> dict[str, GearMotor | PropellerMotor]:
             raise r.fail(f"motors.{name}", "expected a table")
         kind = r.string(tbl, "kind", w, choices=("gearmotor", "bldc"))
         keys = _GEAR_KEYS if kind == "gearmotor" else _BLDC_KEYS
-        r.only(tbl, {"kind", *keys}, w, r.fail)
+        r.only(tbl, {"kind", *keys}, w)
         vals = {k: r.number(tbl, k, w, lo=lo, hi=hi, unit=u) for k, (lo, hi, u) in keys.items()}
         try:
             if kind == "gearmotor":
@@ -175,22 +107,22 @@ def _motors(r: _Reader, doc: dict) -> dict[str, GearMotor | PropellerMotor]:
     return out
 
 
-def _motor_ref(r: _Reader, tbl: dict, where: str, motors: dict, kind: type):
+def _motor_ref(r: TableReader, tbl: dict, where: str, motors: dict, kind: type):
     if "motor" not in tbl:
         return None
     name = r.string(tbl, "motor", where, choices=tuple(n for n, m in motors.items() if isinstance(m, kind)))
     return motors[name]
 
 
-def _arm_type(r: _Reader, tbl: dict, where: str, spin: int, motors: dict) -> dict:
-    r.only(tbl, {"distance_m", "height_m", "joints", "rotor"}, where, r.fail)
+def _arm_type(r: TableReader, tbl: dict, where: str, spin: int, motors: dict) -> dict:
+    r.only(tbl, {"distance_m", "height_m", "joints", "rotor"}, where)
     joints_raw = tbl.get("joints", [])
     if not isinstance(joints_raw, list):
         raise r.fail(f"{where}joints", "expected an array of tables [[...joints]]")
     joints = []
     for k, jt in enumerate(joints_raw):
         jw = f"{where}joints[{k}]."
-        r.only(jt, {"name", "axis", "limits_deg", "motor"} | _PART_KEYS, jw, r.fail)
+        r.only(jt, {"name", "axis", "limits_deg", "motor"} | _PART_KEYS, jw)
         name = r.string(jt, "name", jw)
         axis = r.string(jt, "axis", jw, choices=tuple(AXIS_INDEX))
         lo, hi = r.number(jt, "limits_deg", jw, size=2, lo=-720.0, hi=720.0, unit="deg")
@@ -203,7 +135,7 @@ def _arm_type(r: _Reader, tbl: dict, where: str, spin: int, motors: dict) -> dic
     rw = f"{where}rotor."
     rt = r.table(tbl, "rotor", where)
     r.only(rt, {"thrust_coefficient_N_s2", "drag_coefficient_N_m_s2", "max_speed_rad_s", "diameter_m", "motor"}
-           | _PART_KEYS, rw, r.fail)
+           | _PART_KEYS, rw)
     rotor = Rotor(
         spin=spin,
         thrust_coefficient_N_s2=r.number(rt, "thrust_coefficient_N_s2", rw, lo=0, lo_open=True, hi=1, unit="N·s²"),
@@ -224,25 +156,20 @@ def _arm_type(r: _Reader, tbl: dict, where: str, spin: int, motors: dict) -> dic
 def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     """Return the :class:`Vehicle` of a built-in name (e.g. ``"twist-tilt-quad"``) or a TOML path."""
     path = vehicle_path(name_or_path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise VehicleFileError(f"{path}: not valid TOML: {e}") from None
-    except UnicodeDecodeError as e:
-        raise VehicleFileError(f"{path}: not a UTF-8 text file: {e}") from None
-    r = _Reader(path)
+    doc = read_toml(path, kind="vehicle", error=VehicleFileError)
+    r = TableReader(path, error=VehicleFileError)
     r.only(doc, {"schema", "name", "description", "environment", "body", "offset_masses", "motors", "supply",
-                 "arm_types", "arms"}, "", r.fail)
+                 "arm_types", "arms"}, "")
     if doc.get("schema") != 1:
         raise r.fail("schema", f"expected 1, got {doc.get('schema')!r}")
     name = r.string(doc, "name", "")
 
     env = r.table(doc, "environment", "")
-    r.only(env, {"gravity_m_s2"}, "environment.", r.fail)
+    r.only(env, {"gravity_m_s2"}, "environment.")
     gravity = r.number(env, "gravity_m_s2", "environment.", lo=0, lo_open=True, hi=100, unit="m/s²")
 
     bt = r.table(doc, "body", "")
-    r.only(bt, {"mass_kg", "principal_inertia_kg_m2", "com_m"}, "body.", r.fail)
+    r.only(bt, {"mass_kg", "principal_inertia_kg_m2", "com_m"}, "body.")
     body_mass = r.number(bt, "mass_kg", "body.", lo=0, lo_open=True, hi=1000, unit="kg")
     body_com = r.number(bt, "com_m", "body.", size=3, lo=-2, hi=2, unit="m")
     body_inertia = r.number(bt, "principal_inertia_kg_m2", "body.", size=3, lo=0, lo_open=True, hi=1e3,
@@ -255,7 +182,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     offset_masses = []
     for k, om in enumerate(doc.get("offset_masses", [])):
         w = f"offset_masses[{k}]."
-        r.only(om, {"name", "mass_kg", "position_m"}, w, r.fail)
+        r.only(om, {"name", "mass_kg", "position_m"}, w)
         offset_masses.append(
             PointMass(
                 name=r.string(om, "name", w),
@@ -268,7 +195,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     supply = None
     if "supply" in doc:
         st = r.table(doc, "supply", "")
-        r.only(st, {"nominal_V", "empty_V", "internal_resistance_ohm", "capacity_Ah"}, "supply.", r.fail)
+        r.only(st, {"nominal_V", "empty_V", "internal_resistance_ohm", "capacity_Ah"}, "supply.")
         vals = {
             "nominal_V": r.number(st, "nominal_V", "supply.", lo=0, lo_open=True, hi=1e3, unit="V"),
             "empty_V": r.number(st, "empty_V", "supply.", lo=0, lo_open=True, hi=1e3, unit="V"),
@@ -287,7 +214,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     arms = []
     for k, at in enumerate(arms_raw):
         w = f"arms[{k}]."
-        r.only(at, {"name", "type", "azimuth_deg", "spin", "distance_m", "height_m"}, w, r.fail)
+        r.only(at, {"name", "type", "azimuth_deg", "spin", "distance_m", "height_m"}, w)
         type_name = r.string(at, "type", w, choices=tuple(types))
         spin = _SPIN[r.string(at, "spin", w, choices=tuple(_SPIN))]
         spec = _arm_type(r, types[type_name], f"arm_types.{type_name}.", spin, motors)
