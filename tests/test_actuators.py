@@ -11,10 +11,9 @@ from scipy import signal
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+from twisttilt import load_vehicle
 from twisttilt.models.actuators import (
-    JOINT_KINDS,
     PWM_RESOLUTION,
-    JointLoopGains,
     JointLoopState,
     SupplyState,
     bldc_current,
@@ -33,11 +32,14 @@ from twisttilt.models.actuators import (
     supply_step,
     volts_to_duty,
 )
+from twisttilt.vehicle import JointLoopGains
 
 DT = 0.002  # the 500 Hz low-level rate (DESIGN.md §7)
 STEP = math.radians(20.0)
 OUTPUT_INERTIA = {"alpha": 9368.3e-6, "beta": 42.4e-6}  # Table 2.1, about each joint's axis
 ALPHA_GRAVITY_N_M = 0.251 * 9.81 * 0.06  # α arm mass × g × 6 cm offset of the beta motor (vehicle file)
+CHAIN = load_vehicle().arms[0].joints  # the shipped arm's chain (α, β), each joint with its Table 5.2 loop
+JOINT_KINDS = tuple(j.name for j in CHAIN)  # ("alpha", "beta"): the chain order along the last axis
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -240,7 +242,7 @@ def _simulate(motors, *, ref, T, gains=None, hold_until=0.0, sensor=None, actuat
     between control ticks (the voltage is held). α starts in equilibrium against gravity (integrator
     preloaded with the holding voltage). Before ``hold_until`` the joints are blocked at 0.
     """
-    gains = gains or JointLoopGains.table_5_2()
+    gains = gains or JointLoopGains.of_joints(CHAIN)
     J, B, K, load = _plant(motors)
     rail = motors["alpha"].supply_V
     Phi, Gam = _zoh(J, B, DT)
@@ -276,7 +278,7 @@ def _continuous_step(motors, kind, T):
     """Reference: eq. 4.16 with the continuous PID (derivative on the measurement), scipy's step response."""
     J, B, K, _ = _plant(motors)
     i = JOINT_KINDS.index(kind)
-    g = JointLoopGains.table_5_2(kind)
+    g = JointLoopGains.of_joints(CHAIN[JOINT_KINDS.index(kind)])
     num = [K[i] * g.kp, K[i] * g.ki]
     den = [J[i], B[i] + K[i] * g.kd, K[i] * g.kp, K[i] * g.ki]
     t = np.linspace(0.0, T, 20001)
@@ -347,7 +349,7 @@ def test_the_beta_loop_needs_the_reflected_rotor_inertia_at_500_hz(joint_motors)
     on the exact ZOH plant) shows the same: it settles with the file's rotor, and with a quarter of the rotor
     inertia it oscillates until the 7.4 V rail bounds it (a limit cycle, not a motor).
     """
-    gains = JointLoopGains.table_5_2("beta")
+    gains = JointLoopGains.of_joints(CHAIN[1])
     small = math.radians(0.2)
     radii = {}
     for label, k in (("file", 1.0), ("quarter rotor", 0.25)):
@@ -402,7 +404,7 @@ def test_anti_windup_after_a_long_saturation(joint_motors):
     np.testing.assert_allclose(np.abs(v_blk[k0 - 250 : k0 - 1]), rail)  # saturated while blocked
 
     # a windup-prone reference controller: the same PID, saturated output, but an unclamped integral
-    g = JointLoopGains.table_5_2()
+    g = JointLoopGains.of_joints(CHAIN)
 
     def naive(r, y, s):
         e = r - y
@@ -425,7 +427,7 @@ def test_anti_windup_after_a_long_saturation(joint_motors):
 
 
 def test_joint_loop_saturation_and_derivative_on_measurement():
-    g = JointLoopGains.table_5_2()
+    g = JointLoopGains.of_joints(CHAIN)
     rng = np.random.default_rng(1)
     ref = rng.uniform(-10, 10, (50, 4, 2))
     y = rng.uniform(-10, 10, (50, 4, 2))
@@ -442,7 +444,7 @@ def test_joint_loop_saturation_and_derivative_on_measurement():
     d = 1e-4
     v, _ = joint_loop_step(np.full(2, d), np.full(2, d), s0, gains=g, dt_s=DT, supply_V=7.4)
     np.testing.assert_allclose(v, -g.kd * d / DT)
-    gf = JointLoopGains.table_5_2(derivative_filter_s=3 * DT)
+    gf = JointLoopGains.of_joints(CHAIN, derivative_filter_s=3 * DT)
     v, s2 = joint_loop_step(np.full(2, d), np.full(2, d), s0, gains=gf, dt_s=DT, supply_V=7.4)
     np.testing.assert_allclose(s2.derivative_rad_s, 0.25 * d / DT)
     # the integral clamp
@@ -450,7 +452,7 @@ def test_joint_loop_saturation_and_derivative_on_measurement():
     _, s4 = joint_loop_step(np.full(2, e), np.zeros(2), s3, gains=g, dt_s=DT, supply_V=7.4)
     np.testing.assert_allclose(s4.integral_V, 3.0)
     with pytest.raises(ValueError):
-        JointLoopGains.table_5_2("gamma")
+        JointLoopGains.of_joints(dataclasses.replace(CHAIN[0], loop=None))
     with pytest.raises(ValueError):
         JointLoopGains(kp=-1.0, ki=0.0, kd=0.0)
 
@@ -458,8 +460,8 @@ def test_joint_loop_saturation_and_derivative_on_measurement():
 def test_joint_loop_batch_equals_loop():
     rng = np.random.default_rng(7)
     shape = (6, 4, 2)
-    g = JointLoopGains.table_5_2(derivative_filter_s=0.004)
-    per_kind = [JointLoopGains.table_5_2(k, derivative_filter_s=0.004) for k in JOINT_KINDS]
+    g = JointLoopGains.of_joints(CHAIN, derivative_filter_s=0.004)
+    per_kind = [JointLoopGains.of_joints(j, derivative_filter_s=0.004) for j in CHAIN]
     supply = rng.uniform(6.0, 8.0, shape)
     state = JointLoopState(rng.uniform(-2, 2, shape), rng.uniform(-1, 1, shape), rng.uniform(-1, 1, shape))
     singles = np.empty(shape, dtype=object)

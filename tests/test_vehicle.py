@@ -1,5 +1,7 @@
 """The vehicle file: values and provenance from the dissertation, and clear errors for bad files."""
 
+import dataclasses
+import math
 import re
 from pathlib import Path
 
@@ -7,7 +9,13 @@ import numpy as np
 import pytest
 
 from twisttilt import load_vehicle
-from twisttilt.vehicle import VehicleFileError, builtin_vehicles, lumped_mass_properties
+from twisttilt.vehicle import (
+    JointLoopGains,
+    VehicleError,
+    VehicleFileError,
+    builtin_vehicles,
+    lumped_mass_properties,
+)
 from twisttilt.vehicle.loader import vehicle_path
 
 TABLE_2_1 = {  # part: (mass kg, inertia about its joint axis kg·m²)
@@ -32,6 +40,27 @@ def test_builtin_vehicle_matches_table_2_1(vehicle):
             assert part.mass_kg == mass
             # The full tensor is built so that its value about the joint axis equals Table 2.1's.
             assert part.inertia_about_origin_axis(axis) == pytest.approx(inertia, rel=1e-12)
+
+
+def test_table_5_2_is_each_joints_loop_keyed_by_its_place_in_the_chain(vehicle):
+    """Table 5.2 as printed (P, I, D per joint of the chain, read per degree), bit for bit in V/rad."""
+    printed = ((6.5, 6.5, 0.09), (18.0, 4.0, 0.3))  # first joint (alpha), second joint (beta)
+    u = 180.0 / math.pi
+    for arm in vehicle.arms:
+        for k, (joint, (p, i, d)) in enumerate(zip(arm.joints, printed, strict=True)):
+            assert (joint.loop.kp_V_rad, joint.loop.ki_V_rad_s, joint.loop.kd_V_s_rad) == (p * u, i * u, d * u)
+            assert joint.loop.integral_limit_V == 3.0
+            prefix = f"arm_types.twist-tilt.joints[{k}].loop."
+            assert all(vehicle.provenance[prefix + key].startswith("dissertation Table 5.2")
+                       for key in ("kp_V_deg", "ki_V_deg_s", "kd_V_s_deg"))
+    g = JointLoopGains.of_joints([a.joints for a in vehicle.arms], derivative_filter_s=0.004)
+    assert g.kp.shape == g.derivative_filter_s.shape == (4, 2)
+    np.testing.assert_array_equal(g.kd[2], [0.09 * u, 0.3 * u])
+    # A renamed joint keeps its loop: nothing is looked up by the names alpha/beta.
+    renamed = dataclasses.replace(vehicle.arms[0].joints[1], name="tilt")
+    assert JointLoopGains.of_joints(renamed).kp == 18.0 * u
+    with pytest.raises(VehicleError, match="joint tilt: has no position loop"):
+        JointLoopGains.of_joints([dataclasses.replace(renamed, loop=None)])
 
 
 def test_geometry_and_spin_follow_design_conventions(vehicle):
@@ -107,6 +136,8 @@ def _mutated(tmp_path: Path, old: str, new: str) -> Path:
         ("principal_inertia_kg_m2 = { value = [0.13343, 0.13343, 0.26605]",
          "principal_inertia_kg_m2 = { value = [0.13343, 0.13343]", r"list of 3 numbers"),
         ("schema = 1", "schema = 1\n[broken", r"not a valid TOML"),
+        ("kd_V_s_deg = { value = 0.3", "kd_V_s_deg = { value = -0.3", r"joints\[1\]\.loop\.kd_V_s_deg.*outside"),
+        ("kp_V_deg = { value = 6.5", "kq_V_deg = 1\nkp_V_deg = { value = 6.5", r"joints\[0\]\.loop\.kq_V_deg.*unknown"),
     ],
 )
 def test_bad_vehicle_file_names_file_key_and_expectation(tmp_path, old, new, expect):

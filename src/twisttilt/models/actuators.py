@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.vehicle.params import GearMotor, PropellerMotor, Rotor, Supply
+from twisttilt.vehicle.params import GearMotor, JointLoopGains, PropellerMotor, Rotor, Supply
 
 PWM_RESOLUTION = 1.0e-3
 """Duty-cycle step of the H-bridge PWM (assumed: 1/1000 of full scale; the dissertation gives none)."""
@@ -54,69 +54,8 @@ def _f(x) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Joint position loops (Table 5.2)
+# Joint position loops (Table 5.2; the gains are the vehicle's, see twisttilt.vehicle.params.JointLoopGains)
 # ----------------------------------------------------------------------------------------------------------
-
-_TABLE_5_2 = {  # (P, I, D) as printed; output in volts, angles in degrees (see TABLE_5_2_PER_RAD)
-    "alpha": (6.5, 6.5, 0.09),
-    "beta": (18.0, 4.0, 0.3),
-}
-TABLE_5_2_PER_RAD = 180.0 / math.pi
-"""Factor from Table 5.2's gains to SI (V/rad): the table gives no units, and they are read per degree.
-
-Per radian, the α loop (back-EMF N k_e ≈ 1 V·s/rad against k_p = 6.5 V/rad) lags 18° at Table 5.1's yaw
-frequency (2.1 rad/s, ζ ≈ 0.02), and the 12-input scheme, which yaws through α, cannot hover the multibody
-model — the hardware flew it (section 6.4). Per degree the loops are stiff, an α step rises on the 7.4 V
-rail (the "rise time slope" of section 4.3.3) with slight overshoot, and both schemes fly.
-(tests/test_multibody_flight.py, tests/test_actuators.py)"""
-JOINT_KINDS = ("alpha", "beta")
-"""Order of the joint kinds along the last axis of :meth:`JointLoopGains.table_5_2` (the chain order)."""
-
-
-@dataclass(frozen=True, slots=True)
-class JointLoopGains:
-    """PID gains of a joint position loop, as arrays broadcastable against the joint batch.
-
-    ``kp`` in V/rad, ``ki`` in V/(rad·s), ``kd`` in V·s/rad. ``integral_limit_V`` bounds the integral term
-    (in volts) as a second anti-windup guard. ``derivative_filter_s`` is the time constant of a first-order
-    low-pass on the measured-angle derivative (0: the raw backward difference).
-    """
-
-    kp: np.ndarray
-    ki: np.ndarray
-    kd: np.ndarray
-    integral_limit_V: np.ndarray = np.inf  # type: ignore[assignment]
-    derivative_filter_s: np.ndarray = 0.0  # type: ignore[assignment]
-
-    def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s"):
-            a = _f(getattr(self, name))
-            if np.any(np.isnan(a)) or np.any(a < 0):
-                raise ValueError(f"JointLoopGains.{name} must be non-negative, got {getattr(self, name)!r}")
-            a = a.copy()
-            a.flags.writeable = False
-            object.__setattr__(self, name, a)
-
-    @classmethod
-    def table_5_2(
-        cls, joint: str | None = None, *, integral_limit_V: float = 3.0, derivative_filter_s: float = 0.0
-    ) -> JointLoopGains:
-        """Return the gains of Table 5.2: one joint kind (``"alpha"``/``"beta"``, scalars) or both ``(2,)``.
-
-        With ``joint=None`` the arrays are ordered as :data:`JOINT_KINDS` (α, β), so that they broadcast
-        against joint arrays of shape ``(..., n_arms, 2)``. The integral clamp (3 V by default, assumed) is
-        ample for the ≈0.33 V that holds the α arm against gravity and the ≈0.1 V of breakaway friction
-        (with the vehicle file's gearmotor) yet keeps a wound-up integral well inside the 7.4 V rail.
-        """
-        if joint is None:
-            kp, ki, kd = (np.array(col) for col in zip(*(_TABLE_5_2[k] for k in JOINT_KINDS), strict=True))
-        elif joint in _TABLE_5_2:
-            kp, ki, kd = _TABLE_5_2[joint]
-        else:
-            raise ValueError(f"joint must be one of {list(_TABLE_5_2)} or None, got {joint!r}")
-        u = TABLE_5_2_PER_RAD
-        return cls(kp=kp * u, ki=ki * u, kd=kd * u, integral_limit_V=integral_limit_V,
-                   derivative_filter_s=derivative_filter_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -461,7 +400,7 @@ def supply_step(
 
 
 __all__ = [
-    "DEFAULT_SUPPLY_V", "JOINT_KINDS", "PWM_RESOLUTION", "JointLoopGains", "JointLoopState", "SupplyState",
+    "DEFAULT_SUPPLY_V", "PWM_RESOLUTION", "JointLoopGains", "JointLoopState", "SupplyState",
     "bldc_current", "bldc_steady_speed", "bldc_steady_voltage", "duty_to_volts", "encoder_angle",
     "encoder_counts", "esc_duty_for_speed", "esc_supply_current", "gearmotor_torque", "joint_loop_step",
     "propeller_speed_derivative", "propeller_spin_inertia_kg_m2", "stribeck_excess_torque",

@@ -15,6 +15,7 @@ from twisttilt.vehicle.params import (
     GearMotor,
     Inertial,
     Joint,
+    JointLoop,
     PointMass,
     PropellerMotor,
     Rotor,
@@ -24,6 +25,15 @@ from twisttilt.vehicle.params import (
 )
 
 _SPIN = {"ccw": 1, "cw": -1}
+
+PER_DEGREE_TO_PER_RAD = 180.0 / math.pi
+"""Factor from Table 5.2's gains to SI (V/rad): the table gives no units, and the file reads them per degree.
+
+Per radian, the α loop (back-EMF N k_e ≈ 1 V·s/rad against k_p = 6.5 V/rad) lags 18° at Table 5.1's yaw
+frequency (2.1 rad/s, ζ ≈ 0.02), and the 12-input scheme, which yaws through α, cannot hover the multibody
+model — the hardware flew it (section 6.4). Per degree the loops are stiff, an α step rises on the 7.4 V
+rail (the "rise time slope" of section 4.3.3) with slight overshoot, and both schemes fly.
+(tests/test_multibody_flight.py, tests/test_actuators.py)"""
 
 
 class VehicleFileError(VehicleError):
@@ -107,6 +117,22 @@ def _motors(r: TableReader, doc: dict) -> dict[str, GearMotor | PropellerMotor]:
     return out
 
 
+def _loop(r: TableReader, tbl: dict, where: str) -> JointLoop | None:
+    """Return the joint's position loop (Table 5.2, gains per degree in the file, per radian in the result)."""
+    if "loop" not in tbl:
+        return None
+    lt = r.table(tbl, "loop", where)
+    lw = f"{where}loop."
+    r.only(lt, {"kp_V_deg", "ki_V_deg_s", "kd_V_s_deg", "integral_limit_V"}, lw)
+    u = PER_DEGREE_TO_PER_RAD
+    return JointLoop(
+        kp_V_rad=r.number(lt, "kp_V_deg", lw, lo=0, hi=1e4, unit="V/deg") * u,
+        ki_V_rad_s=r.number(lt, "ki_V_deg_s", lw, lo=0, hi=1e4, unit="V/(deg·s)") * u,
+        kd_V_s_rad=r.number(lt, "kd_V_s_deg", lw, lo=0, hi=1e4, unit="V·s/deg") * u,
+        integral_limit_V=r.number(lt, "integral_limit_V", lw, lo=0, lo_open=True, hi=1e3, unit="V"),
+    )
+
+
 def _motor_ref(r: TableReader, tbl: dict, where: str, motors: dict, kind: type):
     if "motor" not in tbl:
         return None
@@ -122,7 +148,7 @@ def _arm_type(r: TableReader, tbl: dict, where: str, spin: int, motors: dict) ->
     joints = []
     for k, jt in enumerate(joints_raw):
         jw = f"{where}joints[{k}]."
-        r.only(jt, {"name", "axis", "limits_deg", "motor"} | _PART_KEYS, jw)
+        r.only(jt, {"name", "axis", "limits_deg", "motor", "loop"} | _PART_KEYS, jw)
         name = r.string(jt, "name", jw)
         axis = r.string(jt, "axis", jw, choices=tuple(AXIS_INDEX))
         lo, hi = r.number(jt, "limits_deg", jw, size=2, lo=-720.0, hi=720.0, unit="deg")
@@ -130,7 +156,7 @@ def _arm_type(r: TableReader, tbl: dict, where: str, spin: int, motors: dict) ->
             raise r.fail(f"{jw}limits_deg", f"lower limit {lo} must be below upper limit {hi}")
         joints.append(
             Joint(name, axis, math.radians(lo), math.radians(hi), _part(r, jt, jw, f"{name} arm", axis),
-                  motor=_motor_ref(r, jt, jw, motors, GearMotor))
+                  motor=_motor_ref(r, jt, jw, motors, GearMotor), loop=_loop(r, jt, jw))
         )
     rw = f"{where}rotor."
     rt = r.table(tbl, "rotor", where)

@@ -137,8 +137,30 @@ class Supply:
 
 
 @dataclass(frozen=True, slots=True)
+class JointLoop:
+    """The position loop of one joint (dissertation Table 5.2): a PID on the encoder angle whose output is volts.
+
+    The loops run at 500 Hz on the vehicle's MyRIO, below the plant/controller interface (a command is a set of
+    joint-angle set-points), so they are part of the vehicle's description, read from its file. SI units:
+    ``kp_V_rad`` in V/rad, ``ki_V_rad_s`` in V/(rad·s), ``kd_V_s_rad`` in V·s/rad; ``integral_limit_V`` bounds
+    the integral term in volts (a second anti-windup guard inside the rail).
+    """
+
+    kp_V_rad: float
+    ki_V_rad_s: float
+    kd_V_s_rad: float
+    integral_limit_V: float
+
+    def __post_init__(self) -> None:
+        for f in ("kp_V_rad", "ki_V_rad_s", "kd_V_s_rad"):
+            v = getattr(self, f)
+            _check(math.isfinite(v) and v >= 0, "joint loop", f"{f} must be a finite number ≥ 0, got {v!r}")
+        _check(self.integral_limit_V > 0, "joint loop", f"integral_limit_V must be > 0, got {self.integral_limit_V}")
+
+
+@dataclass(frozen=True, slots=True)
 class Joint:
-    """One revolute joint of an arm's chain and the part it moves."""
+    """One revolute joint of an arm's chain, the part it moves, its gearmotor and its position loop."""
 
     name: str
     axis: str
@@ -146,10 +168,60 @@ class Joint:
     upper_rad: float
     link: Inertial
     motor: GearMotor | None = None
+    loop: JointLoop | None = None
 
     def __post_init__(self) -> None:
         _check(self.axis in AXIS_INDEX, f"joint {self.name}", f"axis must be x, y or z, got {self.axis!r}")
         _check(self.lower_rad < self.upper_rad, f"joint {self.name}", "lower limit must be below upper limit")
+
+
+@dataclass(frozen=True, slots=True)
+class JointLoopGains:
+    """PID gains of joint position loops (Table 5.2), as arrays broadcastable against the joint batch.
+
+    ``kp`` in V/rad, ``ki`` in V/(rad·s), ``kd`` in V·s/rad. ``integral_limit_V`` bounds the integral term
+    (in volts) as a second anti-windup guard. ``derivative_filter_s`` is the time constant of a first-order
+    low-pass on the measured-angle derivative (0: the raw backward difference). Build them from the vehicle's
+    joints with :meth:`of_joints`.
+    """
+
+    kp: np.ndarray
+    ki: np.ndarray
+    kd: np.ndarray
+    integral_limit_V: np.ndarray = np.inf  # type: ignore[assignment]
+    derivative_filter_s: np.ndarray = 0.0  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if np.any(np.isnan(a)) or np.any(a < 0):
+                raise ValueError(f"JointLoopGains.{name} must be non-negative, got {getattr(self, name)!r}")
+            a = a.copy()
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def of_joints(cls, joints, *, derivative_filter_s: float = 0.0) -> JointLoopGains:
+        """Return the loops of ``joints`` stacked: a :class:`Joint` gives 0-d arrays, nested sequences of joints
+        (an arm's chain, the arms of a vehicle) arrays of the nesting's shape, e.g. ``(n_arms, n_joints)``.
+
+        The gains are each joint's own :attr:`Joint.loop` (keyed by the joint's place in its chain, not by
+        its name). A joint without a loop is a :class:`VehicleError`.
+        """
+
+        def each(js, f):
+            if isinstance(js, Joint):
+                _check(js.loop is not None, f"joint {js.name}", "has no position loop (Table 5.2) in the vehicle")
+                return f(js.loop)
+            return [each(j, f) for j in js]
+
+        kp = np.array(each(joints, lambda lp: lp.kp_V_rad), dtype=float)
+        return cls(
+            kp=kp, ki=np.array(each(joints, lambda lp: lp.ki_V_rad_s), dtype=float),
+            kd=np.array(each(joints, lambda lp: lp.kd_V_s_rad), dtype=float),
+            integral_limit_V=np.array(each(joints, lambda lp: lp.integral_limit_V), dtype=float),
+            derivative_filter_s=np.broadcast_to(np.asarray(derivative_filter_s, dtype=float), kp.shape),
+        )
 
 
 @dataclass(frozen=True, slots=True)

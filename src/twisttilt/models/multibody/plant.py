@@ -43,7 +43,7 @@ from twisttilt.models.sensors import NormalBlocks, SensorParams, fuse, initial_s
 from twisttilt.models.signals import Command, Measurement
 from twisttilt.models.wrench import wrench_matrix
 from twisttilt.rotations import QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
-from twisttilt.vehicle.params import Vehicle
+from twisttilt.vehicle.params import JointLoopGains, Vehicle
 
 MAX_STALE_TICKS = 50
 """A run fails when both pose sensors have been silent this many 100 Hz ticks (0.5 s)."""
@@ -244,13 +244,10 @@ class MultibodyPlant:
         self.esc_C_tau = _stack(esc, props, lambda r: r.drag_coefficient_N_m_s2)
         self.esc_nominal_V = np.array([v.supply.nominal_V for v in esc])
 
-        # Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch.
+        # Table 5.2: each joint's loop from the vehicle (the first vehicle's: the MyRIO runs the same loops on every
+        # vehicle of a batch), stacked to the (n_arms, n_joints) batch.
         filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
-        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
-        self.loop_gains = act.JointLoopGains(**{
-            f: np.array([[getattr(g, f) for g in row] for row in gains])
-            for f in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s")
-        })
+        self.loop_gains = JointLoopGains.of_joints([a.joints for a in arms], derivative_filter_s=filt)
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
         b.forward()
