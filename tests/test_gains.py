@@ -164,3 +164,22 @@ def test_compare_flies_each_scheme_at_its_own_gains_and_says_so(tmp_path, capsys
     assert main(["compare", "--scenario", str(scen), "--tuned", str(tuned), "--gains-6", str(tuned / "6-input.toml"),
                  "--out", str(tmp_path / "y")]) == 2
     assert "give one of them" in capsys.readouterr().err
+
+
+def test_table_5_1_is_the_shipped_gain_file_bit_for_bit():
+    """Table 5.1 is data: the shipped gain file, in the gain-file format, with its provenance."""
+    from twisttilt.control.laws import TABLE_5_1_PATH
+
+    shipped = load_gains(TABLE_5_1_PATH)
+    assert shipped.provenance["source"] == "dissertation Table 5.1"
+    printed = {"position": ([5.55, 5.55, 6.5], [0.12, 0.12, 0.5443], [1.665, 1.665, 3.2], [1.5, 1.5, 1.5]),
+               "attitude": ([8.0, 8.0, 5.0], [0.0, 0.0, 0.0], [3.0, 3.0, 0.1], [1.0, 1.0, 1.0])}
+    t = HighLevelGains.table_5_1()
+    for law, rows in printed.items():
+        for term, row in zip(("kp", "ki", "kd", "integral_limit"), rows, strict=True):
+            np.testing.assert_array_equal(getattr(getattr(t, law), term), row)
+            np.testing.assert_array_equal(getattr(getattr(shipped.gains, law), term), row)
+    # Each call gives new arrays: changing one caller's gains changes no other's.
+    t.position.kp[0] = 0.0
+    assert HighLevelGains.table_5_1().position.kp[0] == 5.55
+    assert GainFile.table_5_1("6-input").describe().startswith("dissertation Table 5.1")

@@ -35,13 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt.control.laws import PID3, HighLevelGains
+from twisttilt.control.laws import LAWS, PID3, PID_TERMS, TABLE_5_1_PATH, HighLevelGains
 from twisttilt.control.schemes import Scheme
 from twisttilt.files import read_toml, write_atomic
 
 SCHEMA = 1
-_LAWS = ("position", "attitude")
-_TERMS = ("kp", "ki", "kd", "integral_limit")
 
 
 class GainFileError(ValueError):
@@ -64,8 +62,10 @@ class GainFile:
 
     @classmethod
     def table_5_1(cls, controller: Scheme | str) -> GainFile:
-        """Return Table 5.1's gains (the dissertation's, for either scheme) as a gain file."""
-        return cls(controller, HighLevelGains.table_5_1(), {"source": "dissertation Table 5.1"})
+        """Return Table 5.1's gains (the dissertation's, for either scheme) as a gain file, with the provenance of
+        the shipped file :data:`~twisttilt.control.laws.TABLE_5_1_PATH`."""
+        shipped = load_gains(TABLE_5_1_PATH)
+        return cls(controller, HighLevelGains.table_5_1(), dict(shipped.provenance))
 
     def describe(self) -> str:
         """Return a one-line account of where the gains came from (for reports)."""
@@ -103,7 +103,7 @@ def _plain(path: Path | str, key: str, value):
 
 def parse_gains(doc: Mapping, *, path: Path | str = "<memory>") -> GainFile:
     """Return the :class:`GainFile` of a parsed TOML document, validated (errors name ``path`` and the key)."""
-    extra = sorted(set(doc) - {"schema", "controller", *_LAWS, "provenance"})
+    extra = sorted(set(doc) - {"schema", "controller", *LAWS, "provenance"})
     if extra:
         raise GainFileError(f"{path}: unknown key '{extra[0]}'; expected schema, controller, position, attitude, "
                             "provenance")
@@ -114,17 +114,17 @@ def parse_gains(doc: Mapping, *, path: Path | str = "<memory>") -> GainFile:
         raise GainFileError(f"{path}: key 'controller': expected one of {[s.value for s in Scheme]}, "
                             f"got {controller!r}")
     laws = {}
-    for law in _LAWS:
+    for law in LAWS:
         tbl = doc.get(law)
         if not isinstance(tbl, dict):
-            raise GainFileError(f"{path}: key '{law}': expected a table with {', '.join(_TERMS)}, got {tbl!r}")
-        bad = sorted(set(tbl) - set(_TERMS))
+            raise GainFileError(f"{path}: key '{law}': expected a table with {', '.join(PID_TERMS)}, got {tbl!r}")
+        bad = sorted(set(tbl) - set(PID_TERMS))
         if bad:
-            raise GainFileError(f"{path}: unknown key '{law}.{bad[0]}'; expected {', '.join(_TERMS)}")
-        missing = [t for t in _TERMS if t not in tbl]
+            raise GainFileError(f"{path}: unknown key '{law}.{bad[0]}'; expected {', '.join(PID_TERMS)}")
+        missing = [t for t in PID_TERMS if t not in tbl]
         if missing:
             raise GainFileError(f"{path}: key '{law}.{missing[0]}' is missing; expected a list of 3 numbers")
-        laws[law] = PID3(**{t: _triple(path, f"{law}.{t}", tbl[t]) for t in _TERMS})
+        laws[law] = PID3(**{t: _triple(path, f"{law}.{t}", tbl[t]) for t in PID_TERMS})
     prov = doc.get("provenance", {})
     if not isinstance(prov, dict):
         raise GainFileError(f"{path}: key 'provenance': expected a table, got {prov!r}")
@@ -141,9 +141,9 @@ def load_gains(path: Path | str) -> GainFile:
 def gains_document(gain_file: GainFile) -> dict:
     """Return the TOML document (a dict) of ``gain_file``, the inverse of :func:`parse_gains`."""
     doc: dict = {"schema": SCHEMA, "controller": str(gain_file.controller)}
-    for law in _LAWS:
+    for law in LAWS:
         pid = getattr(gain_file.gains, law)
-        doc[law] = {t: [float(x) for x in getattr(pid, t)] for t in _TERMS}
+        doc[law] = {t: [float(x) for x in getattr(pid, t)] for t in PID_TERMS}
     doc["provenance"] = {k: _plain("<memory>", f"provenance.{k}", v) for k, v in gain_file.provenance.items()}
     return doc
 
@@ -164,7 +164,7 @@ def gains_toml(gain_file: GainFile) -> str:
     doc = gains_document(gain_file)
     lines = [f"# twisttilt gain file for the {gain_file.controller} scheme (see twisttilt.control.gains)",
              f"schema = {doc['schema']}", f"controller = {_toml_value(doc['controller'])}"]
-    for table in (*_LAWS, "provenance"):
+    for table in (*LAWS, "provenance"):
         lines += ["", f"[{table}]"]
         lines += [f"{json.dumps(k, ensure_ascii=False)} = {_toml_value(v)}" if not k.isidentifier()
                   else f"{k} = {_toml_value(v)}" for k, v in doc[table].items()]

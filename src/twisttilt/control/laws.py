@@ -14,10 +14,14 @@ Conventions chosen where the text leaves room (DESIGN.md §5):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
+from twisttilt.files import read_toml
 from twisttilt.rotations import cross, skew
 from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
 
@@ -50,6 +54,23 @@ class PID3:
         object.__setattr__(self, "integral_state_limit", np.where(self.ki > 0, self.integral_limit / safe_ki, 0.0))
 
 
+TABLE_5_1_PATH = Path(str(resources.files("twisttilt.control") / "data" / "dissertation.toml"))
+"""The gain file of dissertation Table 5.1 shipped with twisttilt (format: :mod:`twisttilt.control.gains`)."""
+
+LAWS = ("position", "attitude")
+"""The laws of a gain file's tables, in order."""
+PID_TERMS = ("kp", "ki", "kd", "integral_limit")
+"""The :class:`PID3` terms of each law's table, in order."""
+
+
+@functools.cache
+def _table_5_1_numbers() -> dict[str, dict[str, tuple[float, ...]]]:
+    """Return ``{law: {term: 3 floats}}`` of :data:`TABLE_5_1_PATH`, read once (the file's full check, naming a
+    bad key, is :func:`twisttilt.control.gains.load_gains`, which the tests run on it)."""
+    doc = read_toml(TABLE_5_1_PATH, kind="gain", error=ValueError)
+    return {law: {t: tuple(float(x) for x in doc[law][t]) for t in PID_TERMS} for law in LAWS}
+
+
 @dataclass(frozen=True, slots=True)
 class HighLevelGains:
     """Gains of the position and attitude laws."""
@@ -59,22 +80,10 @@ class HighLevelGains:
 
     @classmethod
     def table_5_1(cls) -> HighLevelGains:
-        """Return the gains of dissertation Table 5.1 (attitude integral gains are 0 there)."""
-        return cls(
-            position=PID3(
-                kp=np.array([5.55, 5.55, 6.5]),
-                ki=np.array([0.12, 0.12, 0.5443]),
-                kd=np.array([1.665, 1.665, 3.2]),
-                # assumed: the integrators may cancel at most 1.5 m/s² of bias acceleration per axis.
-                integral_limit=np.array([1.5, 1.5, 1.5]),
-            ),
-            attitude=PID3(
-                kp=np.array([8.0, 8.0, 5.0]),
-                ki=np.array([0.0, 0.0, 0.0]),
-                kd=np.array([3.0, 3.0, 0.1]),
-                integral_limit=np.array([1.0, 1.0, 1.0]),
-            ),
-        )
+        """Return the gains of dissertation Table 5.1 (attitude integral gains are 0 there), from the shipped gain
+        file :data:`TABLE_5_1_PATH` (read once; each call returns new arrays, which a caller may change)."""
+        numbers = _table_5_1_numbers()
+        return cls(**{law: PID3(**{t: np.array(numbers[law][t]) for t in PID_TERMS}) for law in LAWS})
 
 
 @dataclass(frozen=True, slots=True)
