@@ -127,6 +127,14 @@ def test_rotor_site_z_is_the_thrust_direction_and_sites_sit_where_stated(vehicle
                 np.testing.assert_allclose(data.site_xpos[s], p + R_WB @ np.array(SENSOR_SITES_B_M[k]), atol=1e-12)
 
 
+def test_sensor_sites_are_the_mounts_the_sensor_model_uses():
+    """One mount value per sensor: the builder's sites, the sensor model's defaults and the shipped suite agree."""
+    from twisttilt.models.sensors import SensorParams
+    from twisttilt.vehicle import load_pose_sensors
+
+    assert SENSOR_SITES_B_M == SensorParams().mount_B_m == load_pose_sensors().mount_B_m
+
+
 def test_propeller_joint_spins_the_right_way(vehicle):
     model, ix = build_model(vehicle)
     data = mujoco.MjData(model)

@@ -349,7 +349,7 @@ def test_hold_is_per_vehicle_in_a_batch():
 def test_controller_mount_model_error_shows_up_as_position_bias():
     """fuse uses the controller's copy of the mounts: a 1 cm error on both gives a 1 cm bias."""
     plant = SensorParams.ideal()
-    belief = SensorParams.ideal(mount_B_m=((0.15, 0.15, 0.06), (-0.15, -0.15, 0.06)))
+    belief = SensorParams.ideal(mount_B_m=tuple((x, y, z + 0.01) for x, y, z in plant.mount_B_m))
     state = initial_sensor_state(np.zeros(3), np.eye(3), params=plant)
     rd, _ = sensor_step(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), state, params=plant, rng=None)
     m, _ = fuse(rd, params=belief)

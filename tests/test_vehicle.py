@@ -13,7 +13,9 @@ from twisttilt.vehicle import (
     JointLoopGains,
     VehicleError,
     VehicleFileError,
+    builtin_sensor_suites,
     builtin_vehicles,
+    load_pose_sensors,
     lumped_mass_properties,
 )
 from twisttilt.vehicle.loader import vehicle_path
@@ -153,3 +155,29 @@ def test_bad_vehicle_file_names_file_key_and_expectation(tmp_path, old, new, exp
 def test_unknown_vehicle_name_lists_the_builtins():
     with pytest.raises(VehicleFileError, match=r"unknown vehicle 'nope'.*twist-tilt-quad"):
         load_vehicle("nope")
+
+
+def test_pose_sensor_suite_is_data_with_one_mount_per_sensor():
+    """The sensors' mounts, noise, latency and dropouts come from one shipped file, every number with a source."""
+    suite = load_pose_sensors()
+    assert builtin_sensor_suites() == ["crazyflie-lighthouse"]
+    lines = Path(suite.source).read_text().splitlines()
+    n_values = sum(bool(re.search(r"=\s*\{\s*value\s*=", ln)) for ln in lines if not ln.lstrip().startswith("#"))
+    assert len(suite.provenance) == n_values == 11
+    assert all(src.startswith(("dissertation", "assumed")) for src in suite.provenance.values())
+    assert [s.name for s in suite.sensors] == ["crazyflie1", "crazyflie2"]
+    # Opposite plates on the x = -y diagonal, 0.15 m from B, on top of the 4 cm half-height frame box.
+    a = 0.15 / math.sqrt(2.0)
+    assert suite.mount_B_m == ((a, -a, 0.04), (-a, a, 0.04))
+    assert (suite.rate_hz, suite.latency_ticks) == (100, 2)
+    assert suite.attitude_noise_std_rad == math.radians(0.2) and suite.gyro_noise_std_rad_s == math.radians(0.5)
+
+
+def test_bad_pose_sensor_file_names_file_and_key(tmp_path):
+    text = Path(load_pose_sensors().source).read_text()
+    p = tmp_path / "s.toml"
+    p.write_text(text.replace("latency_ticks = { value = 2,", "latency_ticks = { value = 2.5,"))
+    with pytest.raises(VehicleFileError, match=rf"{p}: key 'link\.latency_ticks': expected a whole number"):
+        load_pose_sensors(p)
+    with pytest.raises(VehicleFileError, match=r"unknown pose-sensor suite 'nope'.*crazyflie-lighthouse"):
+        load_pose_sensors("nope")

@@ -21,14 +21,17 @@ SOURCE_PREFIXES = ("dissertation", "assumed", "fitted")
 follows), or fitted by ``twisttilt sysid fit``."""
 
 
-def builtin_names(package: str) -> list[str]:
-    """Return the sorted names (file stems) of the TOML files in ``package``'s ``data`` folder."""
-    data = resources.files(package) / "data"
+def builtin_names(package: str, *, folder: str = "data") -> list[str]:
+    """Return the sorted names (file stems) of the TOML files in ``package``'s ``folder`` (e.g. ``data/sensors``)."""
+    data = resources.files(package).joinpath(*folder.split("/"))
     return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
 
 
-def resolve(name_or_path: str | Path, *, package: str, kind: str, error: type[Exception]) -> Path:
-    """Return the file of a built-in ``kind`` name, or ``name_or_path`` itself when it is a file.
+def resolve(
+    name_or_path: str | Path, *, package: str, kind: str, error: type[Exception], folder: str = "data"
+) -> Path:
+    """Return the file of a built-in ``kind`` name (in ``package``'s ``folder``), or ``name_or_path`` itself when it
+    is a file.
 
     Raises ``error`` with a one-line message naming the file, or listing the built-in names.
     """
@@ -37,10 +40,11 @@ def resolve(name_or_path: str | Path, *, package: str, kind: str, error: type[Ex
         if not p.is_file():
             raise error(f"{p}: no such {kind} file")
         return p
-    candidate = resources.files(package) / "data" / f"{name_or_path}.toml"
+    candidate = resources.files(package).joinpath(*folder.split("/"), f"{name_or_path}.toml")
     if not candidate.is_file():
         raise error(
-            f"unknown {kind} {str(name_or_path)!r}: expected one of {builtin_names(package)} or a .toml path"
+            f"unknown {kind} {str(name_or_path)!r}: expected one of {builtin_names(package, folder=folder)} or a "
+            ".toml path"
         )
     return Path(str(candidate))
 

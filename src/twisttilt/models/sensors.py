@@ -4,6 +4,9 @@ Hardware (dissertation §6.1, §6.3): two Crazyflie 2.1 with Lighthouse decks, m
 of the frame — *not* at the body origin B — stream their state over a 100 Hz radio link (and Wi-Fi) to the
 MyRIO, which averages them and maps them to B assuming a rigid frame.
 
+The suite's numbers (mounts, noise, latency, dropouts) are data with their sources, in the shipped
+``vehicle/data/sensors/crazyflie-lighthouse.toml`` (:data:`SHIPPED_SUITE`).
+
 Plant side, :func:`sensor_step` (called once per sensor tick with the TRUE state of B). Sensor ``i`` sits
 at ``r_i = params.mount_B_m[i]`` in B; its frame S_i is rigidly mounted with the axes of B. It reports
 
@@ -51,6 +54,8 @@ from scipy.special import ndtri
 
 from twisttilt.models.signals import Measurement
 from twisttilt.rotations import QUAT_TO_MAT, mat2quat_wxyz
+from twisttilt.vehicle.loader import load_pose_sensors
+from twisttilt.vehicle.params import PoseSensorSuite
 
 # Layout of one packed sample (last axis): position, quaternion, velocity, gyro, valid flag.
 _P, _Q, _V, _W, _OK = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), 13
@@ -76,34 +81,26 @@ def _probability(name: str, v: float) -> None:
         raise SensorParamsError(f"{name} must be a probability in [0, 1], got {v!r}")
 
 
+SHIPPED_SUITE = load_pose_sensors()
+"""The shipped pose-sensor suite (``vehicle/data/sensors/crazyflie-lighthouse.toml``): the defaults of
+:class:`SensorParams`, every value with its source there. Its mounts are also the multibody model's sensor sites."""
+
+
 @dataclass(frozen=True, slots=True)
 class SensorParams:
-    """Sensor mounting, noise, latency and dropouts; every default is *assumed* (reason in the comment)."""
+    """Sensor mounting, noise, latency and dropouts; the defaults are :data:`SHIPPED_SUITE`'s (all *assumed*, each
+    reason in its file), the switches turn them off for ablations. :meth:`from_suite` takes another suite."""
 
-    # Crazyflies on two diagonally opposite connector plates (between arms, ψ = 45° and 225°), ~0.21 m from
-    # the centre and 5 cm above the frame plane (deck on top of the plate). Opposite mounts make the mean
-    # lever arm (0, 0, 0.05) m, so attitude noise barely leaks into the fused position.
-    mount_B_m: tuple[tuple[float, float, float], ...] = ((0.15, 0.15, 0.05), (-0.15, -0.15, 0.05))
-    # Sensor rate (dissertation: 100 Hz radio link); latency is counted in these ticks.
-    rate_hz: int = 100
-    # Lighthouse v2: mm-level jitter of a static Crazyflie (order of Fig. 6.2, whose values are not given).
-    position_noise_std_m: float = 1.5e-3
-    # Crazyflie estimator attitude jitter with Lighthouse: a few tenths of a degree.
-    attitude_noise_std_rad: float = math.radians(0.2)
-    # Onboard EKF velocity (IMU fused with Lighthouse) jitter: cm/s; differentiating 1.5 mm at 100 Hz
-    # would give ~0.2 m/s, the IMU fusion smooths this by an order of magnitude.
-    velocity_noise_std_m_s: float = 0.01
-    # BMI088 gyro: 0.014 °/s/√Hz over ~100-200 Hz → 0.14-0.2 °/s; rounded up to 0.5 °/s for frame vibration.
-    gyro_noise_std_rad_s: float = math.radians(0.5)
-    # Crazyradio (a few ms) + onboard estimator + Wi-Fi to the MyRIO ≈ 20 ms = 2 ticks at 100 Hz.
-    latency_ticks: int = 2
-    # Lost radio packets on a busy 2.4 GHz band: 0.5 % of samples, independently.
-    dropout_probability: float = 0.005
-    # Line of sight to both base stations lost (§6.3): about once per 10 s per sensor (good beacon
-    # placement makes it rare) ...
-    burst_enter_probability: float = 0.001
-    # ... for 5 ticks = 50 ms on average (an arm or the MyRIO sweeping through the beams).
-    burst_leave_probability: float = 0.2
+    mount_B_m: tuple[tuple[float, float, float], ...] = SHIPPED_SUITE.mount_B_m
+    rate_hz: int = SHIPPED_SUITE.rate_hz  # latency is counted in these ticks
+    position_noise_std_m: float = SHIPPED_SUITE.position_noise_std_m
+    attitude_noise_std_rad: float = SHIPPED_SUITE.attitude_noise_std_rad
+    velocity_noise_std_m_s: float = SHIPPED_SUITE.velocity_noise_std_m_s
+    gyro_noise_std_rad_s: float = SHIPPED_SUITE.gyro_noise_std_rad_s
+    latency_ticks: int = SHIPPED_SUITE.latency_ticks
+    dropout_probability: float = SHIPPED_SUITE.dropout_probability  # independent lost packets
+    burst_enter_probability: float = SHIPPED_SUITE.burst_enter_probability  # line of sight lost (§6.3) ...
+    burst_leave_probability: float = SHIPPED_SUITE.burst_leave_probability  # ... and regained, per tick
     # Ablation switches: turn noise, latency and dropouts off individually.
     noise: bool = True
     latency: bool = True
@@ -165,6 +162,16 @@ class SensorParams:
         object.__setattr__(self, "_z_enter", float(ndtri(self.burst_enter_probability)))
         # stay in the burst with probability 1 − p_leave: z < −Φ⁻¹(p_leave) (exact also for tiny p_leave)
         object.__setattr__(self, "_z_stay", float(-ndtri(self.burst_leave_probability)))
+
+    @classmethod
+    def from_suite(cls, suite: PoseSensorSuite, **overrides) -> SensorParams:
+        """Return the parameters of a pose-sensor suite (e.g. :func:`~twisttilt.vehicle.load_pose_sensors` of a
+        file), with ``overrides`` (the switches, or any field) on top."""
+        values = {f: getattr(suite, f) for f in (
+            "mount_B_m", "rate_hz", "position_noise_std_m", "attitude_noise_std_rad", "velocity_noise_std_m_s",
+            "gyro_noise_std_rad_s", "latency_ticks", "dropout_probability", "burst_enter_probability",
+            "burst_leave_probability")}
+        return cls(**{**values, **overrides})
 
     @classmethod
     def ideal(cls, **overrides) -> SensorParams:

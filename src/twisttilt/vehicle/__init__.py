@@ -1,6 +1,12 @@
-"""Vehicle description: parameters (frozen dataclasses) and the TOML loader."""
+"""Vehicle description: parameters (frozen dataclasses) and the TOML loaders (vehicles, pose-sensor suites)."""
 
-from twisttilt.vehicle.loader import VehicleFileError, builtin_vehicles, load_vehicle
+from twisttilt.vehicle.loader import (
+    VehicleFileError,
+    builtin_sensor_suites,
+    builtin_vehicles,
+    load_pose_sensors,
+    load_vehicle,
+)
 from twisttilt.vehicle.params import (
     Arm,
     ArmArrays,
@@ -11,6 +17,8 @@ from twisttilt.vehicle.params import (
     JointLoopGains,
     MassProperties,
     PointMass,
+    PoseSensor,
+    PoseSensorSuite,
     PropellerMotor,
     Rotor,
     Supply,
@@ -29,13 +37,17 @@ __all__ = [
     "JointLoopGains",
     "MassProperties",
     "PointMass",
+    "PoseSensor",
+    "PoseSensorSuite",
     "PropellerMotor",
     "Rotor",
     "Supply",
     "Vehicle",
     "VehicleError",
     "VehicleFileError",
+    "builtin_sensor_suites",
     "builtin_vehicles",
+    "load_pose_sensors",
     "load_vehicle",
     "lumped_mass_properties",
 ]

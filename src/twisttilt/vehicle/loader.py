@@ -17,6 +17,8 @@ from twisttilt.vehicle.params import (
     Joint,
     JointLoop,
     PointMass,
+    PoseSensor,
+    PoseSensorSuite,
     PropellerMotor,
     Rotor,
     Supply,
@@ -38,6 +40,10 @@ rail (the "rise time slope" of section 4.3.3) with slight overshoot, and both sc
 
 class VehicleFileError(VehicleError):
     """A vehicle file cannot be read: names the file, the key and what was expected."""
+
+
+SENSORS_FOLDER = "data/sensors"
+"""Where in the vehicle package the shipped pose-sensor suites live."""
 
 
 def builtin_vehicles() -> list[str]:
@@ -258,5 +264,55 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
             name=name, body=body, offset_masses=tuple(offset_masses), arms=tuple(arms), gravity_m_s2=gravity,
             supply=supply, provenance=dict(r.provenance), source=str(path),
         )
+    except VehicleError as e:
+        raise VehicleFileError(f"{path}: {e}") from None
+
+
+def builtin_sensor_suites() -> list[str]:
+    """Return the names of the pose-sensor suite files shipped with twisttilt."""
+    return builtin_names("twisttilt.vehicle", folder=SENSORS_FOLDER)
+
+
+def load_pose_sensors(name_or_path: str | Path = "crazyflie-lighthouse") -> PoseSensorSuite:
+    """Return the :class:`PoseSensorSuite` of a built-in name (e.g. ``"crazyflie-lighthouse"``) or a TOML path.
+
+    The file has ``[[sensors]]`` (name, ``mount_B_m``), ``[link]`` (rate, latency, dropouts) and ``[noise]``
+    (standard deviations; angles in degrees), every number ``{value, source}``; errors name the file and the key.
+    """
+    path = resolve(name_or_path, package="twisttilt.vehicle", kind="pose-sensor suite", error=VehicleFileError,
+                   folder=SENSORS_FOLDER)
+    doc = read_toml(path, kind="pose-sensor suite", error=VehicleFileError)
+    r = TableReader(path, error=VehicleFileError)
+    r.only(doc, {"schema", "name", "description", "sensors", "link", "noise"}, "")
+    if doc.get("schema") != 1:
+        raise r.fail("schema", f"expected 1, got {doc.get('schema')!r}")
+    sensors = []
+    for k, st in enumerate(r.tables(doc, "sensors", "")):
+        w = f"sensors[{k}]."
+        r.only(st, {"name", "mount_B_m"}, w)
+        sensors.append(PoseSensor(name=r.string(st, "name", w),
+                                  mount_B_m=r.number(st, "mount_B_m", w, size=3, lo=-5, hi=5, unit="m")))
+    lk = r.table(doc, "link", "")
+    r.only(lk, {"rate_hz", "latency_ticks", "dropout_probability", "burst_enter_probability",
+                "burst_leave_probability"}, "link.")
+    nz = r.table(doc, "noise", "")
+    r.only(nz, {"position_std_m", "attitude_std_deg", "velocity_std_m_s", "gyro_std_deg_s"}, "noise.")
+    try:
+        return PoseSensorSuite(
+            name=r.string(doc, "name", ""), sensors=tuple(sensors),
+            rate_hz=r.whole(lk, "rate_hz", "link.", lo=1, hi=1e6, unit="Hz"),
+            latency_ticks=r.whole(lk, "latency_ticks", "link.", lo=0, hi=1e6, unit="ticks"),
+            dropout_probability=r.number(lk, "dropout_probability", "link.", lo=0, hi=1, unit="-"),
+            burst_enter_probability=r.number(lk, "burst_enter_probability", "link.", lo=0, hi=1, unit="-"),
+            burst_leave_probability=r.number(lk, "burst_leave_probability", "link.", lo=0, hi=1, unit="-"),
+            position_noise_std_m=r.number(nz, "position_std_m", "noise.", lo=0, hi=10, unit="m"),
+            # math.radians, as the defaults were written before they became data: the same bits.
+            attitude_noise_std_rad=math.radians(r.number(nz, "attitude_std_deg", "noise.", lo=0, hi=180, unit="deg")),
+            velocity_noise_std_m_s=r.number(nz, "velocity_std_m_s", "noise.", lo=0, hi=100, unit="m/s"),
+            gyro_noise_std_rad_s=math.radians(r.number(nz, "gyro_std_deg_s", "noise.", lo=0, hi=1e4, unit="deg/s")),
+            provenance=dict(r.provenance), source=str(path),
+        )
+    except VehicleFileError:
+        raise
     except VehicleError as e:
         raise VehicleFileError(f"{path}: {e}") from None

@@ -287,6 +287,55 @@ class PointMass:
 
 
 @dataclass(frozen=True, slots=True)
+class PoseSensor:
+    """One pose sensor (a Crazyflie with a Lighthouse deck) rigidly mounted with the axes of B at ``mount_B_m``."""
+
+    name: str
+    mount_B_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        _check(len(self.mount_B_m) == 3 and all(map(math.isfinite, self.mount_B_m)), f"sensor {self.name}",
+               f"mount_B_m needs 3 finite numbers in m, got {self.mount_B_m!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class PoseSensorSuite:
+    """The pose sensors of a vehicle and their link to the MyRIO, as their file gives them (SI units).
+
+    ``rate_hz`` is the link's sample rate, ``latency_ticks`` its delay in those ticks; the dropout model is a
+    Bernoulli loss per sample plus Gilbert–Elliott bursts (enter/leave probabilities per tick); the noise is
+    white, one standard deviation per signal. :class:`twisttilt.models.sensors.SensorParams` takes its
+    defaults from the shipped suite. ``provenance`` maps each dotted key of the file to its source.
+    """
+
+    name: str
+    sensors: tuple[PoseSensor, ...]
+    rate_hz: int
+    latency_ticks: int
+    dropout_probability: float
+    burst_enter_probability: float
+    burst_leave_probability: float
+    position_noise_std_m: float
+    attitude_noise_std_rad: float
+    velocity_noise_std_m_s: float
+    gyro_noise_std_rad_s: float
+    provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
+    source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        _check(len(self.sensors) >= 1, self.name, "a pose-sensor suite needs at least one sensor")
+        names = [s.name for s in self.sensors]
+        _check(len(set(names)) == len(names), self.name, f"sensor names repeat: {names}")
+        _check(self.rate_hz >= 1 and self.latency_ticks >= 0, self.name, "rate must be ≥ 1 Hz, latency ≥ 0 ticks")
+
+    @property
+    def mount_B_m(self) -> tuple[tuple[float, float, float], ...]:
+        """Return the ``n_sensors`` mount positions in B, in m (the one value the sensor model and the multibody
+        model's sensor sites both use)."""
+        return tuple(s.mount_B_m for s in self.sensors)
+
+
+@dataclass(frozen=True, slots=True)
 class Vehicle:
     """A whole vehicle; ``provenance`` maps each dotted parameter key to its source text."""
 

@@ -60,9 +60,9 @@ Modelling choices (all stated once here):
   placed where the vehicle's collision geometry, at its initial pose and zero joint angles, touches them after
   B has travelled 0.12 m in ±x/±y, and the ceiling where it touches after 1 m of climb.
 * **Fixed arms** (an empty joint chain): the rotor hangs on a massless jointless mount body at the rotor centre.
-* **Pose sensors** (section 6.1, Fig. 2.7): two Crazyflies on opposite connector plates. Assumed: 0.15 m from
-  B on the x = −y diagonal (the plates the MyRIO, at x < 0, y < 0, does not occupy), on top of the frame
-  box (:data:`SENSOR_SITES_B_M`).
+* **Pose sensors** (section 6.1, Fig. 2.7): two Crazyflies on opposite connector plates, a site each at the
+  mounts of the shipped sensor suite (:data:`SENSOR_SITES_B_M`, values and sources in
+  ``vehicle/data/sensors/crazyflie-lighthouse.toml``).
 """
 
 from __future__ import annotations
@@ -74,6 +74,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from twisttilt.models.sensors import SHIPPED_SUITE
 from twisttilt.rotations import axis_rotation, mat2quat_wxyz
 from twisttilt.vehicle.params import Vehicle
 
@@ -95,11 +96,9 @@ ENCLOSURE_TRAVEL_Z_M = 1.0
 """Climb of B before the ceiling is touched (dissertation section 6.2)."""
 PLATFORM_HALF_SIZE_M = (0.25, 0.25, 0.05)
 """Assumed takeoff platform: a 0.5 m square block, 10 cm high, under the frame box."""
-SENSOR_SITES_B_M = (
-    (0.15 / math.sqrt(2.0), -0.15 / math.sqrt(2.0), FRAME_HALF_SIZE_M[2]),
-    (-0.15 / math.sqrt(2.0), 0.15 / math.sqrt(2.0), FRAME_HALF_SIZE_M[2]),
-)
-"""Assumed positions in B of the two pose-sensor sites (opposite connector plates)."""
+SENSOR_SITES_B_M = SHIPPED_SUITE.mount_B_m
+"""Positions in B of the pose-sensor sites: the mounts of the shipped sensor suite, the one value the sensor model
+(:class:`~twisttilt.models.sensors.SensorParams`) uses too."""
 RK4_FILTER_MAX_STEP_PER_TAU = 2.5
 """Under RK4 the inductance lag uses ``filter`` while timestep ≤ this × τ (RK4's real stability limit is 2.78)."""
 ENCLOSURE_LABELS = ("x+", "x-", "y+", "y-", "z")
