@@ -127,6 +127,25 @@ def test_rotor_site_z_is_the_thrust_direction_and_sites_sit_where_stated(vehicle
                 np.testing.assert_allclose(data.site_xpos[s], p + R_WB @ np.array(SENSOR_SITES_B_M[k]), atol=1e-12)
 
 
+def test_collision_geometry_and_lab_are_data(vehicle):
+    """The collision shapes are the vehicle file's [collision] table; platform and enclosure the laboratory file's."""
+    from twisttilt.models.multibody.builder import LAB, collision_geometry
+
+    geo = vehicle.collision
+    assert geo.frame_half_size_m == (0.15, 0.15, 0.04) and geo.arm_tube_radius_m == 0.02
+    assert all(vehicle.provenance[f"collision.{k}"].startswith("assumed: ") for k in (
+        "frame_half_size_m", "arm_tube_radius_m", "arm_tube_clearance_m", "propeller_disc_half_height_m"))
+    model, _ = build_model(vehicle, MultibodyOptions(platform=True))
+    np.testing.assert_array_equal(model.geom("frame_box").size, geo.frame_half_size_m)
+    np.testing.assert_array_equal(model.geom("arm1_tube").size[0], geo.arm_tube_radius_m)
+    np.testing.assert_array_equal(model.geom("arm1_disc").size[1], geo.propeller_disc_half_height_m)
+    np.testing.assert_array_equal(model.geom("platform").size, LAB.platform_half_size_m)
+    assert (ENCLOSURE_TRAVEL_XY_M, ENCLOSURE_TRAVEL_Z_M) == (0.12, 1.0)
+    assert LAB.provenance["enclosure.travel_xy_m"].startswith("dissertation section 6.2")
+    with pytest.raises(ValueError, match=r"no \[collision\] table"):
+        collision_geometry(dataclasses.replace(vehicle, collision=None))
+
+
 def test_sensor_sites_are_the_mounts_the_sensor_model_uses():
     """One mount value per sensor: the builder's sites, the sensor model's defaults and the shipped suite agree."""
     from twisttilt.models.sensors import SensorParams

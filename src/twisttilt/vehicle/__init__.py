@@ -10,6 +10,7 @@ from twisttilt.vehicle.loader import (
 from twisttilt.vehicle.params import (
     Arm,
     ArmArrays,
+    CollisionGeometry,
     GearMotor,
     Inertial,
     Joint,
@@ -30,6 +31,7 @@ from twisttilt.vehicle.params import (
 __all__ = [
     "Arm",
     "ArmArrays",
+    "CollisionGeometry",
     "GearMotor",
     "Inertial",
     "Joint",

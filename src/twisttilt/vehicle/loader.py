@@ -12,6 +12,7 @@ from twisttilt.files import TableReader, builtin_names, read_toml, resolve
 from twisttilt.rotations import AXIS_INDEX
 from twisttilt.vehicle.params import (
     Arm,
+    CollisionGeometry,
     GearMotor,
     Inertial,
     Joint,
@@ -191,7 +192,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     doc = read_toml(path, kind="vehicle", error=VehicleFileError)
     r = TableReader(path, error=VehicleFileError)
     r.only(doc, {"schema", "name", "description", "environment", "body", "offset_masses", "motors", "supply",
-                 "arm_types", "arms"}, "")
+                 "arm_types", "arms", "collision"}, "")
     if doc.get("schema") != 1:
         raise r.fail("schema", f"expected 1, got {doc.get('schema')!r}")
     name = r.string(doc, "name", "")
@@ -239,6 +240,20 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
         except VehicleError as e:
             raise r.fail("supply", str(e)) from None
 
+    collision = None
+    if "collision" in doc:
+        ct = r.table(doc, "collision", "")
+        w = "collision."
+        r.only(ct, {"frame_half_size_m", "arm_tube_radius_m", "arm_tube_clearance_m",
+                    "propeller_disc_half_height_m"}, w)
+        collision = CollisionGeometry(
+            frame_half_size_m=r.number(ct, "frame_half_size_m", w, size=3, lo=0, lo_open=True, hi=10, unit="m"),
+            arm_tube_radius_m=r.number(ct, "arm_tube_radius_m", w, lo=0, lo_open=True, hi=1, unit="m"),
+            arm_tube_clearance_m=r.number(ct, "arm_tube_clearance_m", w, lo=0, hi=10, unit="m"),
+            propeller_disc_half_height_m=r.number(ct, "propeller_disc_half_height_m", w, lo=0, lo_open=True, hi=1,
+                                                  unit="m"),
+        )
+
     types = r.table(doc, "arm_types", "")
     arms_raw = doc.get("arms")
     if not isinstance(arms_raw, list) or not arms_raw:
@@ -262,7 +277,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     try:
         return Vehicle(
             name=name, body=body, offset_masses=tuple(offset_masses), arms=tuple(arms), gravity_m_s2=gravity,
-            supply=supply, provenance=dict(r.provenance), source=str(path),
+            supply=supply, collision=collision, provenance=dict(r.provenance), source=str(path),
         )
     except VehicleError as e:
         raise VehicleFileError(f"{path}: {e}") from None

@@ -287,6 +287,28 @@ class PointMass:
 
 
 @dataclass(frozen=True, slots=True)
+class CollisionGeometry:
+    """The vehicle's massless collision shapes (for the multibody model's platform and enclosure contacts), in m.
+
+    A box of half sizes ``frame_half_size_m`` for the centre frame; per arm a capsule of ``arm_tube_radius_m``
+    from the box out to ``arm_tube_clearance_m`` (plus its radius) before the rotor centre; per propeller a disc
+    of the rotor's diameter and ``propeller_disc_half_height_m``.
+    """
+
+    frame_half_size_m: tuple[float, float, float]
+    arm_tube_radius_m: float
+    arm_tube_clearance_m: float
+    propeller_disc_half_height_m: float
+
+    def __post_init__(self) -> None:
+        _check(len(self.frame_half_size_m) == 3 and min(self.frame_half_size_m) > 0, "collision",
+               f"frame_half_size_m needs 3 sizes > 0, got {self.frame_half_size_m!r}")
+        _check(self.arm_tube_radius_m > 0 and self.propeller_disc_half_height_m > 0, "collision",
+               "the arm tube radius and the propeller disc half height must be > 0")
+        _check(self.arm_tube_clearance_m >= 0, "collision", "the arm tube clearance must be ≥ 0")
+
+
+@dataclass(frozen=True, slots=True)
 class PoseSensor:
     """One pose sensor (a Crazyflie with a Lighthouse deck) rigidly mounted with the axes of B at ``mount_B_m``."""
 
@@ -345,6 +367,7 @@ class Vehicle:
     arms: tuple[Arm, ...]
     gravity_m_s2: float
     supply: Supply | None = None
+    collision: CollisionGeometry | None = None  # the multibody model needs it; the design model does not
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     source: str = field(default="<memory>", compare=False)
 

@@ -50,11 +50,13 @@ Modelling choices (all stated once here):
   torque ``−spin · C_τ ω² t`` on the propeller; its reaction reaches the body through the motor. MuJoCo has no
   native ω² force, so the simulation loop writes this control from the spin joint's speed
   (:func:`set_thrust_from_spin`, or at a slower rate from its own ESC model).
-* **Collision geoms** are few and massless: a box for the centre frame (half sizes
-  :data:`FRAME_HALF_SIZE_M`), a capsule along each arm tube out to the rotor housing, and a thin disc per
-  propeller (on the last joint body, so it does not spin). Vehicle geoms have ``contype = 0``: they never touch
-  each other. The platform (``contype`` :data:`PLATFORM_BIT`) touches only the frame box and arm tubes, the
-  enclosure (``contype`` :data:`ENCLOSURE_BIT`, five inward-facing planes) every vehicle collision geom.
+* **Collision geoms** are few and massless, sized by the vehicle file's ``[collision]`` table
+  (:class:`~twisttilt.vehicle.params.CollisionGeometry`): a box for the centre frame, a capsule along each arm
+  tube out to the rotor housing, and a thin disc per propeller (on the last joint body, so it does not spin).
+  Vehicle geoms have ``contype = 0``: they never touch each other. The platform (``contype``
+  :data:`PLATFORM_BIT`) touches only the frame box and arm tubes, the enclosure (``contype``
+  :data:`ENCLOSURE_BIT`, five inward-facing planes) every vehicle collision geom.
+* **Platform and enclosure** sizes are data, in the shipped laboratory file (:data:`LAB_PATH`).
 * **Enclosure** (section 6.2): the dissertation's enclosure lets the copter *move* 12 cm in ±x and ±y and 1 m
   in z before a physical limit is hit. A 1.8 m vehicle cannot sit between walls 0.24 m apart, so the walls are
   placed where the vehicle's collision geometry, at its initial pose and zero joint angles, touches them after
@@ -68,34 +70,68 @@ Modelling choices (all stated once here):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from twisttilt.files import TableReader, read_toml
 from twisttilt.models.sensors import SHIPPED_SUITE
 from twisttilt.rotations import axis_rotation, mat2quat_wxyz
-from twisttilt.vehicle.params import Vehicle
+from twisttilt.vehicle.params import CollisionGeometry, Vehicle
 
 PLATFORM_BIT = 2
 """``contype`` of the takeoff platform; in the ``conaffinity`` of the frame geoms."""
 ENCLOSURE_BIT = 4
 """``contype`` of the enclosure walls and ceiling; in the ``conaffinity`` of every vehicle collision geom."""
 
-FRAME_HALF_SIZE_M = (0.15, 0.15, 0.04)
-"""Assumed half sizes of the centre frame's collision box (connector plates 0.3 m across, 8 cm high)."""
-ARM_TUBE_RADIUS_M = 0.02
-"""Assumed radius of an arm tube's collision capsule."""
-ARM_TUBE_CLEARANCE_M = 0.06
-"""The arm tube capsule ends this far (plus its radius) before the rotor centre (the α joint housing)."""
-PROPELLER_DISC_HALF_HEIGHT_M = 0.005
-ENCLOSURE_TRAVEL_XY_M = 0.12
+LAB_PATH = Path(str(resources.files("twisttilt.models.multibody") / "data" / "lab.toml"))
+"""The shipped laboratory file: the takeoff platform and the enclosure (section 6.2), ``{value, source}``."""
+
+
+class LabFileError(ValueError):
+    """A laboratory file cannot be read: names the file, the key and what was expected."""
+
+
+@dataclass(frozen=True, slots=True)
+class Lab:
+    """What the multibody model puts around the vehicle when asked: the takeoff platform and the enclosure, in m.
+
+    The enclosure lets B travel ``enclosure_travel_xy_m`` in ±x and ±y and ``enclosure_travel_z_m`` in +z
+    before the vehicle's collision geometry touches a wall or the ceiling (module docstring).
+    """
+
+    platform_half_size_m: tuple[float, float, float]
+    enclosure_travel_xy_m: float
+    enclosure_travel_z_m: float
+    provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
+
+
+def load_lab(path: str | Path = LAB_PATH) -> Lab:
+    """Return the :class:`Lab` of a laboratory file (default: the shipped one); errors name the file and key."""
+    doc = read_toml(path, kind="laboratory", error=LabFileError)
+    r = TableReader(path, error=LabFileError)
+    r.only(doc, {"schema", "name", "description", "platform", "enclosure"}, "")
+    pt, et = r.table(doc, "platform", ""), r.table(doc, "enclosure", "")
+    r.only(pt, {"half_size_m"}, "platform.")
+    r.only(et, {"travel_xy_m", "travel_z_m"}, "enclosure.")
+    return Lab(
+        platform_half_size_m=r.number(pt, "half_size_m", "platform.", size=3, lo=0, lo_open=True, hi=100, unit="m"),
+        enclosure_travel_xy_m=r.number(et, "travel_xy_m", "enclosure.", lo=0, lo_open=True, hi=100, unit="m"),
+        enclosure_travel_z_m=r.number(et, "travel_z_m", "enclosure.", lo=0, lo_open=True, hi=100, unit="m"),
+        provenance=dict(r.provenance),
+    )
+
+
+LAB = load_lab()
+"""The shipped laboratory (:data:`LAB_PATH`), which the model builds its platform and enclosure from."""
+ENCLOSURE_TRAVEL_XY_M = LAB.enclosure_travel_xy_m
 """Travel of B in ±x and ±y before the enclosure is touched (dissertation section 6.2)."""
-ENCLOSURE_TRAVEL_Z_M = 1.0
+ENCLOSURE_TRAVEL_Z_M = LAB.enclosure_travel_z_m
 """Climb of B before the ceiling is touched (dissertation section 6.2)."""
-PLATFORM_HALF_SIZE_M = (0.25, 0.25, 0.05)
-"""Assumed takeoff platform: a 0.5 m square block, 10 cm high, under the frame box."""
 SENSOR_SITES_B_M = SHIPPED_SUITE.mount_B_m
 """Positions in B of the pose-sensor sites: the mounts of the shipped sensor suite, the one value the sensor model
 (:class:`~twisttilt.models.sensors.SensorParams`) uses too."""
@@ -277,6 +313,14 @@ def _vehicle_geom(body, *, platform: bool, **kw) -> None:
     body.add_geom(contype=0, conaffinity=aff, group=0, **kw)
 
 
+def collision_geometry(vehicle: Vehicle) -> CollisionGeometry:
+    """Return the vehicle's collision geometry (its file's ``[collision]`` table); without one it is an error."""
+    if vehicle.collision is None:
+        raise ValueError(f"vehicle {vehicle.name} ({vehicle.source}) has no [collision] table: the multibody model "
+                         "needs the frame box, arm tube and propeller disc sizes")
+    return vehicle.collision
+
+
 def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions()) -> mujoco.MjSpec:
     """Return the ``MjSpec`` of the multibody model of ``vehicle`` (see the module docstring)."""
     spec = mujoco.MjSpec()
@@ -309,8 +353,9 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
                     group=2, rgba=[0.9, 0.6, 0.1, 1])
 
     # Collision geometry, with support functions (in B) to place the enclosure.
+    geo = collision_geometry(vehicle)
     supports: list[Callable[[np.ndarray], float]] = []
-    half = np.array(FRAME_HALF_SIZE_M)
+    half = np.array(geo.frame_half_size_m)
     _vehicle_geom(frame, platform=True, name="frame_box", type=mujoco.mjtGeom.mjGEOM_BOX,
                   size=half.tolist(), rgba=[0.2, 0.2, 0.2, 1])
     supports.append(_support_box(np.zeros(3), half))
@@ -319,14 +364,14 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
         p = arm.p_BA_m
         radial = arm.R_BA[:, 0]
         r0 = float(np.min(half[:2]))
-        r1 = arm.distance_m - ARM_TUBE_CLEARANCE_M - ARM_TUBE_RADIUS_M
+        r1 = arm.distance_m - geo.arm_tube_clearance_m - geo.arm_tube_radius_m
         if r1 > r0:
             a = radial * r0 + np.array([0.0, 0.0, arm.height_m])
             b = radial * r1 + np.array([0.0, 0.0, arm.height_m])
             _vehicle_geom(frame, platform=True, name=_name(arm.name, "tube"),
-                          type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[*a, *b], size=[ARM_TUBE_RADIUS_M, 0, 0],
+                          type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[*a, *b], size=[geo.arm_tube_radius_m, 0, 0],
                           rgba=[0.3, 0.3, 0.3, 1])
-            supports.append(_support_capsule(a, b, ARM_TUBE_RADIUS_M))
+            supports.append(_support_capsule(a, b, geo.arm_tube_radius_m))
 
         parent = frame
         for k, joint in enumerate(arm.joints):
@@ -359,10 +404,10 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
         rotor = arm.rotor
         radius = 0.5 * rotor.diameter_m
         _vehicle_geom(last, platform=False, name=_name(arm.name, "disc"),
-                      type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[radius, PROPELLER_DISC_HALF_HEIGHT_M, 0],
+                      type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[radius, geo.propeller_disc_half_height_m, 0],
                       rgba=[0.6, 0.6, 0.9, 0.3])
         # At zero joint angles the spin axis is z_A = z_B.
-        supports.append(_support_disc(p, arm.R_BA[:, 2], radius, PROPELLER_DISC_HALF_HEIGHT_M))
+        supports.append(_support_disc(p, arm.R_BA[:, 2], radius, geo.propeller_disc_half_height_m))
 
         inertia = np.asarray(rotor.link.inertia_kg_m2) + bell_inertia_B(vehicle, i)
         prop = last.add_body(name=_name(arm.name, "propeller"), explicitinertial=True, mass=rotor.link.mass_kg,
@@ -395,7 +440,7 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
         return max(f(np.asarray(u, dtype=float)) for f in supports)
 
     if options.platform:
-        ph = np.array(PLATFORM_HALF_SIZE_M)
+        ph = np.array(LAB.platform_half_size_m)
         top = p0[2] - reach((0.0, 0.0, -1.0))
         spec.worldbody.add_geom(name="platform", type=mujoco.mjtGeom.mjGEOM_BOX, size=ph.tolist(),
                                 pos=[p0[0], p0[1], top - ph[2]], contype=PLATFORM_BIT, conaffinity=0,
