@@ -62,7 +62,7 @@ def test_mass_properties_equal_the_vehicle_file(vehicle, offset_masses):
         data.qpos[ix.joint_qpos] = angles
         mujoco.mj_forward(model, data)
         mass, com, inertia = _whole_body(model, data, np.arange(1, model.nbody))
-        lumped = lumped_mass_properties(vehicle, joint_angles_rad=angles, include_offset_masses=offset_masses)
+        lumped = lumped_mass_properties(vehicle, joint_angles_rad=angles, offset_masses=offset_masses)
         assert mass == pytest.approx(vehicle.mass_kg, rel=1e-14)
         assert model.body_subtreemass[ix.frame_body] == pytest.approx(vehicle.mass_kg, rel=1e-14)
         # B starts at the world origin with identity attitude, so world = body frame here.

@@ -25,7 +25,7 @@ G = HighLevelGains.table_5_1()
 def test_model_does_not_know_the_myrio_offset(vehicle, model):
     assert model.mass_kg == pytest.approx(vehicle.mass_kg)
     np.testing.assert_allclose(model.com_B_m, 0, atol=1e-12)
-    knows = controller_model(vehicle, knows_offset_masses=True)
+    knows = controller_model(vehicle, offset_masses=True)
     assert np.linalg.norm(knows.com_B_m) > 1e-3
 
 
@@ -78,7 +78,7 @@ def test_attitude_law_terms(model):
 
 
 def test_attitude_law_gravity_term_with_known_offset(vehicle):
-    knows = controller_model(vehicle, knows_offset_masses=True)
+    knows = controller_model(vehicle, offset_masses=True)
     R = np.eye(3)
     u, _ = attitude_law(R, np.zeros(3), R, np.zeros(3), np.zeros(3), gains=G.attitude, model=knows, dt_s=0.01)
     tau_g = np.cross(knows.com_B_m, [0, 0, -knows.mass_kg * 9.81])

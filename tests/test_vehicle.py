@@ -91,7 +91,7 @@ def test_myrio_offset_gives_plus_roll_minus_pitch_bias(vehicle):
     # Gravity torque about B of the offset centre of mass, body level: c × (0, 0, -m g).
     tau = np.cross(mp.com_B_m, [0, 0, -mp.mass_kg * 9.81])
     assert tau[0] > 0 and tau[1] < 0
-    centred = lumped_mass_properties(vehicle, include_offset_masses=False)
+    centred = lumped_mass_properties(vehicle, offset_masses=False)
     np.testing.assert_allclose(centred.com_B_m, 0, atol=1e-12)
     # Lumped inertia: symmetric vehicle, roll = pitch, and arms at D dominate.
     I = centred.inertia_origin_B_kg_m2

@@ -100,9 +100,10 @@ class ControllerModel:
         object.__setattr__(self, "com_skew_T", skew(np.asarray(self.com_B_m, float)).T)
 
 
-def controller_model(vehicle: Vehicle, *, knows_offset_masses: bool = False) -> ControllerModel:
-    """Return the controller's model of ``vehicle``; by default it does not know the MyRIO offset."""
-    mp = lumped_mass_properties(vehicle, include_offset_masses=knows_offset_masses)
+def controller_model(vehicle: Vehicle, *, offset_masses: bool = False) -> ControllerModel:
+    """Return the controller's model of ``vehicle``; by default it does not know the MyRIO offset (it puts the
+    offset masses at B, see :class:`~twisttilt.vehicle.params.PointMass`)."""
+    mp = lumped_mass_properties(vehicle, offset_masses=offset_masses)
     return ControllerModel(
         mass_kg=mp.mass_kg, inertia_B_kg_m2=mp.inertia_origin_B_kg_m2, com_B_m=mp.com_B_m,
         gravity_m_s2=vehicle.gravity_m_s2,

@@ -83,13 +83,13 @@ class ControllerParams:
 
 def controller_params(
     vehicle: Vehicle, *, scheme: Scheme | str, dt_s: float = 0.01, gains: HighLevelGains | None = None,
-    knows_offset_masses: bool = False,
+    offset_masses: bool = False,
 ) -> ControllerParams:
     """Return the constants of a scheme for ``vehicle`` (Table 5.1 gains unless given)."""
     return ControllerParams(
         scheme=Scheme(scheme),
         gains=gains or HighLevelGains.table_5_1(),
-        model=controller_model(vehicle, knows_offset_masses=knows_offset_masses),
+        model=controller_model(vehicle, offset_masses=offset_masses),
         allocation=allocation_model(vehicle),
         dt_s=dt_s,
     )

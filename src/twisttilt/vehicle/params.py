@@ -276,7 +276,17 @@ class Arm:
 
 @dataclass(frozen=True, slots=True)
 class PointMass:
-    """A part fixed to the body whose inertia is already lumped into the body's (e.g. the MyRIO)."""
+    """A part fixed to the body whose inertia is already lumped into the body's (e.g. the MyRIO).
+
+    One switch, under one name, says whether a model puts these masses at ``position_m`` (``offset_masses=True``)
+    or at the B origin (``False``): :func:`lumped_mass_properties`, the design model (``design_plant``,
+    ``RunConfig.offset_masses``), the multibody model (``Effects.offset_masses``, ``MultibodyOptions``) and the
+    controller's own model (``controller_model`` and ``controller_params``, ``offset_masses=...``).
+    Its default differs by model, because each default is what that model has always flown:
+    the design model **centred** (False: Gerber's design model has the centre of mass at B), the multibody model
+    **off centre** (True: the vehicle as built), the controller's model **centred** (False: it never knows the
+    MyRIO offset, which is what the integrators of section 6.3 cancel).
+    """
 
     name: str
     mass_kg: float
@@ -443,19 +453,19 @@ def _inertia_tensor_in_B(link: Inertial, R_B: np.ndarray, p_B: np.ndarray) -> tu
 
 
 def lumped_mass_properties(
-    vehicle: Vehicle, *, joint_angles_rad: np.ndarray | None = None, include_offset_masses: bool = True
+    vehicle: Vehicle, *, joint_angles_rad: np.ndarray | None = None, offset_masses: bool = True
 ) -> MassProperties:
     """Return the lumped mass properties with every joint at ``joint_angles_rad`` (default 0).
 
     Offset masses (the MyRIO) contribute mass at their position but no inertia: Table 2.1 lumps the
-    MyRIO's inertia into the body's. With ``include_offset_masses=False`` they are placed at the B origin
-    (the "no MyRIO offset" ablation and the controller's own model).
+    MyRIO's inertia into the body's. With ``offset_masses=False`` they are placed at the B origin
+    (the "no MyRIO offset" ablation and the controller's own model); see :class:`PointMass` for the switch.
     """
     parts: list[tuple[float, np.ndarray, np.ndarray]] = []
     body = vehicle.body
     parts.append((body.mass_kg, np.asarray(body.com_m, float), np.diag(body.inertia_kg_m2)))
     for pm in vehicle.offset_masses:
-        pos = np.asarray(pm.position_m, float) if include_offset_masses else np.zeros(3)
+        pos = np.asarray(pm.position_m, float) if offset_masses else np.zeros(3)
         parts.append((pm.mass_kg, pos, np.zeros((3, 3))))
     for i, arm in enumerate(vehicle.arms):
         R = arm.R_BA

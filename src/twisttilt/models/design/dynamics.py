@@ -81,7 +81,7 @@ def design_plant(vehicle: Vehicle, *, offset_masses: bool = False) -> DesignPlan
     model, which has the centre of mass at B)."""
     from twisttilt.models.wrench import wrench_matrix
 
-    mp = lumped_mass_properties(vehicle, include_offset_masses=offset_masses)
+    mp = lumped_mass_properties(vehicle, offset_masses=offset_masses)
     return DesignPlant(
         arms=vehicle.arrays(),
         mass_kg=mp.mass_kg,
