@@ -4,6 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+LOW_LEVEL_HZ = 500
+"""Rate of the vehicle's low level, below the plant/controller interface: the MyRIO's joint position loops
+(Table 5.2, on the encoder angles) and the ESC commands (DESIGN.md §7). Written once; a bench file is sampled
+at it."""
+
 
 @dataclass(frozen=True, slots=True)
 class Rates:

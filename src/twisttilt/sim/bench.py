@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from twisttilt.clock import Rates
+from twisttilt.clock import LOW_LEVEL_HZ, Rates
 from twisttilt.scenarios import Scenario, ScenarioError
 from twisttilt.sim.log import Log
 from twisttilt.sim.loop import RunConfig, RunResult
@@ -13,7 +13,7 @@ from twisttilt.vehicle.params import Vehicle
 
 
 def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *,
-              low_level_hz: int = 500) -> RunResult:
+              low_level_hz: int = LOW_LEVEL_HZ) -> RunResult:
     """Return the :class:`RunResult` of a single-arm bench scenario, logged at the 500 Hz low-level rate.
 
     The first arm of ``vehicle`` is mounted on the bench. The propeller starts at its commanded speed

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twisttilt.clock import LOW_LEVEL_HZ
 from twisttilt.models import actuators as act
 from twisttilt.rotations import AXIS_INDEX, axis_rotation
 from twisttilt.sysid.csvio import write_bench_csv
@@ -58,7 +59,7 @@ _UNITS = {
     "stribeck_velocity_rad_s": "rad/s",
 }
 
-CONTROL_DT_S = 0.002
+CONTROL_DT_S = 1.0 / LOW_LEVEL_HZ
 """Sample period of the bench files and of the single-joint model: the MyRIO's 500 Hz loop."""
 REST_S = 0.3
 """An episode starts after at least this long at 0 V (the joint is then at rest; see the module docstring)."""
@@ -325,7 +326,7 @@ def friction_experiment_volts(*, dt_s: float = CONTROL_DT_S, rest_s: float = 0.5
 
 
 def open_loop_bench(
-    vehicle: Vehicle, volts_V, *, joint: str = "beta", physics_hz: int = 1000, low_level_hz: int = 500
+    vehicle: Vehicle, volts_V, *, joint: str = "beta", physics_hz: int = 1000, low_level_hz: int = LOW_LEVEL_HZ
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return (time ``(K,)`` s, true joint angle ``(K,)`` rad) of the MuJoCo single-arm bench driven open loop.
 

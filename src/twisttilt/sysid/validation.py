@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twisttilt.clock import LOW_LEVEL_HZ
 from twisttilt.files import write_atomic
 from twisttilt.models import actuators as act
 from twisttilt.scenarios import BenchSpec, JointSetpoint, Scenario, load_scenario
@@ -32,7 +33,7 @@ from twisttilt.sysid.formats import BenchFormat
 from twisttilt.sysid.result import BenchDataError
 from twisttilt.vehicle.params import Vehicle
 
-CONTROL_DT_S = 0.002
+CONTROL_DT_S = 1.0 / LOW_LEVEL_HZ
 """Sample period of the bench runs: the 500 Hz joint loops (:func:`fly_bench` logs at that rate)."""
 JOINTS = ("alpha", "beta")
 """The joints of the single-arm bench files (the arm's chain, as in the vehicle file)."""

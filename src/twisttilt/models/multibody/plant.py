@@ -26,7 +26,7 @@ import mujoco.batch
 import numba
 import numpy as np
 
-from twisttilt.clock import Rates
+from twisttilt.clock import LOW_LEVEL_HZ, Rates
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.models import actuators as act
 from twisttilt.models import kernels as ll
@@ -144,7 +144,7 @@ class MultibodyPlant:
     def __init__(
         self, vehicles: Sequence[Vehicle], *, rates: Rates, initial_poses: np.ndarray, effects: Effects,
         seeds: Sequence[int], platform: bool = False, enclosure: bool = False, single_arm: bool = False,
-        low_level_hz: int = 500, derivative_filter_s: float | None = None,
+        low_level_hz: int = LOW_LEVEL_HZ, derivative_filter_s: float | None = None,
         sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0, nominal_vehicle: Vehicle | None = None,
         integrator: str = "RK4",
     ) -> None:
@@ -583,7 +583,7 @@ class MultibodyBackend:
 
     def __init__(
         self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
-        platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
+        platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = LOW_LEVEL_HZ,
         derivative_filter_s: float | None = None, sensor_noise_scale: float = 1.0,
         nominal_vehicle: Vehicle | None = None, integrator: str = "RK4",
     ) -> None:
