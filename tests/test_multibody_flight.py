@@ -109,7 +109,7 @@ def test_six_input_flies_with_every_effect_on(vehicle, scenario):
 @pytest.mark.parametrize("scenario", ["hover", "composite-40s"])
 def test_twelve_input_flies_with_every_effect_on(vehicle, scenario):
     """The 12-input scheme yaws through α: it flies only because the α loop (Table 5.2 read per degree, see
-    actuators.TABLE_5_2_PER_RAD) lags Table 5.1's lightly damped yaw loop by ~2°, not ~18° (per radian)."""
+    vehicle.loader.PER_DEGREE_TO_PER_RAD) lags Table 5.1's lightly damped yaw loop by ~2°, not ~18° (per radian)."""
     r = fly(vehicle, load_scenario(scenario), RunConfig(fidelity="multibody", scheme="12-input", seed=1))
     assert r.completed, r.failure
     m = tracking_metrics(r.log.to_frame())["rms_error"]

@@ -38,7 +38,7 @@ from twisttilt.models.multibody.builder import (  # noqa: E402
 )
 
 # The test-side bench servo: Table 5.2's numbers (P, I, D) for alpha and beta read per radian (volts per rad),
-# 57x softer than the product's loop (actuators.TABLE_5_2_PER_RAD reads them per degree). These tests check
+# 57x softer than the product's loop (vehicle.loader.PER_DEGREE_TO_PER_RAD reads them per degree). These tests check
 # physics (precession torques, conservation, integrators), and the soft servo makes the couplings degrees
 # large; the product's loop on the bench is tested in test_multibody_flight.py.
 SOFT_PID_V_PER_RAD = np.array([[6.5, 6.5, 0.09], [18.0, 4.0, 0.3]])
