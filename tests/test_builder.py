@@ -17,7 +17,6 @@ from twisttilt.models.multibody.builder import (  # noqa: E402
     ENCLOSURE_LABELS,
     ENCLOSURE_TRAVEL_XY_M,
     ENCLOSURE_TRAVEL_Z_M,
-    SENSOR_SITES_B_M,
     MultibodyOptions,
     bell_inertia_tensors_B,
     build_model,
@@ -124,7 +123,8 @@ def test_rotor_site_z_is_the_thrust_direction_and_sites_sit_where_stated(vehicle
                 np.testing.assert_allclose(data.site_xpos[site], p + R_WB @ arm.p_BA_m, atol=1e-12)
             np.testing.assert_allclose(data.site_xpos[ix.origin_site], p, atol=1e-12)
             for k, s in enumerate(ix.sensor_sites):
-                np.testing.assert_allclose(data.site_xpos[s], p + R_WB @ np.array(SENSOR_SITES_B_M[k]), atol=1e-12)
+                mount = np.array(vehicle.pose_sensors.mount_B_m[k])
+                np.testing.assert_allclose(data.site_xpos[s], p + R_WB @ mount, atol=1e-12)
 
 
 def test_collision_geometry_and_lab_are_data(vehicle):
@@ -146,12 +146,17 @@ def test_collision_geometry_and_lab_are_data(vehicle):
         collision_geometry(dataclasses.replace(vehicle, collision=None))
 
 
-def test_sensor_sites_are_the_mounts_the_sensor_model_uses():
-    """One mount value per sensor: the builder's sites, the sensor model's defaults and the shipped suite agree."""
+def test_sensor_sites_are_the_mounts_the_sensor_model_uses(vehicle):
+    """One mount value per sensor: the vehicle's suite places the sites, and is the sensor model's default suite."""
+    from twisttilt.models.multibody.builder import pose_sensor_suite
     from twisttilt.models.sensors import SensorParams
     from twisttilt.vehicle import load_pose_sensors
 
-    assert SENSOR_SITES_B_M == SensorParams().mount_B_m == load_pose_sensors().mount_B_m
+    model, ix = build_model(vehicle)
+    np.testing.assert_array_equal(model.site_pos[ix.sensor_sites], vehicle.pose_sensors.mount_B_m)
+    assert vehicle.pose_sensors.mount_B_m == SensorParams().mount_B_m == load_pose_sensors().mount_B_m
+    with pytest.raises(ValueError, match="names no pose_sensors suite"):
+        pose_sensor_suite(dataclasses.replace(vehicle, pose_sensors=None))
 
 
 def test_propeller_joint_spins_the_right_way(vehicle):

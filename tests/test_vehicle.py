@@ -173,6 +173,19 @@ def test_pose_sensor_suite_is_data_with_one_mount_per_sensor():
     assert suite.attitude_noise_std_rad == math.radians(0.2) and suite.gyro_noise_std_rad_s == math.radians(0.5)
 
 
+def test_the_vehicle_names_its_pose_sensors(vehicle, tmp_path):
+    assert vehicle.pose_sensors == load_pose_sensors("crazyflie-lighthouse")
+    text = vehicle_path("twist-tilt-quad").read_text()
+    (tmp_path / "mine.toml").write_text(Path(vehicle.pose_sensors.source).read_text().replace(
+        "value = [0.10606601717798211, -0.10606601717798211, 0.04]", "value = [0.1, -0.1, 0.05]"))
+    p = tmp_path / "v.toml"
+    p.write_text(text.replace('pose_sensors = "crazyflie-lighthouse"', 'pose_sensors = "mine.toml"'))
+    assert load_vehicle(p).pose_sensors.mount_B_m[0] == (0.1, -0.1, 0.05)  # relative to the vehicle file
+    p.write_text(text.replace('pose_sensors = "crazyflie-lighthouse"', 'pose_sensors = "nope"'))
+    with pytest.raises(VehicleFileError, match=rf"{p}: key 'pose_sensors': unknown pose-sensor suite 'nope'"):
+        load_vehicle(p)
+
+
 def test_bad_pose_sensor_file_names_file_and_key(tmp_path):
     text = Path(load_pose_sensors().source).read_text()
     p = tmp_path / "s.toml"

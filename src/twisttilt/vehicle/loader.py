@@ -192,7 +192,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     doc = read_toml(path, kind="vehicle", error=VehicleFileError)
     r = TableReader(path, error=VehicleFileError)
     r.only(doc, {"schema", "name", "description", "environment", "body", "offset_masses", "motors", "supply",
-                 "arm_types", "arms", "collision"}, "")
+                 "arm_types", "arms", "collision", "pose_sensors"}, "")
     if doc.get("schema") != 1:
         raise r.fail("schema", f"expected 1, got {doc.get('schema')!r}")
     name = r.string(doc, "name", "")
@@ -254,6 +254,16 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
                                                   unit="m"),
         )
 
+    pose_sensors = None
+    if "pose_sensors" in doc:
+        # A built-in suite's name, or a .toml path (relative to this file's folder).
+        ref = Path(r.string(doc, "pose_sensors", ""))
+        target = path.parent / ref if ref.suffix == ".toml" and not ref.is_absolute() else ref
+        try:
+            pose_sensors = load_pose_sensors(target if ref.suffix == ".toml" else str(ref))
+        except VehicleFileError as e:
+            raise r.fail("pose_sensors", str(e)) from None
+
     types = r.table(doc, "arm_types", "")
     arms_raw = doc.get("arms")
     if not isinstance(arms_raw, list) or not arms_raw:
@@ -277,7 +287,8 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     try:
         return Vehicle(
             name=name, body=body, offset_masses=tuple(offset_masses), arms=tuple(arms), gravity_m_s2=gravity,
-            supply=supply, collision=collision, provenance=dict(r.provenance), source=str(path),
+            supply=supply, collision=collision, pose_sensors=pose_sensors, provenance=dict(r.provenance),
+            source=str(path),
         )
     except VehicleError as e:
         raise VehicleFileError(f"{path}: {e}") from None

@@ -378,6 +378,7 @@ class Vehicle:
     gravity_m_s2: float
     supply: Supply | None = None
     collision: CollisionGeometry | None = None  # the multibody model needs it; the design model does not
+    pose_sensors: PoseSensorSuite | None = None  # likewise (the file names its suite)
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     source: str = field(default="<memory>", compare=False)
 

@@ -62,9 +62,9 @@ Modelling choices (all stated once here):
   placed where the vehicle's collision geometry, at its initial pose and zero joint angles, touches them after
   B has travelled 0.12 m in ±x/±y, and the ceiling where it touches after 1 m of climb.
 * **Fixed arms** (an empty joint chain): the rotor hangs on a massless jointless mount body at the rotor centre.
-* **Pose sensors** (section 6.1, Fig. 2.7): two Crazyflies on opposite connector plates, a site each at the
-  mounts of the shipped sensor suite (:data:`SENSOR_SITES_B_M`, values and sources in
-  ``vehicle/data/sensors/crazyflie-lighthouse.toml``).
+* **Pose sensors** (section 6.1, Fig. 2.7): a site per sensor of the vehicle's suite (:func:`pose_sensor_suite`;
+  the shipped vehicle names ``vehicle/data/sensors/crazyflie-lighthouse.toml``: two Crazyflies on opposite
+  connector plates), at the mounts the sensor model uses too.
 """
 
 from __future__ import annotations
@@ -79,9 +79,8 @@ import mujoco
 import numpy as np
 
 from twisttilt.files import TableReader, read_toml
-from twisttilt.models.sensors import SHIPPED_SUITE
 from twisttilt.rotations import axis_rotation, mat2quat_wxyz
-from twisttilt.vehicle.params import CollisionGeometry, Vehicle
+from twisttilt.vehicle.params import CollisionGeometry, PoseSensorSuite, Vehicle
 
 PLATFORM_BIT = 2
 """``contype`` of the takeoff platform; in the ``conaffinity`` of the frame geoms."""
@@ -132,9 +131,6 @@ ENCLOSURE_TRAVEL_XY_M = LAB.enclosure_travel_xy_m
 """Travel of B in ±x and ±y before the enclosure is touched (dissertation section 6.2)."""
 ENCLOSURE_TRAVEL_Z_M = LAB.enclosure_travel_z_m
 """Climb of B before the ceiling is touched (dissertation section 6.2)."""
-SENSOR_SITES_B_M = SHIPPED_SUITE.mount_B_m
-"""Positions in B of the pose-sensor sites: the mounts of the shipped sensor suite, the one value the sensor model
-(:class:`~twisttilt.models.sensors.SensorParams`) uses too."""
 RK4_FILTER_MAX_STEP_PER_TAU = 2.5
 """Under RK4 the inductance lag uses ``filter`` while timestep ≤ this × τ (RK4's real stability limit is 2.78)."""
 ENCLOSURE_LABELS = ("x+", "x-", "y+", "y-", "z")
@@ -321,6 +317,14 @@ def collision_geometry(vehicle: Vehicle) -> CollisionGeometry:
     return vehicle.collision
 
 
+def pose_sensor_suite(vehicle: Vehicle) -> PoseSensorSuite:
+    """Return the vehicle's pose sensors (its file's ``pose_sensors`` suite); without them it is an error."""
+    if vehicle.pose_sensors is None:
+        raise ValueError(f"vehicle {vehicle.name} ({vehicle.source}) names no pose_sensors suite: the multibody "
+                         "model needs the sensors' mounts, noise and latency")
+    return vehicle.pose_sensors
+
+
 def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions()) -> mujoco.MjSpec:
     """Return the ``MjSpec`` of the multibody model of ``vehicle`` (see the module docstring)."""
     spec = mujoco.MjSpec()
@@ -342,7 +346,7 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
     if not options.single_arm:
         frame.add_freejoint(name="root")
     frame.add_site(name="B", pos=[0.0, 0.0, 0.0], size=[0.01, 0, 0])
-    for k, pos in enumerate(SENSOR_SITES_B_M):
+    for k, pos in enumerate(pose_sensor_suite(vehicle).mount_B_m):
         frame.add_site(name=f"sensor{k + 1}", pos=list(pos), size=[0.015, 0, 0], rgba=[0.1, 0.8, 0.1, 1])
     for pm in vehicle.offset_masses:
         pos = list(pm.position_m) if options.offset_masses else [0.0, 0.0, 0.0]
@@ -528,7 +532,8 @@ def model_index(
         prop_actuator=pact,
         thrust_actuator=tact,
         thrust_site=tsite,
-        sensor_sites=np.array([_id(model, O.mjOBJ_SITE, f"sensor{k + 1}") for k in range(len(SENSOR_SITES_B_M))]),
+        sensor_sites=np.array([_id(model, O.mjOBJ_SITE, f"sensor{k + 1}")
+                               for k in range(len(pose_sensor_suite(vehicle).sensors))]),
         origin_site=_id(model, O.mjOBJ_SITE, "B"),
         frame_body=_id(model, O.mjOBJ_BODY, "frame"),
         offset_mass_bodies=np.array([_id(model, O.mjOBJ_BODY, pm.name) for pm in vehicle.offset_masses],

@@ -33,11 +33,11 @@ from twisttilt.models import kernels as ll
 from twisttilt.models.effects import Effects
 from twisttilt.models.multibody.builder import (
     ENCLOSURE_LABELS,
-    SENSOR_SITES_B_M,
     ModelIndex,
     MultibodyOptions,
     build_model,
     enclosure_side_touched,
+    pose_sensor_suite,
 )
 from twisttilt.models.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
 from twisttilt.models.signals import Command, Measurement
@@ -276,8 +276,8 @@ class MultibodyPlant:
         self.failures: list[str | None] = [None] * n
         self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
-        self.sensor_params = SensorParams(
-            mount_B_m=SENSOR_SITES_B_M, noise=effects.sensor_noise, latency=effects.latency,
+        self.sensor_params = SensorParams.from_suite(
+            pose_sensor_suite(self.vehicle), noise=effects.sensor_noise, latency=effects.latency,
             dropouts=effects.dropouts,
         )
         self.noise_scale = None if np.all(noise_scale == 1.0) else noise_scale
