@@ -242,7 +242,7 @@ def _simulate(motors, *, ref, T, gains=None, hold_until=0.0, sensor=None, actuat
     between control ticks (the voltage is held). α starts in equilibrium against gravity (integrator
     preloaded with the holding voltage). Before ``hold_until`` the joints are blocked at 0.
     """
-    gains = gains or JointLoopGains.of_joints(CHAIN)
+    gains = gains or JointLoopGains.of_joints(CHAIN, derivative_filter_s=0.0)
     J, B, K, load = _plant(motors)
     rail = motors["alpha"].supply_V
     Phi, Gam = _zoh(J, B, DT)
@@ -278,7 +278,7 @@ def _continuous_step(motors, kind, T):
     """Reference: eq. 4.16 with the continuous PID (derivative on the measurement), scipy's step response."""
     J, B, K, _ = _plant(motors)
     i = JOINT_KINDS.index(kind)
-    g = JointLoopGains.of_joints(CHAIN[JOINT_KINDS.index(kind)])
+    g = JointLoopGains.of_joints(CHAIN[JOINT_KINDS.index(kind)], derivative_filter_s=0.0)
     num = [K[i] * g.kp, K[i] * g.ki]
     den = [J[i], B[i] + K[i] * g.kd, K[i] * g.kp, K[i] * g.ki]
     t = np.linspace(0.0, T, 20001)
@@ -349,7 +349,7 @@ def test_the_beta_loop_needs_the_reflected_rotor_inertia_at_500_hz(joint_motors)
     on the exact ZOH plant) shows the same: it settles with the file's rotor, and with a quarter of the rotor
     inertia it oscillates until the 7.4 V rail bounds it (a limit cycle, not a motor).
     """
-    gains = JointLoopGains.of_joints(CHAIN[1])
+    gains = JointLoopGains.of_joints(CHAIN[1], derivative_filter_s=0.0)
     small = math.radians(0.2)
     radii = {}
     for label, k in (("file", 1.0), ("quarter rotor", 0.25)):
@@ -404,7 +404,7 @@ def test_anti_windup_after_a_long_saturation(joint_motors):
     np.testing.assert_allclose(np.abs(v_blk[k0 - 250 : k0 - 1]), rail)  # saturated while blocked
 
     # a windup-prone reference controller: the same PID, saturated output, but an unclamped integral
-    g = JointLoopGains.of_joints(CHAIN)
+    g = JointLoopGains.of_joints(CHAIN, derivative_filter_s=0.0)
 
     def naive(r, y, s):
         e = r - y
@@ -427,7 +427,7 @@ def test_anti_windup_after_a_long_saturation(joint_motors):
 
 
 def test_joint_loop_saturation_and_derivative_on_measurement():
-    g = JointLoopGains.of_joints(CHAIN)
+    g = JointLoopGains.of_joints(CHAIN, derivative_filter_s=0.0)
     rng = np.random.default_rng(1)
     ref = rng.uniform(-10, 10, (50, 4, 2))
     y = rng.uniform(-10, 10, (50, 4, 2))

@@ -51,12 +51,15 @@ def test_table_5_2_is_each_joints_loop_keyed_by_its_place_in_the_chain(vehicle):
     for arm in vehicle.arms:
         for k, (joint, (p, i, d)) in enumerate(zip(arm.joints, printed, strict=True)):
             assert (joint.loop.kp_V_rad, joint.loop.ki_V_rad_s, joint.loop.kd_V_s_rad) == (p * u, i * u, d * u)
-            assert joint.loop.integral_limit_V == 3.0
+            assert joint.loop.integral_limit_V == 3.0 and joint.loop.derivative_filter_s == 0.004
             prefix = f"arm_types.twist-tilt.joints[{k}].loop."
             assert all(vehicle.provenance[prefix + key].startswith("dissertation Table 5.2")
                        for key in ("kp_V_deg", "ki_V_deg_s", "kd_V_s_deg"))
-    g = JointLoopGains.of_joints([a.joints for a in vehicle.arms], derivative_filter_s=0.004)
+    g = JointLoopGains.of_joints([a.joints for a in vehicle.arms])
     assert g.kp.shape == g.derivative_filter_s.shape == (4, 2)
+    np.testing.assert_array_equal(g.derivative_filter_s, 0.004)  # each joint's own filter ...
+    np.testing.assert_array_equal(JointLoopGains.of_joints(vehicle.arms[0].joints, derivative_filter_s=0.0)
+                                  .derivative_filter_s, [0.0, 0.0])  # ... unless one is given for all
     np.testing.assert_array_equal(g.kd[2], [0.09 * u, 0.3 * u])
     # A renamed joint keeps its loop: nothing is looked up by the names alpha/beta.
     renamed = dataclasses.replace(vehicle.arms[0].joints[1], name="tilt")

@@ -130,13 +130,14 @@ def _loop(r: TableReader, tbl: dict, where: str) -> JointLoop | None:
         return None
     lt = r.table(tbl, "loop", where)
     lw = f"{where}loop."
-    r.only(lt, {"kp_V_deg", "ki_V_deg_s", "kd_V_s_deg", "integral_limit_V"}, lw)
+    r.only(lt, {"kp_V_deg", "ki_V_deg_s", "kd_V_s_deg", "integral_limit_V", "derivative_filter_s"}, lw)
     u = PER_DEGREE_TO_PER_RAD
     return JointLoop(
         kp_V_rad=r.number(lt, "kp_V_deg", lw, lo=0, hi=1e4, unit="V/deg") * u,
         ki_V_rad_s=r.number(lt, "ki_V_deg_s", lw, lo=0, hi=1e4, unit="V/(deg·s)") * u,
         kd_V_s_rad=r.number(lt, "kd_V_s_deg", lw, lo=0, hi=1e4, unit="V·s/deg") * u,
         integral_limit_V=r.number(lt, "integral_limit_V", lw, lo=0, lo_open=True, hi=1e3, unit="V"),
+        derivative_filter_s=r.number(lt, "derivative_filter_s", lw, lo=0, hi=10, unit="s"),
     )
 
 

@@ -143,16 +143,18 @@ class JointLoop:
     The loops run at 500 Hz on the vehicle's MyRIO, below the plant/controller interface (a command is a set of
     joint-angle set-points), so they are part of the vehicle's description, read from its file. SI units:
     ``kp_V_rad`` in V/rad, ``ki_V_rad_s`` in V/(rad·s), ``kd_V_s_rad`` in V·s/rad; ``integral_limit_V`` bounds
-    the integral term in volts (a second anti-windup guard inside the rail).
+    the integral term in volts (a second anti-windup guard inside the rail); ``derivative_filter_s`` is the time
+    constant of the first-order low-pass on the measured-angle derivative (0: the raw backward difference).
     """
 
     kp_V_rad: float
     ki_V_rad_s: float
     kd_V_s_rad: float
     integral_limit_V: float
+    derivative_filter_s: float = 0.0
 
     def __post_init__(self) -> None:
-        for f in ("kp_V_rad", "ki_V_rad_s", "kd_V_s_rad"):
+        for f in ("kp_V_rad", "ki_V_rad_s", "kd_V_s_rad", "derivative_filter_s"):
             v = getattr(self, f)
             _check(math.isfinite(v) and v >= 0, "joint loop", f"{f} must be a finite number ≥ 0, got {v!r}")
         _check(self.integral_limit_V > 0, "joint loop", f"integral_limit_V must be > 0, got {self.integral_limit_V}")
@@ -201,12 +203,13 @@ class JointLoopGains:
             object.__setattr__(self, name, a)
 
     @classmethod
-    def of_joints(cls, joints, *, derivative_filter_s: float = 0.0) -> JointLoopGains:
+    def of_joints(cls, joints, *, derivative_filter_s: float | None = None) -> JointLoopGains:
         """Return the loops of ``joints`` stacked: a :class:`Joint` gives 0-d arrays, nested sequences of joints
         (an arm's chain, the arms of a vehicle) arrays of the nesting's shape, e.g. ``(n_arms, n_joints)``.
 
         The gains are each joint's own :attr:`Joint.loop` (keyed by the joint's place in its chain, not by
-        its name). A joint without a loop is a :class:`VehicleError`.
+        its name); ``derivative_filter_s`` replaces every loop's filter time constant when given (0: the raw
+        derivative of the law as printed). A joint without a loop is a :class:`VehicleError`.
         """
 
         def each(js, f):
@@ -216,11 +219,15 @@ class JointLoopGains:
             return [each(j, f) for j in js]
 
         kp = np.array(each(joints, lambda lp: lp.kp_V_rad), dtype=float)
+        if derivative_filter_s is None:
+            filt = np.array(each(joints, lambda lp: lp.derivative_filter_s), dtype=float)
+        else:
+            filt = np.broadcast_to(np.asarray(derivative_filter_s, dtype=float), kp.shape)
         return cls(
             kp=kp, ki=np.array(each(joints, lambda lp: lp.ki_V_rad_s), dtype=float),
             kd=np.array(each(joints, lambda lp: lp.kd_V_s_rad), dtype=float),
             integral_limit_V=np.array(each(joints, lambda lp: lp.integral_limit_V), dtype=float),
-            derivative_filter_s=np.broadcast_to(np.asarray(derivative_filter_s, dtype=float), kp.shape),
+            derivative_filter_s=filt,
         )
 
 

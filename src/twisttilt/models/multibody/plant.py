@@ -48,10 +48,6 @@ from twisttilt.vehicle.params import JointLoopGains, Vehicle
 MAX_STALE_TICKS = 50
 """A run fails when both pose sensors have been silent this many 100 Hz ticks (0.5 s)."""
 
-DERIVATIVE_FILTER_S = 0.004
-"""Low-pass on the joint loops' measured rate (assumed): one encoder count per 2 ms tick would otherwise kick
-the stiff Table 5.2 D term by volts."""
-
 _TWO_PI = 2.0 * np.pi
 _N_WARNINGS = int(mujoco.mjtWarning.mjNWARNING)
 
@@ -245,9 +241,8 @@ class MultibodyPlant:
         self.esc_nominal_V = np.array([v.supply.nominal_V for v in esc])
 
         # Table 5.2: each joint's loop from the vehicle (the first vehicle's: the MyRIO runs the same loops on every
-        # vehicle of a batch), stacked to the (n_arms, n_joints) batch.
-        filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
-        self.loop_gains = JointLoopGains.of_joints([a.joints for a in arms], derivative_filter_s=filt)
+        # vehicle of a batch), stacked to the (n_arms, n_joints) batch; derivative_filter_s overrides their filter.
+        self.loop_gains = JointLoopGains.of_joints([a.joints for a in arms], derivative_filter_s=derivative_filter_s)
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
         b.forward()
