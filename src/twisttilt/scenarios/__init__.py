@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twisttilt.files import builtin_names, read_toml, resolve
+from twisttilt.files import TableReader, builtin_names, read_toml, resolve
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 _SETPOINT_KEYS = {"x_m": 0, "y_m": 1, "z_m": 2, "roll_deg": 3, "pitch_deg": 4, "yaw_deg": 5}
@@ -135,9 +135,7 @@ def _number(tbl: dict, key: str, where: str, path: Path, *, lo: float = -math.in
 
 
 def _only(tbl: dict, allowed: set[str], where: str, path: Path) -> None:
-    extra = sorted(set(tbl) - allowed)
-    if extra:
-        raise ScenarioError(f"{path}: key '{where}{extra[0]}': unknown key; expected one of {sorted(allowed)}")
+    TableReader(path, error=ScenarioError).only(tbl, allowed, where)
 
 
 def _setpoint_time(sp: dict, where: str, path: Path, *, duration: float, previous_s: float) -> float:
