@@ -83,7 +83,8 @@ def _probability(name: str, v: float) -> None:
 
 SHIPPED_SUITE = load_pose_sensors()
 """The shipped pose-sensor suite (``vehicle/data/sensors/crazyflie-lighthouse.toml``): the defaults of
-:class:`SensorParams`, every value with its source there. Its mounts are also the multibody model's sensor sites."""
+:class:`SensorParams`, every value with its source there. The multibody plant uses its vehicle's suite
+(:attr:`~twisttilt.vehicle.params.Vehicle.pose_sensors`), which for the shipped vehicle is this one."""
 
 
 @dataclass(frozen=True, slots=True)
