@@ -17,7 +17,6 @@ from twisttilt.models.multibody.builder import (  # noqa: E402
     ENCLOSURE_LABELS,
     ENCLOSURE_TRAVEL_XY_M,
     ENCLOSURE_TRAVEL_Z_M,
-    SENSOR_SITES_B_M,
     MultibodyOptions,
     bell_inertia_tensors_B,
     build_model,
@@ -62,7 +61,7 @@ def test_mass_properties_equal_the_vehicle_file(vehicle, offset_masses):
         data.qpos[ix.joint_qpos] = angles
         mujoco.mj_forward(model, data)
         mass, com, inertia = _whole_body(model, data, np.arange(1, model.nbody))
-        lumped = lumped_mass_properties(vehicle, joint_angles_rad=angles, include_offset_masses=offset_masses)
+        lumped = lumped_mass_properties(vehicle, joint_angles_rad=angles, offset_masses=offset_masses)
         assert mass == pytest.approx(vehicle.mass_kg, rel=1e-14)
         assert model.body_subtreemass[ix.frame_body] == pytest.approx(vehicle.mass_kg, rel=1e-14)
         # B starts at the world origin with identity attitude, so world = body frame here.
@@ -124,7 +123,40 @@ def test_rotor_site_z_is_the_thrust_direction_and_sites_sit_where_stated(vehicle
                 np.testing.assert_allclose(data.site_xpos[site], p + R_WB @ arm.p_BA_m, atol=1e-12)
             np.testing.assert_allclose(data.site_xpos[ix.origin_site], p, atol=1e-12)
             for k, s in enumerate(ix.sensor_sites):
-                np.testing.assert_allclose(data.site_xpos[s], p + R_WB @ np.array(SENSOR_SITES_B_M[k]), atol=1e-12)
+                mount = np.array(vehicle.pose_sensors.mount_B_m[k])
+                np.testing.assert_allclose(data.site_xpos[s], p + R_WB @ mount, atol=1e-12)
+
+
+def test_collision_geometry_and_lab_are_data(vehicle):
+    """The collision shapes are the vehicle file's [collision] table; platform and enclosure the laboratory file's."""
+    from twisttilt.models.multibody.builder import LAB, collision_geometry
+
+    geo = vehicle.collision
+    assert geo.frame_half_size_m == (0.15, 0.15, 0.04) and geo.arm_tube_radius_m == 0.02
+    assert all(vehicle.provenance[f"collision.{k}"].startswith("assumed: ") for k in (
+        "frame_half_size_m", "arm_tube_radius_m", "arm_tube_clearance_m", "propeller_disc_half_height_m"))
+    model, _ = build_model(vehicle, MultibodyOptions(platform=True))
+    np.testing.assert_array_equal(model.geom("frame_box").size, geo.frame_half_size_m)
+    np.testing.assert_array_equal(model.geom("arm1_tube").size[0], geo.arm_tube_radius_m)
+    np.testing.assert_array_equal(model.geom("arm1_disc").size[1], geo.propeller_disc_half_height_m)
+    np.testing.assert_array_equal(model.geom("platform").size, LAB.platform_half_size_m)
+    assert (ENCLOSURE_TRAVEL_XY_M, ENCLOSURE_TRAVEL_Z_M) == (0.12, 1.0)
+    assert LAB.provenance["enclosure.travel_xy_m"].startswith("dissertation section 6.2")
+    with pytest.raises(ValueError, match=r"no \[collision\] table"):
+        collision_geometry(dataclasses.replace(vehicle, collision=None))
+
+
+def test_sensor_sites_are_the_mounts_the_sensor_model_uses(vehicle):
+    """One mount value per sensor: the vehicle's suite places the sites, and is the sensor model's default suite."""
+    from twisttilt.models.multibody.builder import pose_sensor_suite
+    from twisttilt.models.sensors import SensorParams
+    from twisttilt.vehicle import load_pose_sensors
+
+    model, ix = build_model(vehicle)
+    np.testing.assert_array_equal(model.site_pos[ix.sensor_sites], vehicle.pose_sensors.mount_B_m)
+    assert vehicle.pose_sensors.mount_B_m == SensorParams().mount_B_m == load_pose_sensors().mount_B_m
+    with pytest.raises(ValueError, match="names no pose_sensors suite"):
+        pose_sensor_suite(dataclasses.replace(vehicle, pose_sensors=None))
 
 
 def test_propeller_joint_spins_the_right_way(vehicle):

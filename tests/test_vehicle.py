@@ -1,5 +1,7 @@
 """The vehicle file: values and provenance from the dissertation, and clear errors for bad files."""
 
+import dataclasses
+import math
 import re
 from pathlib import Path
 
@@ -7,7 +9,15 @@ import numpy as np
 import pytest
 
 from twisttilt import load_vehicle
-from twisttilt.vehicle import VehicleFileError, builtin_vehicles, lumped_mass_properties
+from twisttilt.vehicle import (
+    JointLoopGains,
+    VehicleError,
+    VehicleFileError,
+    builtin_sensor_suites,
+    builtin_vehicles,
+    load_pose_sensors,
+    lumped_mass_properties,
+)
 from twisttilt.vehicle.loader import vehicle_path
 
 TABLE_2_1 = {  # part: (mass kg, inertia about its joint axis kg·m²)
@@ -32,6 +42,30 @@ def test_builtin_vehicle_matches_table_2_1(vehicle):
             assert part.mass_kg == mass
             # The full tensor is built so that its value about the joint axis equals Table 2.1's.
             assert part.inertia_about_origin_axis(axis) == pytest.approx(inertia, rel=1e-12)
+
+
+def test_table_5_2_is_each_joints_loop_keyed_by_its_place_in_the_chain(vehicle):
+    """Table 5.2 as printed (P, I, D per joint of the chain, read per degree), bit for bit in V/rad."""
+    printed = ((6.5, 6.5, 0.09), (18.0, 4.0, 0.3))  # first joint (alpha), second joint (beta)
+    u = 180.0 / math.pi
+    for arm in vehicle.arms:
+        for k, (joint, (p, i, d)) in enumerate(zip(arm.joints, printed, strict=True)):
+            assert (joint.loop.kp_V_rad, joint.loop.ki_V_rad_s, joint.loop.kd_V_s_rad) == (p * u, i * u, d * u)
+            assert joint.loop.integral_limit_V == 3.0 and joint.loop.derivative_filter_s == 0.004
+            prefix = f"arm_types.twist-tilt.joints[{k}].loop."
+            assert all(vehicle.provenance[prefix + key].startswith("dissertation Table 5.2")
+                       for key in ("kp_V_deg", "ki_V_deg_s", "kd_V_s_deg"))
+    g = JointLoopGains.of_joints([a.joints for a in vehicle.arms])
+    assert g.kp.shape == g.derivative_filter_s.shape == (4, 2)
+    np.testing.assert_array_equal(g.derivative_filter_s, 0.004)  # each joint's own filter ...
+    np.testing.assert_array_equal(JointLoopGains.of_joints(vehicle.arms[0].joints, derivative_filter_s=0.0)
+                                  .derivative_filter_s, [0.0, 0.0])  # ... unless one is given for all
+    np.testing.assert_array_equal(g.kd[2], [0.09 * u, 0.3 * u])
+    # A renamed joint keeps its loop: nothing is looked up by the names alpha/beta.
+    renamed = dataclasses.replace(vehicle.arms[0].joints[1], name="tilt")
+    assert JointLoopGains.of_joints(renamed).kp == 18.0 * u
+    with pytest.raises(VehicleError, match="joint tilt: has no position loop"):
+        JointLoopGains.of_joints([dataclasses.replace(renamed, loop=None)])
 
 
 def test_geometry_and_spin_follow_design_conventions(vehicle):
@@ -60,7 +94,7 @@ def test_myrio_offset_gives_plus_roll_minus_pitch_bias(vehicle):
     # Gravity torque about B of the offset centre of mass, body level: c × (0, 0, -m g).
     tau = np.cross(mp.com_B_m, [0, 0, -mp.mass_kg * 9.81])
     assert tau[0] > 0 and tau[1] < 0
-    centred = lumped_mass_properties(vehicle, include_offset_masses=False)
+    centred = lumped_mass_properties(vehicle, offset_masses=False)
     np.testing.assert_allclose(centred.com_B_m, 0, atol=1e-12)
     # Lumped inertia: symmetric vehicle, roll = pitch, and arms at D dominate.
     I = centred.inertia_origin_B_kg_m2
@@ -106,7 +140,9 @@ def _mutated(tmp_path: Path, old: str, new: str) -> Path:
         ("value = [-180.0, 180.0]", "value = [180.0, -180.0]", r"limits_deg.*lower limit"),
         ("principal_inertia_kg_m2 = { value = [0.13343, 0.13343, 0.26605]",
          "principal_inertia_kg_m2 = { value = [0.13343, 0.13343]", r"list of 3 numbers"),
-        ("schema = 1", "schema = 1\n[broken", r"not valid TOML"),
+        ("schema = 1", "schema = 1\n[broken", r"not a valid TOML"),
+        ("kd_V_s_deg = { value = 0.3", "kd_V_s_deg = { value = -0.3", r"joints\[1\]\.loop\.kd_V_s_deg.*outside"),
+        ("kp_V_deg = { value = 6.5", "kq_V_deg = 1\nkp_V_deg = { value = 6.5", r"joints\[0\]\.loop\.kq_V_deg.*unknown"),
     ],
 )
 def test_bad_vehicle_file_names_file_key_and_expectation(tmp_path, old, new, expect):
@@ -122,3 +158,42 @@ def test_bad_vehicle_file_names_file_key_and_expectation(tmp_path, old, new, exp
 def test_unknown_vehicle_name_lists_the_builtins():
     with pytest.raises(VehicleFileError, match=r"unknown vehicle 'nope'.*twist-tilt-quad"):
         load_vehicle("nope")
+
+
+def test_pose_sensor_suite_is_data_with_one_mount_per_sensor():
+    """The sensors' mounts, noise, latency and dropouts come from one shipped file, every number with a source."""
+    suite = load_pose_sensors()
+    assert builtin_sensor_suites() == ["crazyflie-lighthouse"]
+    lines = Path(suite.source).read_text().splitlines()
+    n_values = sum(bool(re.search(r"=\s*\{\s*value\s*=", ln)) for ln in lines if not ln.lstrip().startswith("#"))
+    assert len(suite.provenance) == n_values == 11
+    assert all(src.startswith(("dissertation", "assumed")) for src in suite.provenance.values())
+    assert [s.name for s in suite.sensors] == ["crazyflie1", "crazyflie2"]
+    # Opposite plates on the x = -y diagonal, 0.15 m from B, on top of the 4 cm half-height frame box.
+    a = 0.15 / math.sqrt(2.0)
+    assert suite.mount_B_m == ((a, -a, 0.04), (-a, a, 0.04))
+    assert (suite.rate_hz, suite.latency_ticks) == (100, 2)
+    assert suite.attitude_noise_std_rad == math.radians(0.2) and suite.gyro_noise_std_rad_s == math.radians(0.5)
+
+
+def test_the_vehicle_names_its_pose_sensors(vehicle, tmp_path):
+    assert vehicle.pose_sensors == load_pose_sensors("crazyflie-lighthouse")
+    text = vehicle_path("twist-tilt-quad").read_text()
+    (tmp_path / "mine.toml").write_text(Path(vehicle.pose_sensors.source).read_text().replace(
+        "value = [0.10606601717798211, -0.10606601717798211, 0.04]", "value = [0.1, -0.1, 0.05]"))
+    p = tmp_path / "v.toml"
+    p.write_text(text.replace('pose_sensors = "crazyflie-lighthouse"', 'pose_sensors = "mine.toml"'))
+    assert load_vehicle(p).pose_sensors.mount_B_m[0] == (0.1, -0.1, 0.05)  # relative to the vehicle file
+    p.write_text(text.replace('pose_sensors = "crazyflie-lighthouse"', 'pose_sensors = "nope"'))
+    with pytest.raises(VehicleFileError, match=rf"{p}: key 'pose_sensors': unknown pose-sensor suite 'nope'"):
+        load_vehicle(p)
+
+
+def test_bad_pose_sensor_file_names_file_and_key(tmp_path):
+    text = Path(load_pose_sensors().source).read_text()
+    p = tmp_path / "s.toml"
+    p.write_text(text.replace("latency_ticks = { value = 2,", "latency_ticks = { value = 2.5,"))
+    with pytest.raises(VehicleFileError, match=rf"{p}: key 'link\.latency_ticks': expected a whole number"):
+        load_pose_sensors(p)
+    with pytest.raises(VehicleFileError, match=r"unknown pose-sensor suite 'nope'.*crazyflie-lighthouse"):
+        load_pose_sensors("nope")

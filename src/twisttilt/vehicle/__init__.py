@@ -1,14 +1,25 @@
-"""Vehicle description: parameters (frozen dataclasses) and the TOML loader."""
+"""Vehicle description: parameters (frozen dataclasses) and the TOML loaders (vehicles, pose-sensor suites)."""
 
-from twisttilt.vehicle.loader import VehicleFileError, builtin_vehicles, load_vehicle
+from twisttilt.vehicle.loader import (
+    VehicleFileError,
+    builtin_sensor_suites,
+    builtin_vehicles,
+    load_pose_sensors,
+    load_vehicle,
+)
 from twisttilt.vehicle.params import (
     Arm,
     ArmArrays,
+    CollisionGeometry,
     GearMotor,
     Inertial,
     Joint,
+    JointLoop,
+    JointLoopGains,
     MassProperties,
     PointMass,
+    PoseSensor,
+    PoseSensorSuite,
     PropellerMotor,
     Rotor,
     Supply,
@@ -20,18 +31,25 @@ from twisttilt.vehicle.params import (
 __all__ = [
     "Arm",
     "ArmArrays",
+    "CollisionGeometry",
     "GearMotor",
     "Inertial",
     "Joint",
+    "JointLoop",
+    "JointLoopGains",
     "MassProperties",
     "PointMass",
+    "PoseSensor",
+    "PoseSensorSuite",
     "PropellerMotor",
     "Rotor",
     "Supply",
     "Vehicle",
     "VehicleError",
     "VehicleFileError",
+    "builtin_sensor_suites",
     "builtin_vehicles",
+    "load_pose_sensors",
     "load_vehicle",
     "lumped_mass_properties",
 ]

@@ -137,8 +137,32 @@ class Supply:
 
 
 @dataclass(frozen=True, slots=True)
+class JointLoop:
+    """The position loop of one joint (dissertation Table 5.2): a PID on the encoder angle whose output is volts.
+
+    The loops run at 500 Hz on the vehicle's MyRIO, below the plant/controller interface (a command is a set of
+    joint-angle set-points), so they are part of the vehicle's description, read from its file. SI units:
+    ``kp_V_rad`` in V/rad, ``ki_V_rad_s`` in V/(rad·s), ``kd_V_s_rad`` in V·s/rad; ``integral_limit_V`` bounds
+    the integral term in volts (a second anti-windup guard inside the rail); ``derivative_filter_s`` is the time
+    constant of the first-order low-pass on the measured-angle derivative (0: the raw backward difference).
+    """
+
+    kp_V_rad: float
+    ki_V_rad_s: float
+    kd_V_s_rad: float
+    integral_limit_V: float
+    derivative_filter_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in ("kp_V_rad", "ki_V_rad_s", "kd_V_s_rad", "derivative_filter_s"):
+            v = getattr(self, f)
+            _check(math.isfinite(v) and v >= 0, "joint loop", f"{f} must be a finite number ≥ 0, got {v!r}")
+        _check(self.integral_limit_V > 0, "joint loop", f"integral_limit_V must be > 0, got {self.integral_limit_V}")
+
+
+@dataclass(frozen=True, slots=True)
 class Joint:
-    """One revolute joint of an arm's chain and the part it moves."""
+    """One revolute joint of an arm's chain, the part it moves, its gearmotor and its position loop."""
 
     name: str
     axis: str
@@ -146,10 +170,65 @@ class Joint:
     upper_rad: float
     link: Inertial
     motor: GearMotor | None = None
+    loop: JointLoop | None = None
 
     def __post_init__(self) -> None:
         _check(self.axis in AXIS_INDEX, f"joint {self.name}", f"axis must be x, y or z, got {self.axis!r}")
         _check(self.lower_rad < self.upper_rad, f"joint {self.name}", "lower limit must be below upper limit")
+
+
+@dataclass(frozen=True, slots=True)
+class JointLoopGains:
+    """PID gains of joint position loops (Table 5.2), as arrays broadcastable against the joint batch.
+
+    ``kp`` in V/rad, ``ki`` in V/(rad·s), ``kd`` in V·s/rad. ``integral_limit_V`` bounds the integral term
+    (in volts) as a second anti-windup guard. ``derivative_filter_s`` is the time constant of a first-order
+    low-pass on the measured-angle derivative (0: the raw backward difference). Build them from the vehicle's
+    joints with :meth:`of_joints`.
+    """
+
+    kp: np.ndarray
+    ki: np.ndarray
+    kd: np.ndarray
+    integral_limit_V: np.ndarray = np.inf  # type: ignore[assignment]
+    derivative_filter_s: np.ndarray = 0.0  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if np.any(np.isnan(a)) or np.any(a < 0):
+                raise ValueError(f"JointLoopGains.{name} must be non-negative, got {getattr(self, name)!r}")
+            a = a.copy()
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def of_joints(cls, joints, *, derivative_filter_s: float | None = None) -> JointLoopGains:
+        """Return the loops of ``joints`` stacked: a :class:`Joint` gives 0-d arrays, nested sequences of joints
+        (an arm's chain, the arms of a vehicle) arrays of the nesting's shape, e.g. ``(n_arms, n_joints)``.
+
+        The gains are each joint's own :attr:`Joint.loop` (keyed by the joint's place in its chain, not by
+        its name); ``derivative_filter_s`` replaces every loop's filter time constant when given (0: the raw
+        derivative of the law as printed). A joint without a loop is a :class:`VehicleError`.
+        """
+
+        def each(js, f):
+            if isinstance(js, Joint):
+                _check(js.loop is not None, f"joint {js.name}", "has no position loop (Table 5.2) in the vehicle")
+                return f(js.loop)
+            return [each(j, f) for j in js]
+
+        kp = np.array(each(joints, lambda lp: lp.kp_V_rad), dtype=float)
+        if derivative_filter_s is None:
+            filt = np.array(each(joints, lambda lp: lp.derivative_filter_s), dtype=float)
+        else:
+            filt = np.broadcast_to(np.asarray(derivative_filter_s, dtype=float), kp.shape)
+        return cls(
+            kp=kp, ki=np.array(each(joints, lambda lp: lp.ki_V_rad_s), dtype=float),
+            kd=np.array(each(joints, lambda lp: lp.kd_V_s_rad), dtype=float),
+            integral_limit_V=np.array(each(joints, lambda lp: lp.integral_limit_V), dtype=float),
+            derivative_filter_s=filt,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,7 +283,17 @@ class Arm:
 
 @dataclass(frozen=True, slots=True)
 class PointMass:
-    """A part fixed to the body whose inertia is already lumped into the body's (e.g. the MyRIO)."""
+    """A part fixed to the body whose inertia is already lumped into the body's (e.g. the MyRIO).
+
+    One switch, under one name, says whether a model puts these masses at ``position_m`` (``offset_masses=True``)
+    or at the B origin (``False``): :func:`lumped_mass_properties`, the design model (``design_plant``,
+    ``RunConfig.offset_masses``), the multibody model (``Effects.offset_masses``, ``MultibodyOptions``) and the
+    controller's own model (``controller_model`` and ``controller_params``, ``offset_masses=...``).
+    Its default differs by model, because each default is what that model has always flown:
+    the design model **centred** (False: Gerber's design model has the centre of mass at B), the multibody model
+    **off centre** (True: the vehicle as built), the controller's model **centred** (False: it never knows the
+    MyRIO offset, which is what the integrators of section 6.3 cancel).
+    """
 
     name: str
     mass_kg: float
@@ -212,6 +301,77 @@ class PointMass:
 
     def __post_init__(self) -> None:
         _check(self.mass_kg >= 0, self.name, "mass must be ≥ 0")
+
+
+@dataclass(frozen=True, slots=True)
+class CollisionGeometry:
+    """The vehicle's massless collision shapes (for the multibody model's platform and enclosure contacts), in m.
+
+    A box of half sizes ``frame_half_size_m`` for the centre frame; per arm a capsule of ``arm_tube_radius_m``
+    from the box out to ``arm_tube_clearance_m`` (plus its radius) before the rotor centre; per propeller a disc
+    of the rotor's diameter and ``propeller_disc_half_height_m``.
+    """
+
+    frame_half_size_m: tuple[float, float, float]
+    arm_tube_radius_m: float
+    arm_tube_clearance_m: float
+    propeller_disc_half_height_m: float
+
+    def __post_init__(self) -> None:
+        _check(len(self.frame_half_size_m) == 3 and min(self.frame_half_size_m) > 0, "collision",
+               f"frame_half_size_m needs 3 sizes > 0, got {self.frame_half_size_m!r}")
+        _check(self.arm_tube_radius_m > 0 and self.propeller_disc_half_height_m > 0, "collision",
+               "the arm tube radius and the propeller disc half height must be > 0")
+        _check(self.arm_tube_clearance_m >= 0, "collision", "the arm tube clearance must be ≥ 0")
+
+
+@dataclass(frozen=True, slots=True)
+class PoseSensor:
+    """One pose sensor (a Crazyflie with a Lighthouse deck) rigidly mounted with the axes of B at ``mount_B_m``."""
+
+    name: str
+    mount_B_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        _check(len(self.mount_B_m) == 3 and all(map(math.isfinite, self.mount_B_m)), f"sensor {self.name}",
+               f"mount_B_m needs 3 finite numbers in m, got {self.mount_B_m!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class PoseSensorSuite:
+    """The pose sensors of a vehicle and their link to the MyRIO, as their file gives them (SI units).
+
+    ``rate_hz`` is the link's sample rate, ``latency_ticks`` its delay in those ticks; the dropout model is a
+    Bernoulli loss per sample plus Gilbert–Elliott bursts (enter/leave probabilities per tick); the noise is
+    white, one standard deviation per signal. :class:`twisttilt.models.sensors.SensorParams` takes its
+    defaults from the shipped suite. ``provenance`` maps each dotted key of the file to its source.
+    """
+
+    name: str
+    sensors: tuple[PoseSensor, ...]
+    rate_hz: int
+    latency_ticks: int
+    dropout_probability: float
+    burst_enter_probability: float
+    burst_leave_probability: float
+    position_noise_std_m: float
+    attitude_noise_std_rad: float
+    velocity_noise_std_m_s: float
+    gyro_noise_std_rad_s: float
+    provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
+    source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        _check(len(self.sensors) >= 1, self.name, "a pose-sensor suite needs at least one sensor")
+        names = [s.name for s in self.sensors]
+        _check(len(set(names)) == len(names), self.name, f"sensor names repeat: {names}")
+        _check(self.rate_hz >= 1 and self.latency_ticks >= 0, self.name, "rate must be ≥ 1 Hz, latency ≥ 0 ticks")
+
+    @property
+    def mount_B_m(self) -> tuple[tuple[float, float, float], ...]:
+        """Return the ``n_sensors`` mount positions in B, in m (the one value the sensor model and the multibody
+        model's sensor sites both use)."""
+        return tuple(s.mount_B_m for s in self.sensors)
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,6 +384,8 @@ class Vehicle:
     arms: tuple[Arm, ...]
     gravity_m_s2: float
     supply: Supply | None = None
+    collision: CollisionGeometry | None = None  # the multibody model needs it; the design model does not
+    pose_sensors: PoseSensorSuite | None = None  # likewise (the file names its suite)
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     source: str = field(default="<memory>", compare=False)
 
@@ -299,19 +461,19 @@ def _inertia_tensor_in_B(link: Inertial, R_B: np.ndarray, p_B: np.ndarray) -> tu
 
 
 def lumped_mass_properties(
-    vehicle: Vehicle, *, joint_angles_rad: np.ndarray | None = None, include_offset_masses: bool = True
+    vehicle: Vehicle, *, joint_angles_rad: np.ndarray | None = None, offset_masses: bool = True
 ) -> MassProperties:
     """Return the lumped mass properties with every joint at ``joint_angles_rad`` (default 0).
 
     Offset masses (the MyRIO) contribute mass at their position but no inertia: Table 2.1 lumps the
-    MyRIO's inertia into the body's. With ``include_offset_masses=False`` they are placed at the B origin
-    (the "no MyRIO offset" ablation and the controller's own model).
+    MyRIO's inertia into the body's. With ``offset_masses=False`` they are placed at the B origin
+    (the "no MyRIO offset" ablation and the controller's own model); see :class:`PointMass` for the switch.
     """
     parts: list[tuple[float, np.ndarray, np.ndarray]] = []
     body = vehicle.body
     parts.append((body.mass_kg, np.asarray(body.com_m, float), np.diag(body.inertia_kg_m2)))
     for pm in vehicle.offset_masses:
-        pos = np.asarray(pm.position_m, float) if include_offset_masses else np.zeros(3)
+        pos = np.asarray(pm.position_m, float) if offset_masses else np.zeros(3)
         parts.append((pm.mass_kg, pos, np.zeros((3, 3))))
     for i, arm in enumerate(vehicle.arms):
         R = arm.R_BA

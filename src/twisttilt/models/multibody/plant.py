@@ -26,31 +26,27 @@ import mujoco.batch
 import numba
 import numpy as np
 
-from twisttilt.clock import Rates
+from twisttilt.clock import LOW_LEVEL_HZ, Rates
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.models import actuators as act
 from twisttilt.models import kernels as ll
 from twisttilt.models.effects import Effects
 from twisttilt.models.multibody.builder import (
     ENCLOSURE_LABELS,
-    SENSOR_SITES_B_M,
     ModelIndex,
     MultibodyOptions,
     build_model,
     enclosure_side_touched,
+    pose_sensor_suite,
 )
 from twisttilt.models.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
 from twisttilt.models.signals import Command, Measurement
 from twisttilt.models.wrench import wrench_matrix
 from twisttilt.rotations import QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
-from twisttilt.vehicle.params import Vehicle
+from twisttilt.vehicle.params import JointLoopGains, Vehicle
 
 MAX_STALE_TICKS = 50
 """A run fails when both pose sensors have been silent this many 100 Hz ticks (0.5 s)."""
-
-DERIVATIVE_FILTER_S = 0.004
-"""Low-pass on the joint loops' measured rate (assumed): one encoder count per 2 ms tick would otherwise kick
-the stiff Table 5.2 D term by volts."""
 
 _TWO_PI = 2.0 * np.pi
 _N_WARNINGS = int(mujoco.mjtWarning.mjNWARNING)
@@ -144,7 +140,7 @@ class MultibodyPlant:
     def __init__(
         self, vehicles: Sequence[Vehicle], *, rates: Rates, initial_poses: np.ndarray, effects: Effects,
         seeds: Sequence[int], platform: bool = False, enclosure: bool = False, single_arm: bool = False,
-        low_level_hz: int = 500, derivative_filter_s: float | None = None,
+        low_level_hz: int = LOW_LEVEL_HZ, derivative_filter_s: float | None = None,
         sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0, nominal_vehicle: Vehicle | None = None,
         integrator: str = "RK4",
     ) -> None:
@@ -244,13 +240,9 @@ class MultibodyPlant:
         self.esc_C_tau = _stack(esc, props, lambda r: r.drag_coefficient_N_m_s2)
         self.esc_nominal_V = np.array([v.supply.nominal_V for v in esc])
 
-        # Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch.
-        filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
-        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
-        self.loop_gains = act.JointLoopGains(**{
-            f: np.array([[getattr(g, f) for g in row] for row in gains])
-            for f in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s")
-        })
+        # Table 5.2: each joint's loop from the vehicle (the first vehicle's: the MyRIO runs the same loops on every
+        # vehicle of a batch), stacked to the (n_arms, n_joints) batch; derivative_filter_s overrides their filter.
+        self.loop_gains = JointLoopGains.of_joints([a.joints for a in arms], derivative_filter_s=derivative_filter_s)
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
         b.forward()
@@ -279,8 +271,8 @@ class MultibodyPlant:
         self.failures: list[str | None] = [None] * n
         self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
-        self.sensor_params = SensorParams(
-            mount_B_m=SENSOR_SITES_B_M, noise=effects.sensor_noise, latency=effects.latency,
+        self.sensor_params = SensorParams.from_suite(
+            pose_sensor_suite(self.vehicle), noise=effects.sensor_noise, latency=effects.latency,
             dropouts=effects.dropouts,
         )
         self.noise_scale = None if np.all(noise_scale == 1.0) else noise_scale
@@ -586,7 +578,7 @@ class MultibodyBackend:
 
     def __init__(
         self, vehicle: Vehicle, *, rates, initial_pose: np.ndarray, effects: Effects, seed: int,
-        platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = 500,
+        platform: bool = False, enclosure: bool = False, single_arm: bool = False, low_level_hz: int = LOW_LEVEL_HZ,
         derivative_filter_s: float | None = None, sensor_noise_scale: float = 1.0,
         nominal_vehicle: Vehicle | None = None, integrator: str = "RK4",
     ) -> None:
