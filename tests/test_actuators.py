@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from scipy import signal
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+import oracles
 from twisttilt.models.actuators import (
     JOINT_KINDS,
     PWM_RESOLUTION,
@@ -19,6 +21,7 @@ from twisttilt.models.actuators import (
     SupplyState,
     bldc_current,
     bldc_steady_speed,
+    bldc_steady_voltage,
     duty_to_volts,
     encoder_angle,
     encoder_counts,
@@ -28,6 +31,8 @@ from twisttilt.models.actuators import (
     joint_loop_step,
     propeller_speed_derivative,
     propeller_spin_inertia_kg_m2,
+    quantised_volts,
+    stribeck_excess,
     stribeck_excess_torque,
     stribeck_smoothing_velocity,
     supply_step,
@@ -597,3 +602,95 @@ def test_supply_batch_equals_loop(vehicle):
             assert float(vs) == v[idx]
             assert float(singles[idx].state_of_charge) == state.state_of_charge[idx]
             assert float(singles[idx].charge_drawn_As) == state.charge_drawn_As[idx]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the compiled laws are their plain-NumPy formulations (tests/oracles.py), bit for bit
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _per_vehicle(motor, rng, n):
+    """A motor namespace whose parameters are ``(n, 1)`` arrays around ``motor``'s (a batch of vehicles)."""
+    names = ("torque_constant_N_m_A", "resistance_ohm", "current_limit_A", "no_load_current_A")
+    return SimpleNamespace(**{k: getattr(motor, k) * rng.uniform(0.9, 1.1, (n, 1)) for k in names})
+
+
+def _assert_same(got, want):
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.shape == want.shape and got.dtype == want.dtype
+    np.testing.assert_array_equal(got, want)
+
+
+# A compiled comparison with a NaN raises the invalid-operation flag (NumPy's own comparisons are quiet): the same
+# values, plus NumPy's "invalid value encountered" warning for NaN inputs (docs/performance.md).
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+def test_every_array_law_is_its_numpy_formulation_bit_for_bit(vehicle, gearmotor, rotor):
+    """The public API (twisttilt.kernels' ufuncs) equals tests/oracles.py on broadcast batches, edge values included:
+    zero, negative and non-finite inputs, PWM ties, encoder edges, the rails and per-vehicle parameter arrays."""
+    rng = np.random.default_rng(17)
+    n = 5
+    edges = np.array([0.0, -0.0, 1e-300, -1e-300, np.inf, -np.inf, np.nan])
+    # joint loops: two kinds × a batch, some on the rail, the integral beyond its clamp
+    gains = JointLoopGains.table_5_2(derivative_filter_s=0.004)
+    shape = (n, 4, 2)
+    state = JointLoopState(integral_V=rng.uniform(-4.0, 4.0, shape), previous_measured_rad=rng.normal(0, 0.5, shape),
+                           derivative_rad_s=rng.normal(0.0, 2.0, shape))
+    measured = state.previous_measured_rad + rng.normal(0.0, 0.01, shape)
+    ref = measured + rng.normal(0.0, 0.02, shape) * 10.0 ** rng.integers(-2, 3, shape)
+    for supply_V in (7.4, rng.uniform(6.0, 8.0, (n, 1, 1))):
+        for g in (gains, JointLoopGains.table_5_2("beta")):
+            got, got_state = joint_loop_step(ref, measured, state, gains=g, dt_s=DT, supply_V=supply_V)
+            want, want_state = oracles.joint_loop_step(ref, measured, state, gains=g, dt_s=DT, supply_V=supply_V)
+            _assert_same(got, want)
+            for name in ("integral_V", "previous_measured_rad", "derivative_rad_s"):
+                _assert_same(getattr(got_state, name), getattr(want_state, name))
+    # one joint: shape ()
+    one = JointLoopState.initial(0.1)
+    _assert_same(joint_loop_step(0.2, 0.1, one, gains=gains, dt_s=DT, supply_V=7.4)[0],
+                 oracles.joint_loop_step(0.2, 0.1, one, gains=gains, dt_s=DT, supply_V=7.4)[0])
+    # PWM and encoder: ties of the duty rounding, encoder edges, beyond the rails
+    volts = np.concatenate([rng.uniform(-9.0, 9.0, 200), (np.arange(-20, 21) + 0.5) * 7.4 * PWM_RESOLUTION, edges])
+    for supply in (7.4, -7.4, rng.uniform(6.0, 8.0, (3, 1))):
+        _assert_same(quantised_volts(volts, supply_V=supply), oracles.quantised_volts(volts, supply_V=supply))
+        _assert_same(volts_to_duty(volts, supply_V=supply), oracles.volts_to_duty(volts, supply_V=supply))
+        _assert_same(duty_to_volts(volts / 7.4, supply_V=supply), oracles.duty_to_volts(volts / 7.4, supply_V=supply))
+    counts = gearmotor.encoder_counts_per_rev
+    angles = np.concatenate([rng.uniform(-7.0, 7.0, 200), np.arange(-5, 6) * (2.0 * math.pi / counts), edges])
+    for c in (counts, 4):
+        _assert_same(encoder_angle(angles, counts_per_rev=c), oracles.encoder_angle(angles, counts_per_rev=c))
+    # gearmotor and Stribeck
+    w = np.concatenate([rng.normal(0.0, 2.0, 200), edges])
+    _assert_same(gearmotor_torque(volts[:, None], w, motor=gearmotor),
+                 oracles.gearmotor_torque(volts[:, None], w, motor=gearmotor))
+    excess = rng.uniform(0.0, 0.05, (3, 1))
+    _assert_same(stribeck_excess(w, excess_N_m=excess, velocity_rad_s=0.3, smoothing_rad_s=0.03),
+                 oracles.stribeck_excess(w, excess_N_m=excess, velocity_rad_s=0.3, smoothing_rad_s=0.03))
+    # propeller, ESC and supply, with one motor and with per-vehicle arrays
+    omega = np.concatenate([rng.uniform(-50.0, 900.0, (40,)), edges])
+    motor_V = np.concatenate([rng.uniform(-2.0, 26.0, (40,)), edges])[:, None]
+    duty = np.concatenate([rng.uniform(-0.2, 1.2, (40,)), edges])
+    J = propeller_spin_inertia_kg_m2(rotor)
+    C = rotor.drag_coefficient_N_m_s2
+    for motor in (rotor.motor, _per_vehicle(rotor.motor, rng, 47)):
+        _assert_same(bldc_current(motor_V, omega, motor=motor), oracles.bldc_current(motor_V, omega, motor=motor))
+        _assert_same(propeller_speed_derivative(omega, motor_V, inertia_kg_m2=J, motor=motor, drag_coefficient=C),
+                     oracles.propeller_speed_derivative(omega, motor_V, inertia_kg_m2=J, motor=motor,
+                                                        drag_coefficient=C))
+        _assert_same(bldc_steady_voltage(omega, motor=motor, drag_coefficient=C),
+                     oracles.bldc_steady_voltage(omega, motor=motor, drag_coefficient=C))
+        for nominal in (24.0, rng.uniform(20.0, 25.0, (47, 1))):
+            _assert_same(esc_duty_for_speed(omega, motor=motor, drag_coefficient=C, nominal_supply_V=nominal),
+                         oracles.esc_duty_for_speed(omega, motor=motor, drag_coefficient=C, nominal_supply_V=nominal))
+    _assert_same(esc_supply_current(duty, motor_V), oracles.esc_supply_current(duty, motor_V))
+    supply = vehicle.supply
+    current = np.concatenate([rng.uniform(-5.0, 80.0, 40), edges])
+    soc = SupplyState(state_of_charge=rng.uniform(-0.1, 1.1, (47,)), charge_drawn_As=rng.uniform(0, 900.0, (47,)))
+    batch = SimpleNamespace(empty_V=rng.uniform(19, 20, (47,)), nominal_V=24.0, internal_resistance_ohm=0.05,
+                            capacity_Ah=5.0)  # per-vehicle parameters
+    for s, st_, i in ((supply, soc, current), (supply, SupplyState.full(), 12.0), (None, soc, current),
+                      (batch, soc, current)):
+        for ideal in (False, True):
+            (v1, s1), (v2, s2) = (f(st_, i, supply=s, dt_s=DT, ideal=ideal) for f in (supply_step, oracles.supply_step))
+            _assert_same(v1, v2)
+            _assert_same(s1.state_of_charge, s2.state_of_charge)
+            _assert_same(s1.charge_drawn_As, s2.charge_drawn_As)

@@ -14,7 +14,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "twisttilt"
 
 # Bottom to top: a module may import from its own layer and the ones before it, never from a later one.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("twisttilt.rotations", "twisttilt.files", "twisttilt.clock", "twisttilt.errors"),
+    ("twisttilt.rotations", "twisttilt.files", "twisttilt.clock", "twisttilt.errors", "twisttilt.kernels"),
     ("twisttilt.vehicle",),
     ("twisttilt.kinematics",),
     ("twisttilt.models",),

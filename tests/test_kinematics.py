@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import oracles
 import twisttilt
 from twisttilt import kinematics as K
 from twisttilt.kinematics import (
@@ -300,80 +301,6 @@ def test_ik_batch_equals_loop(arms):
 # ---------------------------------------------------------------------------------------------- compiled IK
 
 
-def _ik_xy_numpy(
-    q_A: np.ndarray,
-    prev_joint_rad: np.ndarray,
-    limits: K.JointLimits,
-    zero_eps_rad2_s2: float | None = K.ZERO_EPS_RAD2_S2,
-    lock_eps_rad: float = K.LOCK_EPS_RAD,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-    """Return (joint_rad (..., n, 2), omega_rad_s (..., n), clamped (..., n) bool): x–y chain IK.
-
-    ``zero_eps_rad2_s2=None`` skips the zero-thrust test and ω (returned as None), for unit directions.
-    Written with few numpy calls on tiny arrays: this runs at 100 Hz on batch shape ().
-    """
-    q = np.asarray(q_A, dtype=float)
-    # The joints cannot be outside their limits; measuring distances from a clipped prev also bounds them.
-    P = np.minimum(np.maximum(prev_joint_rad, limits.lower_rad), limits.upper_rad)
-    a_p = P[..., 0]
-    sa, ca = K.sin_cos(a_p)
-    qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
-    # Work relative to the previous α: (y1, z1) are (q_y, q_z) seen in the frame Rx(α_p). Branch 1 is
-    # α = α_p + atan2(−y1, z1), β = atan2(q_x, |(y1, z1)|); y1 = 0 means that α_p itself reaches q. At gimbal
-    # lock y1 = z1 = 0, so branch 1 or branch 2 (Δα = ±π, +π) keeps α = α_p: α holds its last value.
-    y1 = ca * qy + sa * qz
-    z1 = ca * qz - sa * qy
-    # sqrt of sums of squares, not hypot (3.4× slower here): thrusts are far from overflow and underflow, and
-    # sqrt(fl(z²)) = |z| exactly in binary floating point, which the lock snap below relies on.
-    rho2 = y1 * y1 + z1 * z1
-    rho = np.sqrt(rho2)
-    r = np.sqrt(qx * qx + rho2)  # |q|
-    # Directions within lock_eps_rad of the plane reachable with α = α_p snap onto it (α held; this also
-    # absorbs rounding such as R_ABᵀ x̂ = (−1, 1e-16, 0) for the exact lock).
-    keep = np.abs(y1) > lock_eps_rad * r
-    y1 = np.where(keep, y1, 0.0)
-    rho = np.where(keep, rho, np.abs(z1))
-    # Candidates relative to prev, columns (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p) with branch 2 =
-    # (α1 + π, π − β1), written column by column into one array (no (…, 3) @ (3, 4) product).
-    D = np.empty((*y1.shape, 4))
-    np.arctan2(-y1, z1, out=D[..., 0])  # Δα = α1 − α_p ∈ [−π, π]
-    np.add(D[..., 0], np.pi, out=D[..., 1])
-    beta1 = np.arctan2(qx, rho)  # β1; accurate near gimbal lock, unlike asin(t_x)
-    b_p = P[..., 1]
-    np.subtract(beta1, b_p, out=D[..., 2])
-    np.negative(beta1, out=beta1)
-    np.subtract(beta1, b_p, out=D[..., 3])
-    D[..., 3] += np.pi
-    # Both branches, each joint on its 2π wrap nearest to prev (distance and box limits are separable per
-    # joint, so this is the nearest of all wraps); since prev lies inside the limits, one 2π step brings a
-    # wrap that left them back inside whenever the joint's range spans 2π.
-    D -= K._TWO_PI * np.rint(D * K._INV_TWO_PI)
-    P4 = np.repeat(P, 2, axis=-1)  # (α_p, α_p, β_p, β_p)
-    X = D + P4
-    np.subtract(X, K._TWO_PI, out=X, where=X > limits.cand_upper_rad)
-    np.add(X, K._TWO_PI, out=X, where=X < limits.cand_lower_rad)
-    D = X - P4
-    D *= D
-    cost = D[..., :2] + D[..., 2:]  # (..., n, 2): squared joint-space distance of branch 1, 2
-    if not limits.full_range:
-        outside = ((X > limits.cand_upper_rad) | (X < limits.cand_lower_rad)).astype(float)
-        cost += (outside[..., :2] + outside[..., 2:]) * K._OUTSIDE_PENALTY
-    c1, c2 = cost[..., 0], cost[..., 1]
-    # Nearest branch inside the limits, else the nearest of all, clamped onto the limits.
-    chosen = np.where((c2 < c1)[..., None], X[..., 1::2], X[..., 0::2])
-    joint = np.minimum(np.maximum(chosen, limits.lower_rad), limits.upper_rad)
-    if limits.full_range:
-        clamped = np.zeros(r.shape, dtype=bool)
-    else:
-        clamped = np.minimum(c1, c2) >= 0.5 * K._OUTSIDE_PENALTY
-    if zero_eps_rad2_s2 is None:
-        return joint, None, clamped
-    zero = r <= zero_eps_rad2_s2
-    joint = np.where(zero[..., None], P, joint)
-    omega = np.sqrt(np.where(zero, 0.0, r))
-    return joint, omega, np.greater(clamped, zero)  # clamped and not zero
-
-
 @pytest.mark.parametrize("limited", [False, True], ids=["full range", "limited joints"])
 @pytest.mark.parametrize("zero_eps", [K.ZERO_EPS_RAD2_S2, None], ids=["thrust", "unit directions"])
 def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zero_eps):
@@ -392,7 +319,7 @@ def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zer
     limits = K.joint_limits(lower, upper)
     assert limits.full_range is not limited
     got = K.ik_xy(q, prev, limits, zero_eps)
-    want = _ik_xy_numpy(q, prev, limits, zero_eps)
+    want = oracles.ik_xy(q, prev, limits, zero_eps)
     for g, w, name in zip(got, want, ("joint", "omega", "clamped"), strict=True):
         if w is None:
             assert g is None
@@ -400,6 +327,6 @@ def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zer
             np.testing.assert_array_equal(g, w, err_msg=name)
     # broadcasting: one q for every prev, and one prev row for every q
     for qq, pp in ((q[:1], prev), (q, prev[:1]), (q[:, :1], prev[:, :1])):
-        for g, w in zip(K.ik_xy(qq, pp, limits, zero_eps), _ik_xy_numpy(qq, pp, limits, zero_eps), strict=True):
+        for g, w in zip(K.ik_xy(qq, pp, limits, zero_eps), oracles.ik_xy(qq, pp, limits, zero_eps), strict=True):
             if w is not None:
                 np.testing.assert_array_equal(g, w)

@@ -1,4 +1,5 @@
-"""The compiled 500 Hz low level (sim/lowlevel.py) equals the reference actuator models bit for bit."""
+"""The compiled 500 Hz low level (twisttilt.kernels.low_level_tick) equals the plain-NumPy actuator laws bit for
+bit (tests/oracles.py), and so does every public array law of models/actuators.py."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
+import oracles
 from twisttilt.clock import Rates
 from twisttilt.models import actuators as act
 from twisttilt.models.effects import Effects
@@ -63,7 +65,7 @@ def _plant(vehicle, effects: Effects) -> MultibodyPlant:
 
 
 def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
-    """Return what one low-level tick gives with the functions of twisttilt.models.actuators (the pre-kernel plant)."""
+    """Return what one low-level tick gives with the plain-NumPy laws of tests/oracles.py (the pre-kernel plant)."""
     e, mo, ix, dt = plant.effects, plant.motors, plant.index, plant.low_dt_s
     q, qd = plant.qpos[:, ix.joint_qpos], plant.qvel[:, ix.joint_qvel]
     out: dict[str, np.ndarray] = {}
@@ -71,14 +73,14 @@ def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
         out["joint ctrl"] = plant.joint_ref.copy()
         out["joint torque"] = plant.qfrc_bias[:, ix.joint_qvel].copy()
     else:
-        measured = act.encoder_angle(q, counts_per_rev=mo.counts) if e.encoder_quantization else q
-        volts, loop = act.joint_loop_step(plant.joint_ref, measured, plant.loop_state, gains=plant.loop_gains,
+        measured = oracles.encoder_angle(q, counts_per_rev=mo.counts) if e.encoder_quantization else q
+        volts, loop = oracles.joint_loop_step(plant.joint_ref, measured, plant.loop_state, gains=plant.loop_gains,
                                           dt_s=dt, supply_V=mo.supply_V)
-        out["joint ctrl"] = out["joint volts"] = act.quantised_volts(volts, supply_V=mo.supply_V)
+        out["joint ctrl"] = out["joint volts"] = oracles.quantised_volts(volts, supply_V=mo.supply_V)
         out["integral"], out["previous"] = loop.integral_V, loop.previous_measured_rad
         out["rate"] = loop.derivative_rad_s
         if e.friction:
-            out["joint torque"] = act.stribeck_excess(qd, excess_N_m=mo.stribeck_N_m,
+            out["joint torque"] = oracles.stribeck_excess(qd, excess_N_m=mo.stribeck_N_m,
                                                       velocity_rad_s=mo.stribeck_velocity_rad_s,
                                                       smoothing_rad_s=plant.stribeck_eps)
     motor_V = plant.duty * plant.terminal_V[:, None]
@@ -86,14 +88,14 @@ def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
     omega = plant.qvel[:, ix.prop_qvel] if spinning else plant.omega_state.copy()
     p = plant.prop
     if e.esc_asymmetry:
-        current = act.bldc_current(motor_V, omega, motor=p)
+        current = oracles.bldc_current(motor_V, omega, motor=p)
     else:
         current = np.clip((motor_V - p.torque_constant_N_m_A * omega) / p.resistance_ohm, -p.current_limit_A,
                           p.current_limit_A)
     out["prop current"] = current
-    supply_current = act.esc_supply_current(plant.duty, current).sum(-1)
+    supply_current = oracles.esc_supply_current(plant.duty, current).sum(-1)
     if e.battery:
-        out["terminal"], supply = act.supply_step(plant.supply_state, supply_current, supply=plant.supply, dt_s=dt)
+        out["terminal"], supply = oracles.supply_step(plant.supply_state, supply_current, supply=plant.supply, dt_s=dt)
         out["soc"], out["drawn"] = supply.state_of_charge, supply.charge_drawn_As
     out["charge"] = plant.charge_As + current * dt
     out["supply charge"] = plant.supply_charge_As + supply_current * dt
@@ -102,7 +104,7 @@ def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
     elif not spinning:
         h = dt / 4
         for _ in range(4):
-            omega = np.maximum(omega + h * act.propeller_speed_derivative(
+            omega = np.maximum(omega + h * oracles.propeller_speed_derivative(
                 omega, motor_V, inertia_kg_m2=plant.prop_inertia, motor=p, drag_coefficient=plant.C_tau), 0.0)
         out["omega state"] = omega
     else:

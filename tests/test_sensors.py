@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
+import oracles
 from twisttilt.control.schemes import Measurement
 from twisttilt.models import sensors as S
 from twisttilt.models.sensors import (
@@ -461,86 +462,6 @@ def test_defaults_and_ideal():
 # ------------------------------------------------------------------------------------ compiled sensor tick
 
 
-def _exact_samples_numpy(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: S.SensorParams, q_WB_wxyz=None) -> np.ndarray:
-    """sensors._exact_samples as plain NumPy (the reference of its kernel): the packed noise-free samples
-    ``(..., n, 14)`` of all sensors (valid flag set).
-
-    ``q_WB_wxyz`` (unit, w ≥ 0) is R_WB's quaternion when the caller has it: it saves mat2quat_wxyz.
-    """
-    batch = p_WB_m.shape[:-1]
-    n = params._mount.shape[0]
-    RT = R_WB.swapaxes(-1, -2)
-    s = np.empty((*batch, n, S._SAMPLE))
-    s[..., S._P] = p_WB_m[..., None, :] + params._mount @ RT
-    # Products with the vehicle axis as the rows of one 2-D matrix product would let BLAS pick kernels by the
-    # batch size, so a vehicle's last bits would depend on n: they are stacked per vehicle (1 × k rows).
-    s[..., S._Q] = mat2quat_fast(R_WB[..., None, :, :]) if q_WB_wxyz is None else q_WB_wxyz[..., None, :]
-    wxr = (w_WB_B_rad_s[..., None, :] @ params._skew_cols).reshape(*batch, n, 3)  # w × r_i in B
-    s[..., S._V] = v_WB_m_s[..., None, :] + wxr @ RT
-    s[..., S._W] = w_WB_B_rad_s[..., None, :]
-    s[..., S._OK] = 1.0
-    return s
-
-
-def _sensor_step_numpy(
-    p_WB_m: np.ndarray, v_WB_m_s: np.ndarray, R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray,
-    state: S.SensorState, *, params: S.SensorParams,
-    rng: np.random.Generator | list | S.NormalBlocks | None,
-    noise_scale: float | np.ndarray | None = None, q_WB_wxyz: np.ndarray | None = None,
-) -> tuple:
-    """sensors.sensor_step as plain NumPy (before its kernels): the reference they must equal bit for bit.
-
-    ``rng`` may be ``None`` only when noise and dropouts are both off. ``noise_scale`` (batch shape, or a
-    scalar) multiplies every noise standard deviation per vehicle (domain randomisation); None is 1.
-    ``q_WB_wxyz`` ``(..., 4)``, optional: the unit quaternion (w ≥ 0) of ``R_WB``, when the caller has it.
-    """
-    n, L = params.n_sensors, params.delay_ticks
-    batch = state.burst.shape[:-1]
-    if state.pending.shape[-3] != L or state.burst.shape[-1] != n:
-        raise ValueError(
-            f"sensor state holds {state.pending.shape[-3]} pending ticks for {state.burst.shape[-1]} sensors, "
-            f"params need {L} for {n}"
-        )
-    p_WB_m, v_WB_m_s = np.asarray(p_WB_m, dtype=float), np.asarray(v_WB_m_s, dtype=float)
-    R_WB, w_WB_B_rad_s = np.asarray(R_WB, dtype=float), np.asarray(w_WB_B_rad_s, dtype=float)
-    sample = _exact_samples_numpy(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params, q_WB_wxyz)
-    burst = state.burst
-    if params.random:
-        z = S._draw(rng, batch, n)
-        if params.noise:
-            std = params._noise_scale
-            if noise_scale is not None:
-                std = std * np.asarray(noise_scale, dtype=float)[..., None, None]
-            dz = z * std
-            # body-side small rotation q ⊗ Exp(δ) (all sensors share the body attitude of sensor 0's slot)
-            Lt = (sample[..., :1, S._Q] @ S._QLT).reshape(*batch, 4, 4)
-            sample += dz  # position, velocity and gyro noise (the quaternion slot is overwritten next)
-            sample[..., S._Q] = _quat_exp_numpy(dz[..., S._ROTVEC]) @ Lt
-        if params.dropouts:
-            burst = z[..., S._BURST] < np.where(burst, params._z_stay, params._z_enter)
-            sample[..., S._OK] = ~(burst | (z[..., S._DROP] < params._z_drop))
-    if L:
-        h = state.head
-        out = state.pending[..., h, :, :]
-        pending = state.pending.copy()
-        pending[..., h, :, :] = sample
-        head = (h + 1) % L
-    else:
-        pending, head, out = state.pending, 0, sample
-    ok = out[..., S._OK] > 0.5
-    held = np.where(ok[..., None], out, state.held)
-    age = np.where(ok, 0, state.age_ticks + 1)
-    readings = S.SensorReadings(packed=held, valid=ok, age_ticks=age)
-    return readings, S.SensorState(pending=pending, head=head, held=held, age_ticks=age, burst=burst)
-
-
-def _quat_exp_numpy(rotvec: np.ndarray) -> np.ndarray:
-    """Return the unit quaternions (w first) of rotation vectors ``(..., 3)``."""
-    th = np.sqrt((rotvec * rotvec).sum(-1, keepdims=True))
-    # the vector part is rotvec · sin(θ/2)/θ; at θ = 0 it is 0 whatever the (clamped) ratio
-    return np.concatenate([np.cos(0.5 * th), rotvec * (np.sin(0.5 * th) / np.maximum(th, 1e-300))], -1)
-
-
 @pytest.mark.parametrize("batch", [(), (3,), (2, 3)], ids=["single", "batch", "two axes"])
 @pytest.mark.parametrize("params", [
     BUSY, SensorParams(latency=False, dropout_probability=0.2), SensorParams(noise=False, latency_ticks=1,
@@ -557,55 +478,13 @@ def test_the_compiled_sensor_tick_is_the_numpy_formulation_bit_for_bit(batch, pa
     rngs = [np.random.default_rng(9), np.random.default_rng(9)]
     for k in range(T):
         got, states[0] = sensor_step(p[k], v[k], R[k], w[k], states[0], params=params, rng=rngs[0], noise_scale=scale)
-        want, states[1] = _sensor_step_numpy(p[k], v[k], R[k], w[k], states[1], params=params, rng=rngs[1],
+        want, states[1] = oracles.sensor_step(p[k], v[k], R[k], w[k], states[1], params=params, rng=rngs[1],
                                              noise_scale=scale)
         for name in ("packed", "valid", "age_ticks"):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=f"tick {k}: {name}")
         for name in ("pending", "head", "held", "age_ticks", "burst"):
             np.testing.assert_array_equal(getattr(states[0], name), getattr(states[1], name),
                                           err_msg=f"tick {k}: state {name}")
-
-
-def _fuse_numpy(
-    readings: S.SensorReadings, *, params: S.SensorParams, previous: Measurement | None = None
-) -> tuple:
-    """sensors.fuse as plain NumPy (before its kernels): the reference they must equal bit for bit.
-
-    ``params`` is the controller's copy (only the mount positions are used). With no fresh sensor the
-    ``previous`` measurement is held; without one, the held (last valid) readings are fused instead.
-    """
-    valid = readings.valid
-    n = valid.shape[-1]
-    if n != params.n_sensors:
-        raise ValueError(f"readings of {n} sensors, params describe {params.n_sensors}")
-    n_valid = valid.sum(-1)
-    none = n_valid == 0
-    # weights: the valid sensors equally; with none valid, all held readings equally
-    used = valid | none[..., None]
-    wt = used / used.sum(-1, keepdims=True)
-    packed = readings.packed
-    q = packed[..., S._Q]
-    # Sign-align the quaternions with a reference before averaging: with two sensors sensor 0 will do (if it
-    # is not used its sign is irrelevant, and so is the other's); with more, the first used one.
-    ref = q[..., :1, :] if n <= 2 else (wt.argmax(-1)[..., None] == np.arange(n))[..., None, :] @ q
-    qm = (np.where((q * ref).sum(-1) < 0, -wt, wt)[..., None, :] @ q)[..., 0, :]
-    R = quat_wxyz2mat((qm / np.sqrt((qm * qm).sum(-1, keepdims=True)))[..., None, :])[..., 0, :, :]
-    mean = (wt[..., None, :] @ packed)[..., 0, :]
-    w_B = mean[..., S._W]
-    lever = (wt[..., None, :] @ params._mount_skew)[..., 0, :]  # (..., 12): r̄ and Σ wt_i [r_i]× (stacked)
-    r_bar = lever[..., :3]
-    wxr = (w_B[..., None, :] @ lever[..., 3:].reshape(*lever.shape[:-1], 3, 3))  # (..., 1, 3) w × r̄
-    lever_W = np.concatenate([r_bar[..., None, :], wxr], -2) @ R.swapaxes(-1, -2)
-    p_B = mean[..., S._P] - lever_W[..., 0, :]
-    v_B = mean[..., S._V] - lever_W[..., 1, :]
-    if previous is not None and none.any():
-        a = none[..., None]
-        p_B = np.where(a, previous.p_WB_m, p_B)
-        v_B = np.where(a, previous.v_WB_m_s, v_B)
-        R = np.where(a[..., None], previous.R_WB, R)
-        w_B = np.where(a, previous.w_WB_B_rad_s, w_B)
-    stale = readings.age_ticks.min(-1)
-    return Measurement(p_WB_m=p_B, v_WB_m_s=v_B, R_WB=R, w_WB_B_rad_s=w_B), S.FuseInfo(n_valid, stale)
 
 
 @pytest.mark.parametrize("mounts", [2, 3], ids=["two sensors", "three sensors"])
@@ -632,7 +511,7 @@ def test_the_compiled_fusion_is_the_numpy_formulation_bit_for_bit(mounts):
             batch = rd.valid.shape[:-1]
             pv = None if prev is None else Measurement(*(
                 np.reshape(x, (*batch, *x.shape[1:])) if batch else x[7] for x in dataclasses.astuple(prev)))
-            (m1, i1), (m2, i2) = fuse(rd, params=params, previous=pv), _fuse_numpy(rd, params=params, previous=pv)
+            (m1, i1), (m2, i2) = fuse(rd, params=params, previous=pv), oracles.fuse(rd, params=params, previous=pv)
             for a, b in zip(dataclasses.astuple(m1) + dataclasses.astuple(i1),
                             dataclasses.astuple(m2) + dataclasses.astuple(i2), strict=True):
                 np.testing.assert_array_equal(a, b)

@@ -26,9 +26,9 @@ import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from twisttilt import kernels
 from twisttilt.rotations import AXIS_INDEX, sin_cos
 from twisttilt.vehicle.params import ArmArrays
 
@@ -68,8 +68,6 @@ def block_diagonal(R: np.ndarray) -> np.ndarray:
 
 # IK candidates, one column per (branch, joint), relative to prev:
 _IK_PREV = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])  # prev @ _IK_PREV = (α_p, α_p, β_p, β_p)
-_INV_TWO_PI = 1.0 / _TWO_PI
-_OUTSIDE_PENALTY = 1e12  # rad², added to the squared distance of a branch outside the limits
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,127 +181,8 @@ def thrust_vectors_B_xy(
     return np.einsum("...j,jk->...k", flat, R_BA_block_T).reshape(t.shape) * omega2_rad2_s2[..., None]
 
 
-# The IK runs at 100 Hz on batch shape (), where ~35 NumPy calls cost ~35 µs; most of them are now three
-# compiled kernels. The transcendental functions stay NumPy's, whose tan and arctan2 are vectorised with other
-# last bits than libm's: NumPy computes tan(α_p/2) and both arctan2 between the kernels, and every other
-# operation is the same IEEE operation in the same order as in plain NumPy (tests/test_kinematics.py pins it).
-# The scalar helpers are repeated in sim/lowlevel.py on purpose: numba's cache tracks a kernel's own file only.
-
-
-@numba.njit(inline="always")
-def _maximum(a: float, b: float) -> float:
-    """np.maximum of two floats, to the bit: NaN propagates, and a tie (−0 vs +0) gives b."""
-    return a if (a > b or a != a) else b
-
-
-@numba.njit(inline="always")
-def _minimum(a: float, b: float) -> float:
-    """np.minimum of two floats, to the bit: NaN propagates, and a tie (−0 vs +0) gives b."""
-    return a if (a < b or a != a) else b
-
-
-@numba.njit(cache=True)
-def _ik_clip_prev(prev, lower, upper):
-    """Return (P, α_p/2): ``prev`` ``(M, n, 2)`` clipped to the limits ``(n, 2)``, and half its α ``(M, n)``."""
-    m, n, _ = prev.shape
-    P = np.empty_like(prev)
-    half = np.empty((m, n))
-    for i in range(m):
-        for a in range(n):
-            for j in range(2):
-                P[i, a, j] = _minimum(_maximum(prev[i, a, j], lower[a, j]), upper[a, j])
-            half[i, a] = 0.5 * P[i, a, 0]
-    return P, half
-
-
-@numba.njit(cache=True)
-def _ik_planes(q, tan_half, lock_eps_rad):
-    """Return (num, den ``(M, n, 2)``, r ``(M, n)``): the arguments of the two arctan2 of the IK, and |q|.
-
-    ``q`` ``(M, n, 3)``; ``tan_half`` ``(M, n)`` = tan(α_p/2). (y1, z1) are (q_y, q_z) seen in the frame Rx(α_p);
-    num/den are (−y1, z1) for Δα and (q_x, ρ) for β1, with y1 snapped to 0 within ``lock_eps_rad`` of the lock.
-    """
-    m, n, _ = q.shape
-    num = np.empty((m, n, 2))
-    den = np.empty((m, n, 2))
-    r = np.empty((m, n))
-    for i in range(m):
-        for a in range(n):
-            t = tan_half[i, a]
-            i2 = 2.0 / (1.0 + t * t)  # rotations.sin_cos
-            sa = i2 * t
-            ca = i2 - 1.0
-            qx, qy, qz = q[i, a, 0], q[i, a, 1], q[i, a, 2]
-            y1 = ca * qy + sa * qz
-            z1 = ca * qz - sa * qy
-            rho2 = y1 * y1 + z1 * z1
-            rho = np.sqrt(rho2)
-            rr = np.sqrt(qx * qx + rho2)
-            if not np.abs(y1) > lock_eps_rad * rr:
-                y1 = 0.0
-                rho = np.abs(z1)
-            num[i, a, 0] = -y1
-            den[i, a, 0] = z1
-            num[i, a, 1] = qx
-            den[i, a, 1] = rho
-            r[i, a] = rr
-    return num, den, r
-
-
-@numba.njit(cache=True)
-def _ik_branches(P, angles, r, lower, upper, cand_lower, cand_upper, full_range, zero_eps_rad2_s2):
-    """Return (joint ``(M, n, 2)``, ω ``(M, n)``, clamped ``(M, n)``) from ``angles`` = (Δα1, β1) ``(M, n, 2)``.
-
-    Both branches (α1, β1) and (α1 + π, π − β1), each joint on its 2π wrap nearest to ``P``, the nearer inside
-    the limits (``cand_*`` ``(n, 4)`` in the layout (α, α, β, β)), clamped; zero thrust (``r`` ≤
-    ``zero_eps_rad2_s2``, when ≥ 0) holds ``P``. ω = √r (unused for unit directions).
-    """
-    m, n, _ = P.shape
-    joint = np.empty_like(P)
-    omega = np.empty((m, n))
-    clamped = np.empty((m, n), dtype=np.bool_)
-    D = np.empty(4)
-    X = np.empty(4)
-    for i in range(m):
-        for a in range(n):
-            a_p, b_p = P[i, a, 0], P[i, a, 1]
-            # columns (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p), branch 2 = (α1 + π, π − β1)
-            D[0] = angles[i, a, 0]
-            D[1] = D[0] + np.pi
-            beta1 = angles[i, a, 1]
-            D[2] = beta1 - b_p
-            D[3] = (-beta1 - b_p) + np.pi
-            for c in range(4):
-                d = D[c] - _TWO_PI * np.rint(D[c] * _INV_TWO_PI)
-                p4 = a_p if c < 2 else b_p
-                x = d + p4
-                if x > cand_upper[a, c]:
-                    x = x - _TWO_PI
-                if x < cand_lower[a, c]:
-                    x = x + _TWO_PI
-                X[c] = x
-                d = x - p4
-                D[c] = d * d
-            c1 = D[0] + D[2]
-            c2 = D[1] + D[3]
-            if not full_range:  # a branch with a joint outside its limits is penalised per joint outside
-                for c in range(4):
-                    D[c] = 1.0 if (X[c] > cand_upper[a, c] or X[c] < cand_lower[a, c]) else 0.0
-                c1 += (D[0] + D[2]) * _OUTSIDE_PENALTY
-                c2 += (D[1] + D[3]) * _OUTSIDE_PENALTY
-            second = c2 < c1
-            alpha = X[1] if second else X[0]
-            beta = X[3] if second else X[2]
-            clamp = False if full_range else _minimum(c1, c2) >= 0.5 * _OUTSIDE_PENALTY
-            zero = zero_eps_rad2_s2 >= 0.0 and r[i, a] <= zero_eps_rad2_s2
-            if zero:
-                joint[i, a, 0], joint[i, a, 1] = a_p, b_p
-            else:
-                joint[i, a, 0] = _minimum(_maximum(alpha, lower[a, 0]), upper[a, 0])
-                joint[i, a, 1] = _minimum(_maximum(beta, lower[a, 1]), upper[a, 1])
-            omega[i, a] = np.sqrt(0.0 if zero else r[i, a])
-            clamped[i, a] = clamp and not zero
-    return joint, omega, clamped
+# The IK runs at 100 Hz on batch shape (): three compiled kernels (twisttilt.kernels) around NumPy's tan and
+# arctan2, which stay NumPy's for their last bits (docs/performance.md).
 
 
 def ik_xy(
@@ -337,9 +216,9 @@ def ik_xy(
         arms = np.broadcast_shapes(arms, prev.shape[:-1], (n,))
         q, prev = np.broadcast_to(q, (*arms, 3)), np.broadcast_to(prev, (*arms, 2))
     q3 = np.ascontiguousarray(q).reshape(-1, n, 3)
-    P, half = _ik_clip_prev(np.ascontiguousarray(prev).reshape(-1, n, 2), limits.lower_rad, limits.upper_rad)
-    num, den, r = _ik_planes(q3, np.tan(half), lock_eps_rad)
-    joint, omega, clamped = _ik_branches(
+    P, half = kernels.ik_clip_prev(np.ascontiguousarray(prev).reshape(-1, n, 2), limits.lower_rad, limits.upper_rad)
+    num, den, r = kernels.ik_planes(q3, np.tan(half), lock_eps_rad)
+    joint, omega, clamped = kernels.ik_branches(
         P, np.arctan2(num, den), r, limits.lower_rad, limits.upper_rad, limits.cand_lower_rad, limits.cand_upper_rad,
         limits.full_range, -1.0 if zero_eps_rad2_s2 is None else float(zero_eps_rad2_s2),
     )

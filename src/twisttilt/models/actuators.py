@@ -16,6 +16,10 @@ Every function takes arrays with leading batch axes (one vehicle, one arm or one
 propeller and supply functions read their parameter objects only arithmetically, so a ``motor``/``supply``
 whose attributes are arrays broadcastable against the batch gives per-vehicle parameters (a multibody batch).
 
+Each law is written once, as a compiled scalar function in :mod:`twisttilt.kernels` that the multibody plant's
+500 Hz tick calls; the functions here are its array form (a NumPy ufunc over the broadcast arguments), so the
+tests, sysid and the flying plant run the same arithmetic (tests/oracles.py pins it to plain NumPy).
+
 Physics shared with the MuJoCo model (DESIGN.md §6), which must match these functions exactly:
 
 - gearmotor: MuJoCo ``general`` actuator, ctrl = volts, gain ``N k_t / R``, velocity bias ``−N² k_t k_e / R``,
@@ -33,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from twisttilt import kernels
 from twisttilt.vehicle.params import GearMotor, PropellerMotor, Rotor, Supply
 
 PWM_RESOLUTION = 1.0e-3
@@ -42,11 +47,6 @@ DEFAULT_SUPPLY_V = 24.0
 """Propeller supply voltage when a vehicle has no ``[supply]`` table (dissertation section 2.2: 24 V)."""
 
 _TWO_PI = 2.0 * math.pi
-
-
-def _clip(x, lo, hi) -> np.ndarray:
-    """Return x clipped to [lo, hi]; np.clip costs ~5× more on the small arrays of the 500 Hz loop."""
-    return np.minimum(np.maximum(x, lo), hi)
 
 
 def _f(x) -> np.ndarray:
@@ -161,38 +161,15 @@ def joint_loop_step(
     """
     if dt_s <= 0:
         raise ValueError(f"dt_s must be > 0, got {dt_s}")
-    r = _f(ref_rad)
     y = _f(measured_rad)
-    vmax = np.abs(_f(supply_V))
-    e = r - y
-
-    raw_rate = (y - state.previous_measured_rad) / dt_s
-    a = dt_s / (gains.derivative_filter_s + dt_s)  # backward-Euler first-order low-pass; a = 1 unfiltered
-    rate = state.derivative_rad_s + a * (raw_rate - state.derivative_rad_s)
-
-    pd = gains.kp * e - gains.kd * rate
-    lim = gains.integral_limit_V
-    old = _clip(state.integral_V, -lim, lim)
-    trial = _clip(old + gains.ki * e * dt_s, -lim, lim)
-    # Clamping: the integral may grow toward a rail only until the output reaches it, never beyond; if the
-    # proportional and derivative terms alone already pass the rail it is held.
-    integral = np.where(
-        (pd + trial > vmax) & (trial > old),
-        np.maximum(old, vmax - pd),
-        np.where((pd + trial < -vmax) & (trial < old), np.minimum(old, -vmax - pd), trial),
-    )
-    volts = _clip(pd + integral, -vmax, vmax)
-    new = JointLoopState(
-        integral_V=_shaped(integral, volts.shape),
-        previous_measured_rad=_shaped(y, volts.shape),
-        derivative_rad_s=_shaped(rate, volts.shape),
-    )
-    return volts, new
-
-
-def _shaped(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    """Return ``a`` as an owned array of ``shape`` (copying only when it must be broadcast)."""
-    return a if a.shape == shape else np.broadcast_to(a, shape).copy()
+    args = (_f(ref_rad), y, state.integral_V, state.previous_measured_rad, state.derivative_rad_s, gains.kp,
+            gains.ki, gains.kd, dt_s / (gains.derivative_filter_s + dt_s), gains.integral_limit_V,
+            np.abs(_f(supply_V)), dt_s)
+    shape = np.broadcast_shapes(*(np.shape(x) for x in args))
+    volts, integral, rate = np.empty(shape), np.empty(shape), np.empty(shape)
+    kernels.joint_pid_ufunc(*args, volts, integral, rate)
+    previous = y if y.shape == shape else np.broadcast_to(y, shape).copy()
+    return volts, JointLoopState(integral_V=integral, previous_measured_rad=previous, derivative_rad_s=rate)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -203,8 +180,7 @@ def _shaped(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 def _quantise_duty(duty, resolution: float) -> np.ndarray:
     if not resolution > 0:
         raise ValueError(f"PWM resolution must be > 0, got {resolution}")
-    d = _clip(_f(duty), -1.0, 1.0)
-    return _clip(np.round(d / resolution) * resolution, -1.0, 1.0)
+    return kernels.pwm_duty_ufunc(duty, resolution)
 
 
 def duty_to_volts(duty, *, supply_V, resolution: float = PWM_RESOLUTION) -> np.ndarray:
@@ -229,7 +205,7 @@ def volts_to_duty(volts, *, supply_V, resolution: float = PWM_RESOLUTION) -> np.
 def quantised_volts(volts, *, supply_V, resolution: float = PWM_RESOLUTION) -> np.ndarray:
     """Return ``duty_to_volts(volts_to_duty(volts))`` ``(...)`` V in one pass: what the H-bridge really applies."""
     v_max = _f(supply_V)
-    return _clip(np.round(_f(volts) / (v_max * resolution)) * resolution, -1.0, 1.0) * v_max
+    return kernels.pwm_volts_ufunc(volts, v_max, v_max * resolution, resolution)
 
 
 def encoder_counts(true_rad, *, counts_per_rev: int) -> np.ndarray:
@@ -250,7 +226,9 @@ def encoder_angle(true_rad, *, counts_per_rev: int) -> np.ndarray:
     θ_meas = floor(θ / q) · q with q = 2π / counts_per_rev, so the error θ_meas − θ lies in (−q, 0]: the
     reading lags by up to one count and is biased by −q/2 on average (see :func:`encoder_counts`).
     """
-    return encoder_counts(true_rad, counts_per_rev=counts_per_rev) * (_TWO_PI / counts_per_rev)
+    if np.any(np.asarray(counts_per_rev) < 1):
+        raise ValueError(f"counts_per_rev must be ≥ 1, got {counts_per_rev}")
+    return kernels.encoder_angle_ufunc(true_rad, counts_per_rev / _TWO_PI, _TWO_PI / counts_per_rev)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -264,7 +242,8 @@ def gearmotor_torque(volts, omega_out_rad_s, *, motor: GearMotor) -> np.ndarray:
     This is exactly the MuJoCo ``general`` actuator (gain, velocity bias); the inductance lag, armature
     N² J_in, viscous b_out and Coulomb friction act separately (filter, armature, damping, frictionloss).
     """
-    return motor.torque_per_volt_N_m_V * _f(volts) - motor.back_emf_damping_N_m_s_rad * _f(omega_out_rad_s)
+    return kernels.gearmotor_torque_ufunc(volts, omega_out_rad_s, motor.torque_per_volt_N_m_V,
+                motor.back_emf_damping_N_m_s_rad)
 
 
 def stribeck_smoothing_velocity(*, motor: GearMotor, inertia_kg_m2: float, dt_s: float) -> float:
@@ -300,9 +279,13 @@ def stribeck_excess_torque(omega_rad_s, *, motor: GearMotor, smoothing_rad_s: fl
 
 
 def stribeck_excess(omega_rad_s, *, excess_N_m, velocity_rad_s, smoothing_rad_s) -> np.ndarray:
-    """Return −ΔF·exp(−(ω/v_s)²)·tanh(ω/ε) ``(...)`` N·m with per-joint parameter arrays (see above)."""
+    """Return −ΔF·exp(−(ω/v_s)²)·tanh(ω/ε) ``(...)`` N·m with per-joint parameter arrays (see above).
+
+    exp and tanh are NumPy's, as in the plant's 500 Hz tick (libm rounds some last bits differently).
+    """
     w = _f(omega_rad_s)
-    return -excess_N_m * np.exp(-((w / velocity_rad_s) ** 2)) * np.tanh(w / smoothing_rad_s)
+    return kernels.stribeck_torque_ufunc(-_f(excess_N_m), np.exp(-((w / velocity_rad_s) ** 2)),
+                np.tanh(w / smoothing_rad_s))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -323,8 +306,8 @@ def bldc_current(motor_V, omega_rad_s, *, motor: PropellerMotor) -> np.ndarray:
     k_t·(this) is the MuJoCo actuator force with ``forcerange = [0, k_t I_max]``. The no-load current I_0 is
     part of it (spent on the no-load loss torque k_t I_0).
     """
-    i = (_f(motor_V) - motor.torque_constant_N_m_A * _f(omega_rad_s)) / motor.resistance_ohm
-    return _clip(i, 0.0, motor.current_limit_A)
+    return kernels.bldc_current_ufunc(motor_V, omega_rad_s, motor.torque_constant_N_m_A, motor.resistance_ohm,
+                0.0, motor.current_limit_A)
 
 
 def esc_supply_current(duty, motor_current_A) -> np.ndarray:
@@ -333,7 +316,7 @@ def esc_supply_current(duty, motor_current_A) -> np.ndarray:
     An ideal (lossless) ESC conserves power: V_supply · I_supply = V_motor · I_motor with
     V_motor = duty · V_supply, so I_supply = duty · I_motor. Switching and conduction losses are ignored.
     """
-    return _clip(_f(duty), 0.0, 1.0) * _f(motor_current_A)
+    return kernels.esc_supply_current_ufunc(duty, motor_current_A)
 
 
 def bldc_steady_speed(motor_V, *, motor: PropellerMotor, drag_coefficient: float) -> np.ndarray:
@@ -365,10 +348,8 @@ def bldc_steady_voltage(omega_rad_s, *, motor: PropellerMotor, drag_coefficient:
     V = k_e ω + R (C_τ ω² / k_t + I_0) for ω > 0, 0 for ω ≤ 0. Speeds above the current-limited speed
     cannot be held by any voltage; the formula is then only the voltage of the unlimited motor.
     """
-    kt = motor.torque_constant_N_m_A
-    w = _f(omega_rad_s)
-    v = kt * w + motor.resistance_ohm * (drag_coefficient * w * w / kt + motor.no_load_current_A)
-    return np.where(w > 0, v, 0.0)
+    return kernels.steady_voltage_ufunc(omega_rad_s, motor.torque_constant_N_m_A, motor.resistance_ohm,
+                drag_coefficient, motor.no_load_current_A)
 
 
 def esc_duty_for_speed(
@@ -383,8 +364,8 @@ def esc_duty_for_speed(
     """
     if np.any(np.asarray(nominal_supply_V) <= 0):
         raise ValueError(f"nominal supply must be > 0, got {nominal_supply_V}")
-    v = bldc_steady_voltage(omega_rad_s, motor=motor, drag_coefficient=drag_coefficient)
-    return _clip(v / nominal_supply_V, 0.0, 1.0)
+    return kernels.esc_duty_for_speed_ufunc(omega_rad_s, motor.torque_constant_N_m_A, motor.resistance_ohm,
+                drag_coefficient, motor.no_load_current_A, nominal_supply_V)
 
 
 def propeller_speed_derivative(
@@ -399,12 +380,8 @@ def propeller_speed_derivative(
     """
     if np.any(np.asarray(inertia_kg_m2) <= 0):
         raise ValueError(f"inertia must be > 0, got {inertia_kg_m2}")
-    w = _f(omega)
-    kt = motor.torque_constant_N_m_A
-    drive = kt * bldc_current(motor_V, w, motor=motor) - drag_coefficient * w * np.abs(w)
-    loss = kt * motor.no_load_current_A
-    net = np.where(w != 0, drive - loss * np.sign(w), np.sign(drive) * np.maximum(np.abs(drive) - loss, 0.0))
-    return net / inertia_kg_m2
+    return kernels.propeller_acceleration_ufunc(omega, motor_V, motor.torque_constant_N_m_A,
+                motor.resistance_ohm, motor.current_limit_A, motor.no_load_current_A, drag_coefficient, inertia_kg_m2)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -450,14 +427,16 @@ def supply_step(
     i = _f(current_A)
     soc = _f(state.state_of_charge)
     shape = np.broadcast_shapes(i.shape, soc.shape, np.shape(state.charge_drawn_As))
-    charge = np.broadcast_to(_f(state.charge_drawn_As) + i * dt_s, shape).copy()
     if supply is None or ideal:
+        charge = np.broadcast_to(_f(state.charge_drawn_As) + i * dt_s, shape).copy()
         v = np.full(shape, float(nominal_V if supply is None else supply.nominal_V))
         return v, SupplyState(state_of_charge=np.broadcast_to(soc, shape).copy(), charge_drawn_As=charge)
-    v_oc = supply.empty_V + soc * (supply.nominal_V - supply.empty_V)
-    v = np.broadcast_to(v_oc - supply.internal_resistance_ohm * i, shape).copy()
-    new_soc = _clip(soc - i * dt_s / (3600.0 * supply.capacity_Ah), 0.0, 1.0)
-    return v, SupplyState(state_of_charge=np.broadcast_to(new_soc, shape).copy(), charge_drawn_As=charge)
+    args = (soc, state.charge_drawn_As, i, supply.empty_V, supply.nominal_V, supply.internal_resistance_ohm,
+            supply.capacity_Ah, dt_s)
+    shape = np.broadcast_shapes(shape, *(np.shape(x) for x in args[3:]))
+    v, new_soc, charge = np.empty(shape), np.empty(shape), np.empty(shape)
+    kernels.battery_step_ufunc(*args, v, new_soc, charge)
+    return v, SupplyState(state_of_charge=new_soc, charge_drawn_As=charge)
 
 
 __all__ = [

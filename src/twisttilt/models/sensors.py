@@ -45,21 +45,21 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from scipy.special import ndtri
 
+from twisttilt import kernels
 from twisttilt.models.signals import Measurement
 from twisttilt.rotations import QUAT_TO_MAT, mat2quat_wxyz
 
 # Layout of one packed sample (last axis): position, quaternion, velocity, gyro, valid flag.
-_P, _Q, _V, _W, _OK = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), 13
-_SAMPLE = 14
+_P, _Q, _V, _W, _OK = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), kernels.SAMPLE_VALID
+_SAMPLE = kernels.SAMPLE_WIDTH
 # Layout of one tick's standard normals per sensor, aligned with the sample so that the additive noise is
 # one multiply-add: position noise 0:3, attitude rotation vector 3:6, dropout 6, velocity noise 7:10,
 # gyro noise 10:13, burst transition 13.
-_DRAWS = 14
-_ROTVEC, _DROP, _BURST = slice(3, 6), 6, 13
+_DRAWS = kernels.DRAW_WIDTH
+_ROTVEC, _DROP, _BURST = slice(3, 6), kernels.DRAW_DROP, kernels.DRAW_BURST
 
 
 class SensorParamsError(ValueError):
@@ -362,26 +362,9 @@ def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams, q
     wxr_W = (w_WB_B_rad_s[..., None, :] @ params._skew_cols).reshape(*batch, n, 3) @ RT  # R (w × r_i)
     q = mat2quat_wxyz(R_WB[..., None, :, :])[..., 0, :] if q_WB_wxyz is None else q_WB_wxyz
     m = math.prod(batch)
-    return _assemble_samples(p_WB_m.reshape(m, 3), q.reshape(m, 4), v_WB_m_s.reshape(m, 3),
+    return kernels.assemble_samples(p_WB_m.reshape(m, 3), q.reshape(m, 4), v_WB_m_s.reshape(m, 3),
                              w_WB_B_rad_s.reshape(m, 3), lever_W.reshape(m, n, 3),
                              wxr_W.reshape(m, n, 3)).reshape(*batch, n, _SAMPLE)
-
-
-@numba.njit(cache=True)
-def _assemble_samples(p, q, v, w, lever_W, wxr_W):
-    """Return the packed exact samples ``(M, n, 14)``: p + R r_i, q, v + R (w × r_i), w, valid = 1."""
-    m, n, _ = lever_W.shape
-    s = np.empty((m, n, _SAMPLE))
-    for i in range(m):
-        for j in range(n):
-            for c in range(3):
-                s[i, j, c] = p[i, c] + lever_W[i, j, c]
-                s[i, j, 7 + c] = v[i, c] + wxr_W[i, j, c]
-                s[i, j, 10 + c] = w[i, c]
-            for c in range(4):
-                s[i, j, 3 + c] = q[i, c]
-            s[i, j, _OK] = 1.0
-    return s
 
 
 def _draw(rng, batch: tuple[int, ...], n: int) -> np.ndarray:
@@ -463,8 +446,8 @@ def sensor_step(
             rows = std.reshape(-1, _DRAWS)  # one row for all, or one per vehicle
             if rows.shape[0] not in (1, m):
                 rows = np.broadcast_to(std, (*batch, 1, _DRAWS)).reshape(m, _DRAWS)
-            noisy = _add_noise(flat, z, rows) @ Lt  # the attitudes, written into the quaternion slot by _deliver
-    pending, held, age, valid, burst = _deliver(
+            noisy = kernels.add_sensor_noise(flat, z, rows) @ Lt  # the attitudes (deliver_samples writes them)
+    pending, held, age, valid, burst = kernels.deliver_samples(
         flat, noisy, z, state.pending.reshape(m, L, n, _SAMPLE), state.head, state.held.reshape(m, n, _SAMPLE),
         state.age_ticks.reshape(m, n), state.burst.reshape(m, n), params.noise and params.random,
         params.dropouts and params.random, params._z_stay, params._z_enter, params._z_drop,
@@ -476,73 +459,10 @@ def sensor_step(
 
 
 # The tick's elementwise work (noise, the rotation-vector exponential, dropouts, the delay line) runs in two
-# compiled kernels around the one matrix product that turns the noise rotations into sensor attitudes, which
-# stays NumPy's (BLAS). sin, cos and sqrt are libm's in both, so the bits are those of the NumPy formulation
-# (tests/test_sensors.py keeps it and pins the kernels to it), and each vehicle's arithmetic is its own.
+# compiled kernels (twisttilt.kernels) around the one matrix product that turns the noise rotations into sensor
+# attitudes, which stays NumPy's (docs/performance.md).
 _NO_DRAWS = np.zeros((0, 0, _DRAWS))  # stand-ins (the kernels take arrays) when a tick draws no normals
 _NO_QUATERNIONS = np.zeros((0, 0, 4))
-
-
-@numba.njit(cache=True)
-def _add_noise(sample, z, std):
-    """Add ``z · std`` to ``sample`` ``(M, n, 14)`` in place; return the unit quaternions ``(M, n, 4)`` (w first)
-    of the noise rotation vectors δ (draw columns 3:6). ``std`` ``(1, 14)`` or ``(M, 14)``: per-column stds."""
-    m, n, k = sample.shape
-    exp = np.empty((m, n, 4))
-    for i in range(m):
-        s = std[i if std.shape[0] > 1 else 0]
-        for j in range(n):
-            th2 = 0.0
-            for c in range(k):
-                d = z[i, j, c] * s[c]
-                sample[i, j, c] += d
-                if 3 <= c < 6:
-                    th2 += d * d
-            th = np.sqrt(th2)
-            half = 0.5 * th
-            exp[i, j, 0] = np.cos(half)
-            # the vector part is δ · sin(θ/2)/θ; at θ = 0 it is 0 whatever the (clamped) ratio
-            f = np.sin(half) / (th if (th > 1e-300 or th != th) else 1e-300)
-            for c in range(3):
-                exp[i, j, 1 + c] = (z[i, j, 3 + c] * s[3 + c]) * f
-    return exp
-
-
-@numba.njit(cache=True)
-def _deliver(sample, noisy, z, pending, head, held, age, burst, noise, dropouts, z_stay, z_enter, z_drop):
-    """Return (pending, held, age, valid, burst) after this tick's samples ``(M, n, 14)`` entered the link.
-
-    ``noisy`` ``(M, n, 4)``: the noisy attitudes, written into the quaternion slot when ``noise``; ``z``: the
-    tick's normals, whose dropout and burst columns decide when ``dropouts``. ``pending`` ``(M, L, n, 14)`` with
-    slot ``head`` the oldest, ``held`` ``(M, n, 14)``, ``age`` ``(M, n)`` int, ``burst`` ``(M, n)`` bool: the state
-    passed in, left unchanged (new arrays come back).
-    """
-    m, n = sample.shape[:2]
-    L = pending.shape[1]
-    new_pending = pending.copy()
-    new_held = np.empty_like(held)
-    new_age = np.empty_like(age)
-    new_burst = burst.copy()
-    valid = np.empty((m, n), dtype=np.bool_)
-    for i in range(m):
-        for j in range(n):
-            if noise:
-                for c in range(4):
-                    sample[i, j, 3 + c] = noisy[i, j, c]
-            if dropouts:
-                b = z[i, j, _BURST] < (z_stay if burst[i, j] else z_enter)
-                new_burst[i, j] = b
-                sample[i, j, _OK] = 0.0 if (b or z[i, j, _DROP] < z_drop) else 1.0
-            if L:
-                out = pending[i, head, j]  # the oldest sample in flight arrives
-                new_pending[i, head, j] = sample[i, j]
-            else:
-                out = sample[i, j]
-            ok = out[_OK] > 0.5
-            valid[i, j] = ok
-            new_held[i, j] = out if ok else held[i, j]
-            new_age[i, j] = 0 if ok else age[i, j] + 1
-    return new_pending, new_held, new_age, valid, new_burst
 
 
 def fuse(
@@ -563,14 +483,14 @@ def fuse(
     # weights: the valid sensors equally, or with none valid all held readings equally; the quaternions' signs
     # aligned with sensor 0 (with two sensors; if it is not used its sign is irrelevant, and so is the other's)
     # or the first used one
-    wt, signed, n_valid, none, stale = _fuse_weights(
+    wt, signed, n_valid, none, stale = kernels.fuse_weights(
         np.reshape(valid, (m, n)), packed.reshape(m, n, -1), np.reshape(readings.age_ticks, (m, n)))
     wt, signed = wt.reshape(*batch, n), signed.reshape(*batch, n)
     n_valid, none, stale = n_valid.reshape(batch), none.reshape(batch), stale.reshape(batch)
     q = packed[..., _Q]
     qm = (signed[..., None, :] @ q)[..., 0, :]
     # quat_wxyz2mat of the normalised mean: its outer product from a kernel, its matrix product as there
-    R = (_normalised_outer(qm.reshape(m, 4)).reshape(*batch, 1, 16) @ QUAT_TO_MAT).reshape(*batch, 3, 3)
+    R = (kernels.normalised_outer(qm.reshape(m, 4)).reshape(*batch, 1, 16) @ QUAT_TO_MAT).reshape(*batch, 3, 3)
     mean = (wt[..., None, :] @ packed)[..., 0, :]
     w_B = mean[..., _W]
     lever = (wt[..., None, :] @ params._mount_skew)[..., 0, :]  # (..., 12): r̄ and Σ wt_i [r_i]× (stacked)
@@ -586,63 +506,3 @@ def fuse(
         R = np.where(a[..., None], previous.R_WB, R)
         w_B = np.where(a, previous.w_WB_B_rad_s, w_B)
     return Measurement(p_WB_m=p_B, v_WB_m_s=v_B, R_WB=R, w_WB_B_rad_s=w_B), FuseInfo(n_valid, stale)
-
-
-@numba.njit(cache=True)
-def _fuse_weights(valid, packed, age):
-    """Return (weights, sign-aligned weights ``(M, n)``, n_valid, none valid, stale ticks ``(M,)``) of the fusion.
-
-    ``valid`` ``(M, n)`` bool, ``packed`` ``(M, n, ≥ 13)`` (quaternions in columns 3:7), ``age`` ``(M, n)`` int.
-    Weight i is used_i / Σ used (used: valid, or every sensor when none is); the signed weight is negated where
-    the sensor's quaternion points away (negative dot product) from the reference sensor's: sensor 0 for up to
-    two sensors, else the first used one. Stale ticks: the youngest reading's age.
-    """
-    m, n = valid.shape
-    wt = np.empty((m, n))
-    signed = np.empty((m, n))
-    n_valid = np.empty(m, dtype=np.int64)
-    none = np.empty(m, dtype=np.bool_)
-    stale = np.empty(m, dtype=age.dtype)
-    for i in range(m):
-        count = 0
-        for j in range(n):
-            count += 1 if valid[i, j] else 0
-        n_valid[i] = count
-        none[i] = count == 0
-        used = n if count == 0 else count
-        ref = -1
-        for j in range(n):
-            u = valid[i, j] or count == 0
-            wt[i, j] = (1.0 if u else 0.0) / used
-            if u and ref < 0:
-                ref = j
-        if n <= 2:
-            ref = 0
-        youngest = age[i, 0]
-        for j in range(n):
-            dot = 0.0
-            for c in range(3, 7):
-                dot += packed[i, j, c] * packed[i, ref, c]
-            signed[i, j] = -wt[i, j] if dot < 0 else wt[i, j]
-            youngest = min(youngest, age[i, j])
-        stale[i] = youngest
-    return wt, signed, n_valid, none, stale
-
-
-@numba.njit(cache=True)
-def _normalised_outer(q):
-    """Return the ``(M, 16)`` outer products q̂ q̂ᵀ (flattened) of the quaternions ``q`` ``(M, 4)`` normalised."""
-    m = q.shape[0]
-    out = np.empty((m, 16))
-    u = np.empty(4)
-    for i in range(m):
-        ss = 0.0
-        for c in range(4):
-            ss += q[i, c] * q[i, c]
-        nrm = np.sqrt(ss)
-        for c in range(4):
-            u[c] = q[i, c] / nrm
-        for a in range(4):
-            for b in range(4):
-                out[i, 4 * a + b] = u[a] * u[b]
-    return out

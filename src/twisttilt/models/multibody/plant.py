@@ -23,13 +23,12 @@ from types import SimpleNamespace
 
 import mujoco
 import mujoco.batch
-import numba
 import numpy as np
 
+from twisttilt import kernels as ll
 from twisttilt.clock import Rates
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.models import actuators as act
-from twisttilt.models import kernels as ll
 from twisttilt.models.effects import Effects
 from twisttilt.models.multibody.builder import (
     ENCLOSURE_LABELS,
@@ -318,7 +317,7 @@ class MultibodyPlant:
                                    ctrl0 + ix.thrust_actuator]).astype(np.int64)
 
     def _low_level_tables(self) -> None:
-        """Pack the constants of the compiled low level (:mod:`twisttilt.models.kernels`) and its call's arguments.
+        """Pack the constants of the compiled low level (:mod:`twisttilt.kernels`) and its call's arguments.
 
         Every array the kernel reads or updates is allocated here once and only ever changed in place, so one
         tuple of arguments serves the whole run.
@@ -357,7 +356,7 @@ class MultibodyPlant:
         mode = ((ll.MODE_ENCODER if e.encoder_quantization else 0) | (ll.MODE_FRICTION if e.friction else 0)
                 | (0 if e.esc_asymmetry else ll.MODE_ESC_BRAKES) | (ll.MODE_BATTERY if e.battery else 0)
                 | (ll.MODE_IDEAL if e.ideal_actuators else 0) | (ll.MODE_SPINNING if spinning else 0))
-        # Stribeck excess: exp and tanh from NumPy (see lowlevel), on the joint rates gathered into a buffer.
+        # Stribeck excess: exp and tanh from NumPy (docs/performance.md), on the joint rates gathered into a buffer.
         self._stribeck = e.friction and not e.ideal_actuators
         self._stribeck_exp = np.zeros((n, joint.shape[1] * joint.shape[2]))
         self._stribeck_tanh = np.zeros_like(self._stribeck_exp)
@@ -398,7 +397,7 @@ class MultibodyPlant:
             g = self.batch.state[:, self._free]
             # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
             # mat2quat_wxyz(R) would give for R below, without its cost.
-            q, outer = _unit_quaternions(g[:, 3:7])
+            q, outer = ll.unit_quaternions(g[:, 3:7])
             p, v, w = g[:, :3], g[:, 7:10], g[:, 10:13]
             # quat_wxyz2mat's product of the outer products: (n, 1, 16) @ (16, 9), stacked per vehicle, whose bits
             # cannot depend on n (see sensors._exact_samples)
@@ -535,28 +534,6 @@ class MultibodyPlant:
             "prop_current_A": self.prop_current_A, "prop_charge_As": self.charge_As.copy(), "esc_duty": self.duty,
             "supply_V": self.terminal_V, "supply_charge_As": self.supply_charge_As.copy(),
         }
-
-
-@numba.njit(cache=True)
-def _unit_quaternions(q_raw):
-    """Return (q ``(n, 4)``, q qᵀ flattened ``(n, 16)``): the quaternions ``q_raw`` normalised with w ≥ 0.
-
-    q = q_raw · (±1 / |q_raw|), then the outer products of rotations.quat_wxyz2mat, in NumPy's operation order.
-    """
-    n = q_raw.shape[0]
-    q = np.empty((n, 4))
-    outer = np.empty((n, 16))
-    for i in range(n):
-        ss = 0.0
-        for c in range(4):
-            ss += q_raw[i, c] * q_raw[i, c]
-        f = (-1.0 if q_raw[i, 0] < 0 else 1.0) / np.sqrt(ss)
-        for c in range(4):
-            q[i, c] = q_raw[i, c] * f
-        for a in range(4):
-            for b in range(4):
-                outer[i, 4 * a + b] = q[i, a] * q[i, b]
-    return q, outer
 
 
 def log_columns(arrays: dict[str, np.ndarray], arms, i: int = 0) -> dict[str, np.ndarray | float]:

@@ -1,0 +1,739 @@
+"""Every compiled kernel of twisttilt in one file: the actuator laws, the 500 Hz low level, sensors, IK, truth read.
+
+One file because numba's on-disk cache (``cache=True``) tracks only the source file of the kernel it compiles: a
+kernel that calls a helper from another file keeps its stale machine code when only the helper changes
+(docs/performance.md). So the scalar helpers exist once, here, and every kernel that uses them lives beside them.
+This module sits in the bottom layer (it imports nothing from twisttilt): the kinematics below the models use it.
+
+What is here:
+
+- **The actuator laws** (DESIGN.md §5–§7; dissertation sections 4.2.2, 4.3.1, 6.4.2, 6.7), each written once as a
+  small scalar function: :func:`encoder_angle`, :func:`joint_pid` (PID with clamping anti-windup),
+  :func:`pwm_volts` / :func:`pwm_duty` (PWM quantisation), :func:`gearmotor_torque` (eq. 4.10–4.14),
+  :func:`stribeck_torque`, :func:`bldc_current`, :func:`esc_supply_current`, :func:`propeller_acceleration`
+  (the propeller speed ODE), :func:`steady_voltage` / :func:`esc_duty_for_speed` (the nominal ESC map) and
+  :func:`battery_step`. :func:`low_level_tick` and :func:`esc_duty` call them per vehicle; the ``*_ufunc``
+  forms are the same functions as NumPy (g)ufuncs (broadcasting, compiled on first call, cached), which
+  :mod:`twisttilt.models.actuators` wraps as the public array API.
+- **The 500 Hz low level**, :func:`low_level_tick`, over the multibody plant's ``(n, …)`` batch.
+- **The sensor tick and fusion** (:mod:`twisttilt.models.sensors`), the **IK** (:mod:`twisttilt.kinematics`) and
+  the multibody plant's **truth read**: their elementwise work, between the matrix products and the
+  transcendental functions that stay NumPy's.
+
+Bits: no fastmath, so no contraction into FMAs, and each kernel does the IEEE operations of its NumPy
+formulation in the same order (the oracles in tests/oracles.py pin them). ``exp``, ``tanh``, ``tan`` and
+``arctan2`` stay NumPy's, computed by the callers around the kernels: NumPy's vectorised versions round some last
+bits differently from libm's. Batch = single: each vehicle's arithmetic reads only its own rows, whatever n.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# Columns of the per-joint constants (n, n_joints_total, J_COUNT)
+J_COUNT_PER_RAD = 0  # encoder counts per rad, counts_per_rev / 2π
+J_RAD_PER_COUNT = 1  # 2π / counts_per_rev
+J_KP = 2  # V/rad
+J_KI = 3  # V/(rad·s)
+J_KD = 4  # V·s/rad
+J_FILTER = 5  # derivative low-pass factor dt / (τ_f + dt) (1: unfiltered)
+J_INTEGRAL_LIMIT = 6  # V
+J_RAIL = 7  # |supply_V|, the H-bridge rail in V
+J_SUPPLY = 8  # supply_V (signed, as quantised_volts takes it)
+J_PWM_STEP = 9  # supply_V · PWM resolution, V per duty step
+J_PWM_RESOLUTION = 10  # duty step (actuators.PWM_RESOLUTION)
+J_STRIBECK = 11  # −(F_s − F_c), N·m: the Stribeck excess is this × exp(−(ω/v_s)²) × tanh(ω/ε)
+J_COUNT = 12
+
+# Columns of the per-arm propeller constants (n, n_arms, A_COUNT)
+A_KT = 0  # torque constant k_t = k_e, N·m/A
+A_R = 1  # resistance, Ω
+A_I_MAX = 2  # ESC current limit, A
+A_I_NO_LOAD = 3  # no-load current I_0, A
+A_C_P = 4  # thrust coefficient, N·s²
+A_C_TAU = 5  # drag coefficient, N·m·s²
+A_INERTIA = 6  # spin inertia (propeller + bell), kg·m²
+A_COUNT = 7
+
+# Columns of the per-vehicle supply constants (n, S_COUNT)
+S_EMPTY_V = 0
+S_NOMINAL_V = 1
+S_R_INT = 2  # internal resistance, Ω
+S_CAPACITY_AH = 3
+S_COUNT = 4
+
+# Bits of the ``mode`` argument: which effects the tick models.
+MODE_ENCODER = 1  # quantise the measured joint angles
+MODE_FRICTION = 2  # add the Stribeck excess torques
+MODE_ESC_BRAKES = 4  # the ESC may brake (esc_asymmetry off): current in [−I_max, I_max], not [0, I_max]
+MODE_BATTERY = 8  # the supply sags and discharges (else an ideal tether)
+MODE_IDEAL = 16  # ideal actuators: joints are servos (ctrl = reference, torque = bias), ω = command
+MODE_SPINNING = 32  # the propellers spin in MuJoCo (else ω is a separate state, welded propellers)
+
+_WELDED_SUBSTEPS = 4
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Scalar helpers (once: see the module docstring)
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@numba.njit(inline="always")
+def _maximum(a: float, b: float) -> float:
+    """np.maximum of two floats, to the bit: NaN propagates, and a tie (−0 vs +0) gives b."""
+    return a if (a > b or a != a) else b
+
+
+@numba.njit(inline="always")
+def _minimum(a: float, b: float) -> float:
+    """np.minimum of two floats, to the bit: NaN propagates, and a tie (−0 vs +0) gives b."""
+    return a if (a < b or a != a) else b
+
+
+@numba.njit(inline="always")
+def _clip(x: float, lo: float, hi: float) -> float:
+    """min(max(x, lo), hi) as np.minimum(np.maximum(…)) gives it (np.clip costs ~5× more on small arrays)."""
+    return _minimum(_maximum(x, lo), hi)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The actuator laws, one scalar function each (SI units; the public array API is models/actuators.py)
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@numba.njit(inline="always")
+def encoder_angle(true_rad: float, count_per_rad: float, rad_per_count: float) -> float:
+    """Return the quadrature encoder's angle in rad: floor(θ · counts/2π) · 2π/counts (section 4.2.2)."""
+    return np.floor(true_rad * count_per_rad) * rad_per_count
+
+
+@numba.njit(inline="always")
+def joint_pid(ref_rad, measured_rad, integral_V, previous_rad, rate_rad_s, kp, ki, kd, filter_factor,
+              integral_limit_V, rail_V, dt_s):
+    """Return (volts V, integral V, filtered rate rad/s) of one joint-loop PID step (Table 5.2, section 4.3.1).
+
+    V = kp·e + ki∫e dt − kd·ẏ_f with e = ref − measured and ẏ_f the backward difference low-passed by
+    ``filter_factor`` = dt / (τ_f + dt) (1: unfiltered), saturated at ±``rail_V`` (≥ 0). Clamping anti-windup:
+    the integral takes ki·e·dt, held in ±``integral_limit_V``, but grows toward a rail only until the output
+    reaches it (and is held where P + D alone pass it); integrating back out of saturation is never blocked.
+    """
+    e = ref_rad - measured_rad
+    raw_rate = (measured_rad - previous_rad) / dt_s
+    rate = rate_rad_s + filter_factor * (raw_rate - rate_rad_s)
+    pd = kp * e - kd * rate
+    old = _clip(integral_V, -integral_limit_V, integral_limit_V)
+    trial = _clip(old + ki * e * dt_s, -integral_limit_V, integral_limit_V)
+    if (pd + trial > rail_V) and (trial > old):
+        integral = _maximum(old, rail_V - pd)
+    elif (pd + trial < -rail_V) and (trial < old):
+        integral = _minimum(old, -rail_V - pd)
+    else:
+        integral = trial
+    return _clip(pd + integral, -rail_V, rail_V), integral, rate
+
+
+@numba.njit(inline="always")
+def pwm_volts(volts: float, supply_V: float, step_V: float, resolution: float) -> float:
+    """Return the volts the H-bridge applies for ``volts``: the duty rounded to ``resolution`` (half to even),
+    held in [−1, 1], times the rail ``supply_V``; ``step_V`` = supply_V · resolution (section 4.3.1)."""
+    return _clip(np.rint(volts / step_V) * resolution, -1.0, 1.0) * supply_V
+
+
+@numba.njit(inline="always")
+def pwm_duty(duty: float, resolution: float) -> float:
+    """Return the signed duty clipped to [−1, 1] and rounded to a multiple of ``resolution`` (half to even)."""
+    return _clip(np.rint(_clip(duty, -1.0, 1.0) / resolution) * resolution, -1.0, 1.0)
+
+
+@numba.njit(inline="always")
+def gearmotor_torque(volts: float, omega_rad_s: float, torque_per_volt: float, back_emf_damping: float) -> float:
+    """Return the output-shaft torque N·m = N k_t/R · V − N² k_t k_e/R · ω (eq. 4.10–4.14, L ignored)."""
+    return torque_per_volt * volts - back_emf_damping * omega_rad_s
+
+
+@numba.njit(inline="always")
+def stribeck_torque(neg_excess_N_m: float, exp_factor: float, tanh_factor: float) -> float:
+    """Return the Stribeck excess N·m = −(F_s − F_c) · exp(−(ω/v_s)²) · tanh(ω/ε) from its factors.
+
+    The caller passes ``neg_excess_N_m`` = −(F_s − F_c) and the two factors computed with NumPy's exp and tanh
+    (their last bits differ from libm's; docs/performance.md).
+    """
+    return neg_excess_N_m * exp_factor * tanh_factor
+
+
+@numba.njit(inline="always")
+def bldc_current(motor_V: float, omega_rad_s: float, kt: float, resistance_ohm: float, lower_A: float,
+                 limit_A: float) -> float:
+    """Return the BLDC motor current A = clip((V − k_e ω)/R, lower, I_max) (eq. 4.10; k_e = k_t).
+
+    ``lower_A`` = 0 is the ESC that cannot brake, −I_max one that can.
+    """
+    return _clip((motor_V - kt * omega_rad_s) / resistance_ohm, lower_A, limit_A)
+
+
+@numba.njit(inline="always")
+def esc_supply_current(duty: float, motor_current_A: float) -> float:
+    """Return the supply current A of an ideal ESC: clip(duty, 0, 1) × motor current (power conserved)."""
+    return _clip(duty, 0.0, 1.0) * motor_current_A
+
+
+@numba.njit(inline="always")
+def propeller_acceleration(omega_rad_s, motor_V, kt, resistance_ohm, limit_A, no_load_A, drag, inertia_kg_m2):
+    """Return dω/dt rad/s² = (k_t i − C_τ ω|ω| − k_t I_0 sgn ω) / J of the propeller (section 4.3.1, Fig. 4.6).
+
+    i = :func:`bldc_current` in [0, I_max] (no braking); the no-load loss k_t I_0 is Coulomb friction: at ω = 0
+    it holds the rotor until the drive exceeds it.
+    """
+    drive = kt * bldc_current(motor_V, omega_rad_s, kt, resistance_ohm, 0.0, limit_A) - (
+        drag * omega_rad_s * np.abs(omega_rad_s))
+    loss = kt * no_load_A
+    if omega_rad_s != 0:
+        net = drive - loss * np.sign(omega_rad_s)
+    else:
+        net = np.sign(drive) * _maximum(np.abs(drive) - loss, 0.0)
+    return net / inertia_kg_m2
+
+
+@numba.njit(inline="always")
+def steady_voltage(omega_rad_s: float, kt: float, resistance_ohm: float, drag: float, no_load_A: float) -> float:
+    """Return the motor volts V = k_e ω + R (C_τ ω² / k_t + I_0) that hold ω > 0 steady (0 for ω ≤ 0)."""
+    v = kt * omega_rad_s + resistance_ohm * (drag * omega_rad_s * omega_rad_s / kt + no_load_A)
+    return v if omega_rad_s > 0 else 0.0
+
+
+@numba.njit(inline="always")
+def esc_duty_for_speed(omega_rad_s, kt, resistance_ohm, drag, no_load_A, nominal_V):
+    """Return the ESC duty clip(:func:`steady_voltage` / V_nominal, 0, 1): the nominal PWM→speed map (§6.7)."""
+    return _clip(steady_voltage(omega_rad_s, kt, resistance_ohm, drag, no_load_A) / nominal_V, 0.0, 1.0)
+
+
+@numba.njit(inline="always")
+def battery_step(state_of_charge, drawn_As, current_A, empty_V, nominal_V, internal_ohm, capacity_Ah, dt_s):
+    """Return (terminal V, state of charge, charge drawn A·s) after drawing ``current_A`` for ``dt_s`` (§6.4.2).
+
+    V = V_oc(SoC) − R_int I with V_oc = V_empty + SoC (V_nominal − V_empty) at the step's start SoC; then
+    SoC −= I dt / (3600 · capacity), held in [0, 1] (coulomb counting); the charge drawn integrates I dt.
+    """
+    v_oc = empty_V + state_of_charge * (nominal_V - empty_V)
+    soc = _clip(state_of_charge - current_A * dt_s / (3600.0 * capacity_Ah), 0.0, 1.0)
+    return v_oc - internal_ohm * current_A, soc, drawn_As + current_A * dt_s
+
+
+# The same laws as NumPy ufuncs over broadcast float64 arrays: ``kernels.<law>_ufunc`` (sysid calls them on large
+# arrays in least-squares loops). Signatures are given, so that they are real NumPy ufuncs (a call costs ~1 µs;
+# numba's lazily typed DUFunc costs ~30 µs and its dynamic gufunc ~350 µs a call, too much for the 500 Hz tests).
+# Each is built on its first use (module __getattr__), from the cache after the first time: building all twelve
+# when this module is imported cost ~0.8 s to every process that imports the kinematics.
+
+
+def _scalar_signature(inputs: int, outputs: int = 0) -> str:
+    """Return the numba signature of a float64 ufunc (``outputs`` = 0) or of a gufunc on scalars."""
+    if outputs == 0:
+        return "float64(" + ", ".join(["float64"] * inputs) + ")"
+    return "void(" + ", ".join(["float64"] * inputs + ["float64[:]"] * outputs) + ")"
+
+
+def _encoder_angle_elementwise(true_rad, count_per_rad, rad_per_count):
+    return encoder_angle(true_rad, count_per_rad, rad_per_count)
+
+
+def _joint_pid_elementwise(ref_rad, measured_rad, integral_V, previous_rad, rate_rad_s, kp, ki, kd, filter_factor,
+                           integral_limit_V, rail_V, dt_s, volts_out, integral_out, rate_out):
+    volts_out[0], integral_out[0], rate_out[0] = joint_pid(
+        ref_rad, measured_rad, integral_V, previous_rad, rate_rad_s, kp, ki, kd, filter_factor, integral_limit_V,
+        rail_V, dt_s)
+
+
+def _pwm_volts_elementwise(volts, supply_V, step_V, resolution):
+    return pwm_volts(volts, supply_V, step_V, resolution)
+
+
+def _pwm_duty_elementwise(duty, resolution):
+    return pwm_duty(duty, resolution)
+
+
+def _gearmotor_torque_elementwise(volts, omega_rad_s, torque_per_volt, back_emf_damping):
+    return gearmotor_torque(volts, omega_rad_s, torque_per_volt, back_emf_damping)
+
+
+def _stribeck_torque_elementwise(neg_excess_N_m, exp_factor, tanh_factor):
+    return stribeck_torque(neg_excess_N_m, exp_factor, tanh_factor)
+
+
+def _bldc_current_elementwise(motor_V, omega_rad_s, kt, resistance_ohm, lower_A, limit_A):
+    return bldc_current(motor_V, omega_rad_s, kt, resistance_ohm, lower_A, limit_A)
+
+
+def _esc_supply_current_elementwise(duty, motor_current_A):
+    return esc_supply_current(duty, motor_current_A)
+
+
+def _propeller_acceleration_elementwise(omega_rad_s, motor_V, kt, resistance_ohm, limit_A, no_load_A, drag,
+                                        inertia_kg_m2):
+    return propeller_acceleration(omega_rad_s, motor_V, kt, resistance_ohm, limit_A, no_load_A, drag, inertia_kg_m2)
+
+
+def _steady_voltage_elementwise(omega_rad_s, kt, resistance_ohm, drag, no_load_A):
+    return steady_voltage(omega_rad_s, kt, resistance_ohm, drag, no_load_A)
+
+
+def _esc_duty_for_speed_elementwise(omega_rad_s, kt, resistance_ohm, drag, no_load_A, nominal_V):
+    return esc_duty_for_speed(omega_rad_s, kt, resistance_ohm, drag, no_load_A, nominal_V)
+
+
+def _battery_step_elementwise(state_of_charge, drawn_As, current_A, empty_V, nominal_V, internal_ohm, capacity_Ah, dt_s,
+                              terminal_out, soc_out, drawn_out):
+    terminal_out[0], soc_out[0], drawn_out[0] = battery_step(
+        state_of_charge, drawn_As, current_A, empty_V, nominal_V, internal_ohm, capacity_Ah, dt_s)
+
+
+_ARRAY_LAWS = {  # name: (element function, inputs, outputs, gufunc layout or None for a ufunc)
+    "encoder_angle_ufunc": (_encoder_angle_elementwise, 3, 0, None),
+    "pwm_volts_ufunc": (_pwm_volts_elementwise, 4, 0, None),
+    "pwm_duty_ufunc": (_pwm_duty_elementwise, 2, 0, None),
+    "gearmotor_torque_ufunc": (_gearmotor_torque_elementwise, 4, 0, None),
+    "stribeck_torque_ufunc": (_stribeck_torque_elementwise, 3, 0, None),
+    "bldc_current_ufunc": (_bldc_current_elementwise, 6, 0, None),
+    "esc_supply_current_ufunc": (_esc_supply_current_elementwise, 2, 0, None),
+    "propeller_acceleration_ufunc": (_propeller_acceleration_elementwise, 8, 0, None),
+    "steady_voltage_ufunc": (_steady_voltage_elementwise, 5, 0, None),
+    "esc_duty_for_speed_ufunc": (_esc_duty_for_speed_elementwise, 6, 0, None),
+    "joint_pid_ufunc": (_joint_pid_elementwise, 12, 3, "(),(),(),(),(),(),(),(),(),(),(),()->(),(),()"),
+    "battery_step_ufunc": (_battery_step_elementwise, 8, 3, "(),(),(),(),(),(),(),()->(),(),()"),
+}
+
+
+def __getattr__(name: str):
+    """Return the array form ``<law>_ufunc`` of a law, built and cached on first use (see the comment above)."""
+    if name not in _ARRAY_LAWS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    element, inputs, outputs, layout = _ARRAY_LAWS[name]
+    if layout is None:
+        ufunc = numba.vectorize([_scalar_signature(inputs)], cache=True)(element)
+    else:
+        ufunc = numba.guvectorize([_scalar_signature(inputs, outputs)], layout, cache=True)(element)
+    globals()[name] = ufunc
+    return ufunc
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The multibody plant's 500 Hz low level
+# ---------------------------------------------------------------------------------------------------------------
+#
+# One tick of every vehicle of a MultibodyPlant: encoder → joint PID → PWM volts; ESC motor volts, BLDC current,
+# supply current and battery; coulomb counters; the welded-propeller ODE (four Euler substeps); the thrust
+# controls C_p ω². The outer loop runs over the vehicles, and vehicle i's arithmetic reads only its own rows.
+# Array layout: joints flattened arm by arm (n, n_arms · n_joints); arms (n, n_arms); per vehicle (n,); the
+# constant tables are packed along a last axis indexed by the J_*, A_* and S_* constants above.
+
+@numba.njit(cache=True)
+def low_level_tick(
+    state, joint_cols, arm_cols, joint_par, arm_par, supply_par, mode, dt_s,
+    joint_ref, open_loop_V, qfrc_bias, stribeck_exp, stribeck_tanh,
+    integral_V, previous_rad, rate_rad_s, joint_volts,
+    duty, omega_cmd, omega_state, prop_current_A, charge_As,
+    terminal_V, supply_charge_As, state_of_charge, supply_drawn_As,
+):
+    """Run one low-level tick of every vehicle, in place (see the comment above; why compiled: docs/performance.md).
+
+    ``state`` ``(n, nstate)``: MuJoCo's state rows, read (joint angles and rates, rotor speeds) and written
+    (controls, joint torques). ``joint_cols`` ``(5, J)`` int: state columns of the joint angles, joint rates,
+    joint actuator controls and joint torques (qfrc_applied), then the joints' dofs (columns of ``qfrc_bias``);
+    ``arm_cols`` ``(3, A)`` int: rotor speeds, ESC controls, thrust controls (−1 where the model has none).
+    ``joint_par`` ``(n, J, J_COUNT)``, ``arm_par`` ``(n, A, A_COUNT)``, ``supply_par`` ``(n, S_COUNT)``: constants.
+    ``mode``: ``MODE_*`` bits. ``dt_s``: the low-level period.
+
+    Inputs: ``joint_ref`` ``(n, J)`` rad; ``open_loop_V`` ``(n, J)`` V, NaN where the loop is closed (else the
+    joint gets these volts, PWM-quantised, in place of its PID's; the PID state still advances); ``qfrc_bias``
+    ``(n, nv)`` N·m (ideal actuators: MuJoCo's bias forces);
+    ``stribeck_exp``, ``stribeck_tanh`` ``(n, J)`` (friction: exp(−(ω/v_s)²) and tanh(ω/ε)); ``duty`` ``(n, A)``,
+    the ESC duty; ``omega_cmd`` ``(n, A)`` rad/s. State, updated: the joint loops' ``integral_V``,
+    ``previous_rad`` and ``rate_rad_s`` ``(n, J)``; ``omega_state`` ``(n, A)`` rad/s (welded or ideal propellers);
+    ``charge_As`` ``(n, A)``; ``terminal_V``, ``supply_charge_As``, ``state_of_charge``, ``supply_drawn_As``
+    ``(n,)``. Outputs: ``joint_volts`` ``(n, J)`` V, ``prop_current_A`` ``(n, A)`` A.
+    """
+    n, nj = joint_ref.shape
+    na = duty.shape[1]
+    encoder = (mode & MODE_ENCODER) != 0
+    friction = (mode & MODE_FRICTION) != 0
+    brakes = (mode & MODE_ESC_BRAKES) != 0
+    battery = (mode & MODE_BATTERY) != 0
+    ideal = (mode & MODE_IDEAL) != 0
+    spinning = (mode & MODE_SPINNING) != 0
+    h = dt_s / _WELDED_SUBSTEPS
+    for i in range(n):
+        # ---- joints: encoder → PID → PWM-quantised volts, or ideal servos
+        for j in range(nj):
+            if ideal:
+                state[i, joint_cols[2, j]] = joint_ref[i, j]
+                state[i, joint_cols[3, j]] = qfrc_bias[i, joint_cols[4, j]]
+                continue
+            p = joint_par[i, j]
+            y = state[i, joint_cols[0, j]]
+            if encoder:
+                y = encoder_angle(y, p[J_COUNT_PER_RAD], p[J_RAD_PER_COUNT])
+            volts, integral, rate = joint_pid(
+                joint_ref[i, j], y, integral_V[i, j], previous_rad[i, j], rate_rad_s[i, j], p[J_KP], p[J_KI],
+                p[J_KD], p[J_FILTER], p[J_INTEGRAL_LIMIT], p[J_RAIL], dt_s)
+            if open_loop_V[i, j] == open_loop_V[i, j]:  # not NaN: driven open loop (bench experiments)
+                volts = open_loop_V[i, j]
+            integral_V[i, j] = integral
+            previous_rad[i, j] = y
+            rate_rad_s[i, j] = rate
+            volts = pwm_volts(volts, p[J_SUPPLY], p[J_PWM_STEP], p[J_PWM_RESOLUTION])
+            joint_volts[i, j] = volts
+            state[i, joint_cols[2, j]] = volts
+            if friction:
+                state[i, joint_cols[3, j]] = stribeck_torque(p[J_STRIBECK], stribeck_exp[i, j], stribeck_tanh[i, j])
+
+        # ---- ESCs and propeller motors
+        volts_now = terminal_V[i]
+        supply_current = 0.0
+        for a in range(na):
+            p = arm_par[i, a]
+            motor_V = duty[i, a] * volts_now
+            omega = state[i, arm_cols[0, a]] if spinning else omega_state[i, a]
+            current = bldc_current(motor_V, omega, p[A_KT], p[A_R], -p[A_I_MAX] if brakes else 0.0, p[A_I_MAX])
+            prop_current_A[i, a] = current
+            supply_current += esc_supply_current(duty[i, a], current)  # from 0.0, as NumPy's sum over the arms
+            if spinning and not ideal:
+                state[i, arm_cols[1, a]] = motor_V
+            elif ideal:
+                omega_state[i, a] = omega_cmd[i, a]
+            else:  # welded propellers: Euler substeps of the ESC + rotor ODE, ω held ≥ 0 (the ESC cannot reverse)
+                w = omega_state[i, a]
+                for _ in range(_WELDED_SUBSTEPS):
+                    w = _maximum(w + h * propeller_acceleration(w, motor_V, p[A_KT], p[A_R], p[A_I_MAX],
+                                                                p[A_I_NO_LOAD], p[A_C_TAU], p[A_INERTIA]), 0.0)
+                omega_state[i, a] = w
+            if not spinning or ideal:
+                omega = omega_state[i, a]
+            state[i, arm_cols[2, a]] = p[A_C_P] * omega * omega
+            charge_As[i, a] += current * dt_s
+
+        # ---- supply: the battery sags with the current drawn this tick (else an ideal tether)
+        if battery:
+            s = supply_par[i]
+            terminal_V[i], state_of_charge[i], supply_drawn_As[i] = battery_step(
+                state_of_charge[i], supply_drawn_As[i], supply_current, s[S_EMPTY_V], s[S_NOMINAL_V], s[S_R_INT],
+                s[S_CAPACITY_AH], dt_s)
+        supply_charge_As[i] += supply_current * dt_s
+
+
+# Columns of the ESC map constants (n, n_arms, E_COUNT): the controller's nominal PWM→speed map (DESIGN.md §5)
+E_KT = 0  # torque constant k_t = k_e, N·m/A
+E_R = 1  # resistance, Ω
+E_C_TAU = 2  # drag coefficient, N·m·s²
+E_I_NO_LOAD = 3  # no-load current I_0, A
+E_NOMINAL_V = 4  # nominal supply voltage, V (> 0)
+E_COUNT = 5
+
+
+@numba.njit(cache=True)
+def esc_duty(omega_cmd, esc_par, duty):
+    """Write :func:`esc_duty_for_speed` of every vehicle and arm into ``duty`` ``(n, A)``, in place.
+
+    ``omega_cmd`` ``(n, A)`` rad/s; ``esc_par`` ``(n, A, E_COUNT)``.
+    """
+    n, na = omega_cmd.shape
+    for i in range(n):
+        for a in range(na):
+            p = esc_par[i, a]
+            duty[i, a] = esc_duty_for_speed(omega_cmd[i, a], p[E_KT], p[E_R], p[E_C_TAU], p[E_I_NO_LOAD],
+                                            p[E_NOMINAL_V])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Pose sensors (models/sensors.py): the tick's elementwise work around the attitude product, and the fusion's
+# ---------------------------------------------------------------------------------------------------------------
+
+# Layout of one packed sample (last axis): position 0:3, quaternion 3:7 (w first), velocity 7:10, gyro 10:13,
+# valid flag 13. One tick's standard normals per sensor are aligned with it, so that the additive noise is one
+# multiply-add: position noise 0:3, attitude rotation vector 3:6, dropout 6, velocity noise 7:10, gyro noise
+# 10:13, burst transition 13.
+SAMPLE_WIDTH = 14
+SAMPLE_VALID = 13
+DRAW_WIDTH = 14
+DRAW_DROP = 6
+DRAW_BURST = 13
+
+
+@numba.njit(cache=True)
+def assemble_samples(p, q, v, w, lever_W, wxr_W):
+    """Return the packed exact samples ``(M, n, 14)``: p + R r_i, q, v + R (w × r_i), w, valid = 1."""
+    m, n, _ = lever_W.shape
+    s = np.empty((m, n, SAMPLE_WIDTH))
+    for i in range(m):
+        for j in range(n):
+            for c in range(3):
+                s[i, j, c] = p[i, c] + lever_W[i, j, c]
+                s[i, j, 7 + c] = v[i, c] + wxr_W[i, j, c]
+                s[i, j, 10 + c] = w[i, c]
+            for c in range(4):
+                s[i, j, 3 + c] = q[i, c]
+            s[i, j, SAMPLE_VALID] = 1.0
+    return s
+
+
+@numba.njit(cache=True)
+def add_sensor_noise(sample, z, std):
+    """Add ``z · std`` to ``sample`` ``(M, n, 14)`` in place; return the unit quaternions ``(M, n, 4)`` (w first)
+    of the noise rotation vectors δ (draw columns 3:6). ``std`` ``(1, 14)`` or ``(M, 14)``: per-column stds."""
+    m, n, k = sample.shape
+    exp = np.empty((m, n, 4))
+    for i in range(m):
+        s = std[i if std.shape[0] > 1 else 0]
+        for j in range(n):
+            th2 = 0.0
+            for c in range(k):
+                d = z[i, j, c] * s[c]
+                sample[i, j, c] += d
+                if 3 <= c < 6:
+                    th2 += d * d
+            th = np.sqrt(th2)
+            half = 0.5 * th
+            exp[i, j, 0] = np.cos(half)
+            # the vector part is δ · sin(θ/2)/θ; at θ = 0 it is 0 whatever the (clamped) ratio
+            f = np.sin(half) / (th if (th > 1e-300 or th != th) else 1e-300)
+            for c in range(3):
+                exp[i, j, 1 + c] = (z[i, j, 3 + c] * s[3 + c]) * f
+    return exp
+
+
+@numba.njit(cache=True)
+def deliver_samples(sample, noisy, z, pending, head, held, age, burst, noise, dropouts, z_stay, z_enter, z_drop):
+    """Return (pending, held, age, valid, burst) after this tick's samples ``(M, n, 14)`` entered the link.
+
+    ``noisy`` ``(M, n, 4)``: the noisy attitudes, written into the quaternion slot when ``noise``; ``z``: the
+    tick's normals, whose dropout and burst columns decide when ``dropouts``. ``pending`` ``(M, L, n, 14)`` with
+    slot ``head`` the oldest, ``held`` ``(M, n, 14)``, ``age`` ``(M, n)`` int, ``burst`` ``(M, n)`` bool: the state
+    passed in, left unchanged (new arrays come back).
+    """
+    m, n = sample.shape[:2]
+    L = pending.shape[1]
+    new_pending = pending.copy()
+    new_held = np.empty_like(held)
+    new_age = np.empty_like(age)
+    new_burst = burst.copy()
+    valid = np.empty((m, n), dtype=np.bool_)
+    for i in range(m):
+        for j in range(n):
+            if noise:
+                for c in range(4):
+                    sample[i, j, 3 + c] = noisy[i, j, c]
+            if dropouts:
+                b = z[i, j, DRAW_BURST] < (z_stay if burst[i, j] else z_enter)
+                new_burst[i, j] = b
+                sample[i, j, SAMPLE_VALID] = 0.0 if (b or z[i, j, DRAW_DROP] < z_drop) else 1.0
+            if L:
+                out = pending[i, head, j]  # the oldest sample in flight arrives
+                new_pending[i, head, j] = sample[i, j]
+            else:
+                out = sample[i, j]
+            ok = out[SAMPLE_VALID] > 0.5
+            valid[i, j] = ok
+            new_held[i, j] = out if ok else held[i, j]
+            new_age[i, j] = 0 if ok else age[i, j] + 1
+    return new_pending, new_held, new_age, valid, new_burst
+
+
+@numba.njit(cache=True)
+def fuse_weights(valid, packed, age):
+    """Return (weights, sign-aligned weights ``(M, n)``, n_valid, none valid, stale ticks ``(M,)``) of the fusion.
+
+    ``valid`` ``(M, n)`` bool, ``packed`` ``(M, n, ≥ 13)`` (quaternions in columns 3:7), ``age`` ``(M, n)`` int.
+    Weight i is used_i / Σ used (used: valid, or every sensor when none is); the signed weight is negated where
+    the sensor's quaternion points away (negative dot product) from the reference sensor's: sensor 0 for up to
+    two sensors, else the first used one. Stale ticks: the youngest reading's age.
+    """
+    m, n = valid.shape
+    wt = np.empty((m, n))
+    signed = np.empty((m, n))
+    n_valid = np.empty(m, dtype=np.int64)
+    none = np.empty(m, dtype=np.bool_)
+    stale = np.empty(m, dtype=age.dtype)
+    for i in range(m):
+        count = 0
+        for j in range(n):
+            count += 1 if valid[i, j] else 0
+        n_valid[i] = count
+        none[i] = count == 0
+        used = n if count == 0 else count
+        ref = -1
+        for j in range(n):
+            u = valid[i, j] or count == 0
+            wt[i, j] = (1.0 if u else 0.0) / used
+            if u and ref < 0:
+                ref = j
+        if n <= 2:
+            ref = 0
+        youngest = age[i, 0]
+        for j in range(n):
+            dot = 0.0
+            for c in range(3, 7):
+                dot += packed[i, j, c] * packed[i, ref, c]
+            signed[i, j] = -wt[i, j] if dot < 0 else wt[i, j]
+            youngest = min(youngest, age[i, j])
+        stale[i] = youngest
+    return wt, signed, n_valid, none, stale
+
+
+@numba.njit(cache=True)
+def normalised_outer(q):
+    """Return the ``(M, 16)`` outer products q̂ q̂ᵀ (flattened) of the quaternions ``q`` ``(M, 4)`` normalised."""
+    m = q.shape[0]
+    out = np.empty((m, 16))
+    u = np.empty(4)
+    for i in range(m):
+        ss = 0.0
+        for c in range(4):
+            ss += q[i, c] * q[i, c]
+        nrm = np.sqrt(ss)
+        for c in range(4):
+            u[c] = q[i, c] / nrm
+        for a in range(4):
+            for b in range(4):
+                out[i, 4 * a + b] = u[a] * u[b]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The multibody plant's truth read
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def unit_quaternions(q_raw):
+    """Return (q ``(n, 4)``, q qᵀ flattened ``(n, 16)``): the quaternions ``q_raw`` normalised with w ≥ 0.
+
+    q = q_raw · (±1 / |q_raw|), then the outer products of rotations.quat_wxyz2mat, in NumPy's operation order.
+    """
+    n = q_raw.shape[0]
+    q = np.empty((n, 4))
+    outer = np.empty((n, 16))
+    for i in range(n):
+        ss = 0.0
+        for c in range(4):
+            ss += q_raw[i, c] * q_raw[i, c]
+        f = (-1.0 if q_raw[i, 0] < 0 else 1.0) / np.sqrt(ss)
+        for c in range(4):
+            q[i, c] = q_raw[i, c] * f
+        for a in range(4):
+            for b in range(4):
+                outer[i, 4 * a + b] = q[i, a] * q[i, b]
+    return q, outer
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Inverse kinematics of the x–y chain (kinematics.ik_xy): three kernels around NumPy's tan and arctan2
+# ---------------------------------------------------------------------------------------------------------------
+
+_TWO_PI = 2.0 * np.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
+IK_OUTSIDE_PENALTY_RAD2 = 1e12
+"""Added to the squared joint-space distance of an IK branch per joint outside its limits, rad²."""
+
+
+@numba.njit(cache=True)
+def ik_clip_prev(prev, lower, upper):
+    """Return (P, α_p/2): ``prev`` ``(M, n, 2)`` clipped to the limits ``(n, 2)``, and half its α ``(M, n)``."""
+    m, n, _ = prev.shape
+    P = np.empty_like(prev)
+    half = np.empty((m, n))
+    for i in range(m):
+        for a in range(n):
+            for j in range(2):
+                P[i, a, j] = _clip(prev[i, a, j], lower[a, j], upper[a, j])
+            half[i, a] = 0.5 * P[i, a, 0]
+    return P, half
+
+
+@numba.njit(cache=True)
+def ik_planes(q, tan_half, lock_eps_rad):
+    """Return (num, den ``(M, n, 2)``, r ``(M, n)``): the arguments of the two arctan2 of the IK, and |q|.
+
+    ``q`` ``(M, n, 3)``; ``tan_half`` ``(M, n)`` = tan(α_p/2). (y1, z1) are (q_y, q_z) seen in the frame Rx(α_p);
+    num/den are (−y1, z1) for Δα and (q_x, ρ) for β1, with y1 snapped to 0 within ``lock_eps_rad`` of the lock.
+    """
+    m, n, _ = q.shape
+    num = np.empty((m, n, 2))
+    den = np.empty((m, n, 2))
+    r = np.empty((m, n))
+    for i in range(m):
+        for a in range(n):
+            t = tan_half[i, a]
+            i2 = 2.0 / (1.0 + t * t)  # rotations.sin_cos
+            sa = i2 * t
+            ca = i2 - 1.0
+            qx, qy, qz = q[i, a, 0], q[i, a, 1], q[i, a, 2]
+            y1 = ca * qy + sa * qz
+            z1 = ca * qz - sa * qy
+            rho2 = y1 * y1 + z1 * z1
+            rho = np.sqrt(rho2)
+            rr = np.sqrt(qx * qx + rho2)
+            if not np.abs(y1) > lock_eps_rad * rr:
+                y1 = 0.0
+                rho = np.abs(z1)
+            num[i, a, 0] = -y1
+            den[i, a, 0] = z1
+            num[i, a, 1] = qx
+            den[i, a, 1] = rho
+            r[i, a] = rr
+    return num, den, r
+
+
+@numba.njit(cache=True)
+def ik_branches(P, angles, r, lower, upper, cand_lower, cand_upper, full_range, zero_eps_rad2_s2):
+    """Return (joint ``(M, n, 2)``, ω ``(M, n)``, clamped ``(M, n)``) from ``angles`` = (Δα1, β1) ``(M, n, 2)``.
+
+    Both branches (α1, β1) and (α1 + π, π − β1), each joint on its 2π wrap nearest to ``P``, the nearer inside
+    the limits (``cand_*`` ``(n, 4)`` in the layout (α, α, β, β)), clamped; zero thrust (``r`` ≤
+    ``zero_eps_rad2_s2``, when ≥ 0) holds ``P``. ω = √r (unused for unit directions).
+    """
+    m, n, _ = P.shape
+    joint = np.empty_like(P)
+    omega = np.empty((m, n))
+    clamped = np.empty((m, n), dtype=np.bool_)
+    D = np.empty(4)
+    X = np.empty(4)
+    for i in range(m):
+        for a in range(n):
+            a_p, b_p = P[i, a, 0], P[i, a, 1]
+            # columns (α1 − α_p, α2 − α_p, β1 − β_p, β2 − β_p), branch 2 = (α1 + π, π − β1)
+            D[0] = angles[i, a, 0]
+            D[1] = D[0] + np.pi
+            beta1 = angles[i, a, 1]
+            D[2] = beta1 - b_p
+            D[3] = (-beta1 - b_p) + np.pi
+            for c in range(4):
+                d = D[c] - _TWO_PI * np.rint(D[c] * _INV_TWO_PI)
+                p4 = a_p if c < 2 else b_p
+                x = d + p4
+                if x > cand_upper[a, c]:
+                    x = x - _TWO_PI
+                if x < cand_lower[a, c]:
+                    x = x + _TWO_PI
+                X[c] = x
+                d = x - p4
+                D[c] = d * d
+            c1 = D[0] + D[2]
+            c2 = D[1] + D[3]
+            if not full_range:  # a branch with a joint outside its limits is penalised per joint outside
+                for c in range(4):
+                    D[c] = 1.0 if (X[c] > cand_upper[a, c] or X[c] < cand_lower[a, c]) else 0.0
+                c1 += (D[0] + D[2]) * IK_OUTSIDE_PENALTY_RAD2
+                c2 += (D[1] + D[3]) * IK_OUTSIDE_PENALTY_RAD2
+            second = c2 < c1
+            alpha = X[1] if second else X[0]
+            beta = X[3] if second else X[2]
+            clamp = False if full_range else _minimum(c1, c2) >= 0.5 * IK_OUTSIDE_PENALTY_RAD2
+            zero = zero_eps_rad2_s2 >= 0.0 and r[i, a] <= zero_eps_rad2_s2
+            if zero:
+                joint[i, a, 0], joint[i, a, 1] = a_p, b_p
+            else:
+                joint[i, a, 0] = _clip(alpha, lower[a, 0], upper[a, 0])
+                joint[i, a, 1] = _clip(beta, lower[a, 1], upper[a, 1])
+            omega[i, a] = np.sqrt(0.0 if zero else r[i, a])
+            clamped[i, a] = clamp and not zero
+    return joint, omega, clamped
