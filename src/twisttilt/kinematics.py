@@ -177,7 +177,7 @@ def thrust_vectors_B_xy(
     """
     t = _fk_xy(joint_rad)
     flat = t.reshape(*t.shape[:-2], R_BA_block_T.shape[0])
-    # einsum, not BLAS: bit-identical rows for one vehicle and for a batch (see allocation.allocate_12).
+    # einsum, not BLAS: bit-identical rows for one vehicle and for a batch (docs/performance.md).
     return np.einsum("...j,jk->...k", flat, R_BA_block_T).reshape(t.shape) * omega2_rad2_s2[..., None]
 
 

@@ -356,8 +356,7 @@ def _exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params: SensorParams, q
     batch = p_WB_m.shape[:-1]
     n = params._mount.shape[0]
     RT = R_WB.swapaxes(-1, -2)
-    # Products with the vehicle axis as the rows of one 2-D matrix product would let BLAS pick kernels by the
-    # batch size, so a vehicle's last bits would depend on n: they are stacked per vehicle (1 × k rows).
+    # Stacked per vehicle (1 × k rows), not one 2-D product over vehicles: BLAS rounds by n (docs/performance.md).
     lever_W = params._mount @ RT  # (..., n, 3): R r_i
     wxr_W = (w_WB_B_rad_s[..., None, :] @ params._skew_cols).reshape(*batch, n, 3) @ RT  # R (w × r_i)
     q = mat2quat_wxyz(R_WB[..., None, :, :])[..., 0, :] if q_WB_wxyz is None else q_WB_wxyz
