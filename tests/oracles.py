@@ -184,19 +184,10 @@ def sensor_step(
 ) -> tuple:
     """sensors.sensor_step as plain NumPy (before its kernels): the reference they must equal bit for bit.
 
-    ``rng`` may be ``None`` only when noise and dropouts are both off. ``noise_scale`` (batch shape, or a
-    scalar) multiplies every noise standard deviation per vehicle (domain randomisation); None is 1.
-    ``q_WB_wxyz`` ``(..., 4)``, optional: the unit quaternion (w ≥ 0) of ``R_WB``, when the caller has it.
+    The same arguments (float arrays) and the same returns as sensor_step; no argument checks.
     """
     n, L = params.n_sensors, params.delay_ticks
     batch = state.burst.shape[:-1]
-    if state.pending.shape[-3] != L or state.burst.shape[-1] != n:
-        raise ValueError(
-            f"sensor state holds {state.pending.shape[-3]} pending ticks for {state.burst.shape[-1]} sensors, "
-            f"params need {L} for {n}"
-        )
-    p_WB_m, v_WB_m_s = np.asarray(p_WB_m, dtype=float), np.asarray(v_WB_m_s, dtype=float)
-    R_WB, w_WB_B_rad_s = np.asarray(R_WB, dtype=float), np.asarray(w_WB_B_rad_s, dtype=float)
     sample = exact_samples(p_WB_m, v_WB_m_s, R_WB, w_WB_B_rad_s, params, q_WB_wxyz)
     burst = state.burst
     if params.random:
@@ -238,15 +229,9 @@ def quat_exp(rotvec: np.ndarray) -> np.ndarray:
 def fuse(
     readings: S.SensorReadings, *, params: S.SensorParams, previous: Measurement | None = None
 ) -> tuple:
-    """sensors.fuse as plain NumPy (before its kernels): the reference they must equal bit for bit.
-
-    ``params`` is the controller's copy (only the mount positions are used). With no fresh sensor the
-    ``previous`` measurement is held; without one, the held (last valid) readings are fused instead.
-    """
+    """sensors.fuse as plain NumPy (before its kernels): the reference they must equal bit for bit (no checks)."""
     valid = readings.valid
     n = valid.shape[-1]
-    if n != params.n_sensors:
-        raise ValueError(f"readings of {n} sensors, params describe {params.n_sensors}")
     n_valid = valid.sum(-1)
     none = n_valid == 0
     # weights: the valid sensors equally; with none valid, all held readings equally
