@@ -1,5 +1,5 @@
-"""The compiled 500 Hz low level (twisttilt.kernels.low_level_tick) equals the plain-NumPy actuator laws bit for
-bit (tests/oracles.py), and so does every public array law of models/actuators.py."""
+"""The compiled 500 Hz low level (twisttilt.kernels.low_level_tick) equals the plain-NumPy actuator laws of
+tests/oracles.py bit for bit (test_actuators.py pins the public array laws to the same oracles)."""
 
 from __future__ import annotations
 
