@@ -13,7 +13,7 @@ What is here:
   :func:`stribeck_torque`, :func:`bldc_current`, :func:`esc_supply_current`, :func:`propeller_acceleration`
   (the propeller speed ODE), :func:`steady_voltage` / :func:`esc_duty_for_speed` (the nominal ESC map) and
   :func:`battery_step`. :func:`low_level_tick` and :func:`esc_duty` call them per vehicle; the ``*_ufunc``
-  forms are the same functions as NumPy (g)ufuncs (broadcasting, compiled on first call, cached), which
+  forms are the same functions as float64 NumPy (g)ufuncs (broadcasting; built on first use, cached), which
   :mod:`twisttilt.models.actuators` wraps as the public array API.
 - **The 500 Hz low level**, :func:`low_level_tick`, over the multibody plant's ``(n, …)`` batch.
 - **The sensor tick and fusion** (:mod:`twisttilt.models.sensors`), the **IK** (:mod:`twisttilt.kinematics`) and
