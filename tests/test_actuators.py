@@ -633,14 +633,14 @@ def test_every_array_law_is_its_numpy_formulation_bit_for_bit(vehicle, gearmotor
     n = 5
     edges = np.array([0.0, -0.0, 1e-300, -1e-300, np.inf, -np.inf, np.nan])
     # joint loops: two kinds × a batch, some on the rail, the integral beyond its clamp
-    gains = JointLoopGains.table_5_2(derivative_filter_s=0.004)
+    gains = JointLoopGains.of_joints(CHAIN, derivative_filter_s=0.004)
     shape = (n, 4, 2)
     state = JointLoopState(integral_V=rng.uniform(-4.0, 4.0, shape), previous_measured_rad=rng.normal(0, 0.5, shape),
                            derivative_rad_s=rng.normal(0.0, 2.0, shape))
     measured = state.previous_measured_rad + rng.normal(0.0, 0.01, shape)
     ref = measured + rng.normal(0.0, 0.02, shape) * 10.0 ** rng.integers(-2, 3, shape)
     for supply_V in (7.4, rng.uniform(6.0, 8.0, (n, 1, 1))):
-        for g in (gains, JointLoopGains.table_5_2("beta")):
+        for g in (gains, JointLoopGains.of_joints(CHAIN[1])):
             got, got_state = joint_loop_step(ref, measured, state, gains=g, dt_s=DT, supply_V=supply_V)
             want, want_state = oracles.joint_loop_step(ref, measured, state, gains=g, dt_s=DT, supply_V=supply_V)
             _assert_same(got, want)
