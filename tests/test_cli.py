@@ -153,3 +153,57 @@ def test_fly_takes_the_integrator_and_records_it(tmp_path):
     assert main(["fly", "--scenario", "hover", "--integrator", "implicitfast", "--out", str(out)]) == 0
     doc = json.loads((out / "run.json").read_text())
     assert doc["integrator"] == "implicitfast" and doc["fidelity"] == "multibody"
+
+
+def test_every_reader_error_is_an_input_error_and_still_a_value_error():
+    from twisttilt.control.gains import GainFileError
+    from twisttilt.errors import InputError
+    from twisttilt.models.sensors import SensorParamsError
+    from twisttilt.scenarios import ScenarioError
+    from twisttilt.sysid.result import BenchDataError, IllConditionedFit
+    from twisttilt.sysid.writer import VehicleWriteError
+    from twisttilt.vehicle import VehicleError, VehicleFileError
+    from twisttilt.vehicle.variations import VariationError
+
+    for cls in (GainFileError, SensorParamsError, ScenarioError, BenchDataError, IllConditionedFit,
+                VehicleWriteError, VehicleError, VehicleFileError, VariationError):
+        assert issubclass(cls, InputError) and issubclass(cls, ValueError), cls
+
+
+def test_an_internal_error_exits_3_with_one_line_and_the_traceback_in_a_log(tmp_path, monkeypatch, capsys):
+    import tempfile
+
+    import twisttilt.app.commands as commands
+
+    def broken(**_):
+        raise ValueError("operands could not be broadcast together with shapes (3,) (4,)")
+
+    monkeypatch.setattr(commands, "run_fly", broken)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert main(["fly", "--scenario", "hover", "--out", str(tmp_path / "o")]) == 3
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "internal error (ValueError: operands" in err and "report" in err, err
+    logs = list(tmp_path.glob("twisttilt-error-*.log"))
+    assert len(logs) == 1 and str(logs[0]) in err
+    text = logs[0].read_text()
+    assert text.startswith("twisttilt fly --scenario hover") and "Traceback" in text and "in broken" in text
+
+
+def test_help_lists_the_exit_codes_and_loads_no_engine_plotting_or_study_library():
+    probe = ("import sys\nfrom twisttilt.app.cli import main\n"
+             "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in ('mujoco', 'matplotlib', 'numba', 'dask', 'optuna', 'pandas') "
+             "if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=60)
+    assert r.stdout.strip().splitlines()[-1] == "[]"
+    assert "exit codes:" in r.stdout and all(f"  {c}  " in r.stdout for c in (0, 1, 2, 3))
+
+
+def test_the_cli_choices_are_the_names_the_library_accepts():
+    from twisttilt.app.cli import SCHEMES
+    from twisttilt.control.schemes import Scheme
+    from twisttilt.models import INTEGRATORS
+    from twisttilt.models.multibody import builder
+
+    assert SCHEMES == tuple(s.value for s in Scheme)
+    assert builder.INTEGRATORS == INTEGRATORS and "RK4" in INTEGRATORS and "implicitfast" in INTEGRATORS

@@ -16,7 +16,8 @@ import pandas as pd
 from twisttilt.files import write_atomic
 
 
-def _save(fig, path: Path) -> None:
+def save_figure(fig, path: Path) -> None:
+    """Write matplotlib figure ``fig`` as a 110 dpi PNG to ``path`` (atomically) and close it."""
     import io
 
     buf = io.BytesIO()
@@ -106,14 +107,14 @@ def bench_figure(frame: pd.DataFrame, title: str = ""):
 
 def save_bench(frame: pd.DataFrame, path: Path, title: str = "") -> None:
     """Write :func:`bench_figure` as PNG to ``path`` (atomically)."""
-    _save(bench_figure(frame, title), path)
+    save_figure(bench_figure(frame, title), path)
 
 
 def save_tracking(frames: dict[str, pd.DataFrame], path: Path, title: str = "") -> None:
     """Write :func:`tracking_figure` as PNG to ``path`` (atomically)."""
-    _save(tracking_figure(frames, title), path)
+    save_figure(tracking_figure(frames, title), path)
 
 
 def save_actuators(frame: pd.DataFrame, path: Path, title: str = "") -> None:
     """Write :func:`actuator_figure` as PNG to ``path`` (atomically)."""
-    _save(actuator_figure(frame, title), path)
+    save_figure(actuator_figure(frame, title), path)

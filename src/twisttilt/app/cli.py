@@ -1,6 +1,12 @@
 """Command line: ``twisttilt fly``, ``compare``, ``experiments``, ``sweep``, ``tune``, ``sysid``, ``scenarios``.
 
-Parsing and printing only."""
+Parsing and printing only. Building the parser imports no physics engine, plotting, study or table library
+(``twisttilt --help`` answers at once); each command imports what it needs when it runs.
+
+Exit codes (:data:`EXIT_CODES`): bad input — an unknown option or name, an invalid file or value, i.e. any
+:class:`~twisttilt.errors.InputError` — is one line on stderr and exit 2; any other exception is a defect of
+twisttilt: exit 3, the traceback written to a log file whose path is printed.
+"""
 
 from __future__ import annotations
 
@@ -8,27 +14,25 @@ import argparse
 import sys
 from pathlib import Path
 
-from twisttilt.app.commands import (
-    DEFAULT_SCENARIO,
-    charge_section,
-    list_scenarios,
-    new_run_dir,
-    run_fly,
-    summary_table,
-    sysid_fit,
-    sysid_fit_summary,
-    sysid_synth,
-)
-from twisttilt.app.experiments import run_compare, run_experiments
-from twisttilt.control.gains import load_gains, load_tuned
-from twisttilt.control.schemes import Scheme
-from twisttilt.models import Fidelity
+from twisttilt.app import DEFAULT_SCENARIO
+from twisttilt.errors import InputError
+from twisttilt.models import INTEGRATORS, Fidelity
 from twisttilt.models.effects import Effects
-from twisttilt.models.multibody.builder import INTEGRATORS
-from twisttilt.studies.sweep import run_sweep
-from twisttilt.studies.tune import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS, run_tune
+from twisttilt.studies import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS
 from twisttilt.vehicle.variations import PARAMETERS
 
+EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+EXIT_CODES = {
+    EXIT_OK: "done; every run completed",
+    EXIT_RUN_FAILED: "a run failed (diverged, left the enclosure, ...); everything it logged is still written",
+    EXIT_BAD_INPUT: "bad input: unknown option or name, invalid file or value (one line on stderr, nothing written)",
+    EXIT_INTERNAL: "internal error, a bug in twisttilt: the traceback is written to a log file, please report it",
+}
+"""The command line's exit codes and what each means (shown in ``twisttilt --help``)."""
+
+SCHEMES = ("12-input", "6-input")
+"""The values of :class:`twisttilt.control.schemes.Scheme` (tests/test_cli.py checks that they agree): named
+here because importing the control package compiles its kernels (numba), which ``--help`` must not wait for."""
 
 class _Parser(argparse.ArgumentParser):
     """argparse that reports a usage error on one line (plus the usage) and exits with 2."""
@@ -85,12 +89,14 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.")
+    epilog = "exit codes:\n" + "\n".join(f"  {code}  {meaning}" for code, meaning in EXIT_CODES.items())
+    parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.", epilog=epilog,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     fly = sub.add_parser("fly", help="fly a scenario and write log, metrics and plots")
     fly.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
-    fly.add_argument("--controller", default="12-input", choices=[s.value for s in Scheme])
+    fly.add_argument("--controller", default="12-input", choices=SCHEMES)
     fly.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     fly.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     fly.add_argument("--seed", type=_non_negative_int, default=0)
@@ -121,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--vary", action="append", default=[], metavar="SPEC",
                      help="NAME=±X%% or NAME=±X UNIT, repeatable (e.g. mass=±5%%, com_x=±5mm, supply_V=±1V); "
                           f"names: {', '.join(PARAMETERS)}")
-    swp.add_argument("--controller", default="12-input", choices=[s.value for s in Scheme])
+    swp.add_argument("--controller", default="12-input", choices=SCHEMES)
     swp.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
                      help="multibody: MuJoCo integrator (implicitfast: each run about 1.8× faster, see README)")
     swp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
@@ -131,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_study_options(swp)
 
     tun = sub.add_parser("tune", help="tune a scheme's gains with Optuna; writes <controller>.toml")
-    tun.add_argument("--controller", required=True, choices=[s.value for s in Scheme])
+    tun.add_argument("--controller", required=True, choices=SCHEMES)
     tun.add_argument("--scenario", default=DEFAULT_TUNE_SCENARIO, help="built-in name or a .toml file")
     tun.add_argument("--trials", type=_positive_int, default=30)
     tun.add_argument("--seeds", type=_positive_int, default=DEFAULT_TUNE_SEEDS, help="noise seeds per trial")
@@ -165,67 +171,122 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default: ``sys.argv[1:]``) and return its exit code (:data:`EXIT_CODES`).
+
+    Bad arguments exit 2 from argparse; an :class:`~twisttilt.errors.InputError` while running is printed as one
+    line and returns 2; any other exception is an internal error: returns 3 after writing its traceback to a log
+    file (:func:`report_internal_error`).
+    """
     args = build_parser().parse_args(argv)
+    command = " ".join(["twisttilt", *(argv if argv is not None else sys.argv[1:])])
     try:
-        if args.command == "scenarios":
-            for name, description in list_scenarios():
-                print(f"{name:<16} {description}")
-            return 0
-        if args.command == "sysid":
-            if args.sysid_command == "synth":
-                r = sysid_synth(out=args.out, seed=args.seed, noise_scale=args.noise, vehicle=args.vehicle)
-                print(f"wrote {r.truth_path} and {len(r.files)} bench files to {r.out_dir}/")
-                return 0
-            outcome = sysid_fit(bench_dir=args.bench_dir, out=args.out, base=args.base, report=args.report)
-            print(sysid_fit_summary(outcome))
-            return 0
-        if args.command == "compare":
-            if args.tuned is not None and (args.gains_12 or args.gains_6):
-                raise ValueError("--tuned DIR and --gains-12/--gains-6 FILE both choose gains; give one of them")
-            gains = load_tuned(args.tuned) if args.tuned is not None else {
-                s: load_gains(p) for s, p in (("12-input", args.gains_12), ("6-input", args.gains_6)) if p}
-            out = args.out or new_run_dir(Path("runs"), args.scenario, "compare")
-            c = run_compare(scenario=args.scenario, seeds=args.seeds, out=out, fidelity=args.fidelity,
-                            vehicle=args.vehicle, progress=True, charge=charge_section, gains=gains)
-            print(f"{c.n_runs} runs, {'all completed' if c.completed else f'{c.failures} FAILED'}")
-            print(f"wrote {c.html_path} and {c.md_path}")
-            return 0 if c.completed else 1
-        if args.command == "experiments":
-            out = args.out or new_run_dir(Path("runs"), "experiments", args.fidelity)
-            e = run_experiments(out=out, fidelity=args.fidelity, seeds=args.seeds, vehicle=args.vehicle,
-                                progress=True, charge=charge_section)
-            print(f"{len(e.reports)} scenario reports; index: {e.index_html}")
-            return 0 if e.completed else 1
-        if args.command == "sweep":
-            out = args.out or new_run_dir(Path("runs"), args.scenario, "sweep")
-            gain_file = load_gains(args.gains) if args.gains is not None else None
-            sw = run_sweep(scenario=args.scenario, runs=args.runs, vary=args.vary, out=out, controller=args.controller,
-                           fidelity=args.fidelity, vehicle=args.vehicle, root_seed=args.seed, gains=gain_file,
-                           duration_s=args.duration, scheduler=args.scheduler, workers=args.workers, progress=True,
-                           integrator=args.integrator,
-                           command=" ".join(["twisttilt", *(argv if argv is not None else sys.argv[1:])]))
-            print(f"{len(sw.table)} runs, {len(sw.table) - sw.failed} completed, {sw.failed} failed, "
-                  f"{sw.wall_s:.1f} s wall")
-            print(f"wrote {sw.out_dir}/ ({', '.join(p.name for p in sw.files)})")
-            return 0
-        if args.command == "tune":
-            out = args.out or new_run_dir(Path("runs"), args.scenario, f"tune-{args.controller}")
-            t = run_tune(controller=args.controller, out=out, trials=args.trials, scenario=args.scenario,
-                         duration_s=args.duration, seeds=args.seeds, fidelity=args.fidelity, vehicle=args.vehicle,
-                         root_seed=args.seed, batch=args.batch, scheduler=args.scheduler, workers=args.workers,
-                         progress=True, command=" ".join(["twisttilt", *(argv if argv is not None else sys.argv[1:])]))
-            print(f"{args.trials} trials in {t.wall_s:.1f} s; objective {t.best_value:.4g} "
-                  f"(Table 5.1: {t.baseline_value:.4g})")
-            print(f"wrote {t.gains_path} (fly --gains {t.gains_path}; compare --tuned {out})")
-            return 0
-        outcome = run_fly(
-            scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
-            out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
-            effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains, integrator=args.integrator,
-        )
-    except ValueError as e:  # every input error of twisttilt is a ValueError with a full sentence
+        return _run(args, command)
+    except InputError as e:  # every reader's error: one full sentence naming the file, key or option
         print(f"twisttilt: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except Exception as e:  # anything else is a defect of twisttilt, not of the user's input
+        print(report_internal_error(e, command), file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def report_internal_error(exc: BaseException, command: str) -> str:
+    """Write ``exc``'s traceback (and the command line) to a new log file in the temp folder; return the one line
+    to print: what failed, where the traceback is, and a request to report it. Falls back to the traceback itself
+    when no log file can be written."""
+    import tempfile
+    import traceback
+
+    from twisttilt import __version__
+
+    text = f"{command}\ntwisttilt {__version__}, Python {sys.version.split()[0]}\n\n" + "".join(
+        traceback.format_exception(exc))
+    what = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
+    try:
+        with tempfile.NamedTemporaryFile("w", prefix="twisttilt-error-", suffix=".log", delete=False) as f:
+            f.write(text)
+    except OSError:
+        return f"{text}twisttilt: internal error ({what}); this is a bug in twisttilt, please report it"
+    return (f"twisttilt: internal error ({what}); this is a bug in twisttilt, please report it with the traceback "
+            f"in {f.name}")
+
+
+def _run(args: argparse.Namespace, command: str) -> int:
+    """Run the parsed command; return its exit code. Heavy modules are imported here, per command."""
+    if args.command == "scenarios":
+        from twisttilt.app.commands import list_scenarios
+
+        for name, description in list_scenarios():
+            print(f"{name:<16} {description}")
+        return EXIT_OK
+    if args.command == "sysid":
+        from twisttilt.app.commands import sysid_fit, sysid_fit_summary, sysid_synth
+
+        if args.sysid_command == "synth":
+            r = sysid_synth(out=args.out, seed=args.seed, noise_scale=args.noise, vehicle=args.vehicle)
+            print(f"wrote {r.truth_path} and {len(r.files)} bench files to {r.out_dir}/")
+            return EXIT_OK
+        outcome = sysid_fit(bench_dir=args.bench_dir, out=args.out, base=args.base, report=args.report)
+        print(sysid_fit_summary(outcome))
+        return EXIT_OK
+    from twisttilt.app.commands import new_run_dir
+
+    if args.command == "compare":
+        from twisttilt.app.commands import charge_section
+        from twisttilt.app.experiments import run_compare
+        from twisttilt.control.gains import load_gains, load_tuned
+
+        if args.tuned is not None and (args.gains_12 or args.gains_6):
+            raise InputError("--tuned DIR and --gains-12/--gains-6 FILE both choose gains; give one of them")
+        gains = load_tuned(args.tuned) if args.tuned is not None else {
+            s: load_gains(p) for s, p in (("12-input", args.gains_12), ("6-input", args.gains_6)) if p}
+        out = args.out or new_run_dir(Path("runs"), args.scenario, "compare")
+        c = run_compare(scenario=args.scenario, seeds=args.seeds, out=out, fidelity=args.fidelity,
+                        vehicle=args.vehicle, progress=True, charge=charge_section, gains=gains)
+        print(f"{c.n_runs} runs, {'all completed' if c.completed else f'{c.failures} FAILED'}")
+        print(f"wrote {c.html_path} and {c.md_path}")
+        return EXIT_OK if c.completed else EXIT_RUN_FAILED
+    if args.command == "experiments":
+        from twisttilt.app.commands import charge_section
+        from twisttilt.app.experiments import run_experiments
+
+        out = args.out or new_run_dir(Path("runs"), "experiments", args.fidelity)
+        e = run_experiments(out=out, fidelity=args.fidelity, seeds=args.seeds, vehicle=args.vehicle,
+                            progress=True, charge=charge_section)
+        print(f"{len(e.reports)} scenario reports; index: {e.index_html}")
+        return EXIT_OK if e.completed else EXIT_RUN_FAILED
+    if args.command == "sweep":
+        from twisttilt.control.gains import load_gains
+        from twisttilt.studies.sweep import run_sweep
+
+        out = args.out or new_run_dir(Path("runs"), args.scenario, "sweep")
+        gain_file = load_gains(args.gains) if args.gains is not None else None
+        sw = run_sweep(scenario=args.scenario, runs=args.runs, vary=args.vary, out=out, controller=args.controller,
+                       fidelity=args.fidelity, vehicle=args.vehicle, root_seed=args.seed, gains=gain_file,
+                       duration_s=args.duration, scheduler=args.scheduler, workers=args.workers, progress=True,
+                       integrator=args.integrator, command=command)
+        print(f"{len(sw.table)} runs, {len(sw.table) - sw.failed} completed, {sw.failed} failed, "
+              f"{sw.wall_s:.1f} s wall")
+        print(f"wrote {sw.out_dir}/ ({', '.join(p.name for p in sw.files)})")
+        return EXIT_OK
+    if args.command == "tune":
+        from twisttilt.studies.tune import run_tune
+
+        out = args.out or new_run_dir(Path("runs"), args.scenario, f"tune-{args.controller}")
+        t = run_tune(controller=args.controller, out=out, trials=args.trials, scenario=args.scenario,
+                     duration_s=args.duration, seeds=args.seeds, fidelity=args.fidelity, vehicle=args.vehicle,
+                     root_seed=args.seed, batch=args.batch, scheduler=args.scheduler, workers=args.workers,
+                     progress=True, command=command)
+        print(f"{args.trials} trials in {t.wall_s:.1f} s; objective {t.best_value:.4g} "
+              f"(Table 5.1: {t.baseline_value:.4g})")
+        print(f"wrote {t.gains_path} (fly --gains {t.gains_path}; compare --tuned {out})")
+        return EXIT_OK
+    from twisttilt.app.commands import run_fly, summary_table
+
+    outcome = run_fly(
+        scenario=args.scenario, controller=args.controller, fidelity=args.fidelity, seed=args.seed,
+        out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
+        effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains, integrator=args.integrator,
+    )
     m = outcome.metrics
     sim_s = float(outcome.result.log.columns["time_s"][-1]) if len(outcome.result.log) else 0.0
     status = "completed" if m["completed"] else f"FAILED: {m['failure']}"
@@ -234,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     rtf = sim_s / max(outcome.wall_s, 1e-9)
     print(f"simulated {sim_s:.1f} s in {outcome.wall_s:.2f} s wall ({rtf:.0f}× real time)")
     print(f"wrote {outcome.out_dir}/")
-    return 0 if m["completed"] else 1
+    return EXIT_OK if m["completed"] else EXIT_RUN_FAILED
 
 
 if __name__ == "__main__":

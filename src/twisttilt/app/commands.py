@@ -11,8 +11,10 @@ from pathlib import Path
 from twisttilt.analysis.charge import charge_table, compare_charge_tables
 from twisttilt.analysis.metrics import joint_tracking_metrics, json_safe, run_metrics
 from twisttilt.analysis.plots import save_actuators, save_bench, save_tracking
+from twisttilt.app import DEFAULT_SCENARIO
 from twisttilt.control.gains import gains_for, load_gains
 from twisttilt.control.schemes import Scheme
+from twisttilt.errors import InputError
 from twisttilt.files import write_atomic
 from twisttilt.models.effects import Effects
 from twisttilt.scenarios import builtin_scenarios, load_scenario
@@ -20,7 +22,6 @@ from twisttilt.sim.bench import fly_bench
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import load_vehicle
 
-DEFAULT_SCENARIO = "composite-40s"
 OUTPUT_FILES = ("log.parquet", "metrics.json", "tracking.png", "actuators.png", "run.json")
 BENCH_OUTPUT_FILES = ("log.parquet", "metrics.json", "bench.png", "run.json")
 
@@ -80,8 +81,8 @@ def run_fly(
 
     ``gains``: a gain file (:mod:`twisttilt.control.gains`, e.g. written by ``twisttilt tune``) for the
     controller; None flies Table 5.1. Input errors (unknown scenario, bad vehicle or gain file, invalid option)
-    raise ``ValueError`` subclasses before anything is written. A run that diverges still writes everything it
-    logged.
+    raise :class:`~twisttilt.errors.InputError` before anything is written. A run that diverges still writes
+    everything it logged.
     """
     veh = load_vehicle(vehicle)
     scen = load_scenario(scenario)
@@ -90,16 +91,16 @@ def run_fly(
     for flag, names in (("--off", effects_off), ("--on", effects_on)):
         unknown = sorted(set(names) - set(Effects.names()))
         if unknown:
-            raise ValueError(f"unknown effect {unknown[0]!r} in {flag}; expected some of {list(Effects.names())}")
+            raise InputError(f"unknown effect {unknown[0]!r} in {flag}; expected some of {list(Effects.names())}")
     both = sorted(set(effects_off) & set(effects_on))
     if both:
-        raise ValueError(f"effect {both[0]!r} is both in --on and --off")
+        raise InputError(f"effect {both[0]!r} is both in --on and --off")
     effects = replace(Effects(), **dict.fromkeys(effects_off, False), **dict.fromkeys(effects_on, True))
     config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz, effects=effects,
                        gains=high_level, integrator=integrator)
     config.rates  # noqa: B018 - validates the rates before the run starts
     if scen.kind == "single-arm" and config.fidelity != "multibody":
-        raise ValueError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
+        raise InputError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
     out_dir = Path(out) if out is not None else new_run_dir(runs_root, scen.name, controller)
     out_dir.mkdir(parents=True, exist_ok=True)
 

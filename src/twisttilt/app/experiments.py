@@ -32,6 +32,7 @@ from twisttilt.analysis.report import larger_than_spread_count, slug, write_inde
 from twisttilt.app.commands import metrics_document
 from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
+from twisttilt.errors import InputError
 from twisttilt.files import write_atomic
 from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, builtin_scenarios, load_scenario
@@ -153,12 +154,12 @@ def _check_choice(kind: str, value: str, enum) -> str:
     try:
         return str(enum(value))
     except ValueError:
-        raise ValueError(f"unknown {kind} {value!r}; expected one of {[e.value for e in enum]}") from None
+        raise InputError(f"unknown {kind} {value!r}; expected one of {[e.value for e in enum]}") from None
 
 
 def _check_seeds(seeds) -> int:
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+        raise InputError(f"seeds must be a positive integer, got {seeds!r}")
     return seeds
 
 
@@ -167,16 +168,16 @@ def _check_schemes(schemes: Sequence[str]) -> tuple[str, ...]:
         schemes = (schemes,)
     out = tuple(_check_choice("scheme", s, Scheme) for s in schemes)
     if not out:
-        raise ValueError("schemes must name at least one scheme")
+        raise InputError("schemes must name at least one scheme")
     if len(set(out)) != len(out):
-        raise ValueError(f"schemes must not repeat, got {list(out)}")
+        raise InputError(f"schemes must not repeat, got {list(out)}")
     return out
 
 
 def _labels(scen: Scenario, fidelity: str, schemes: tuple[str, ...]) -> tuple[str, ...]:
     if scen.kind == "single-arm":
         if fidelity != Fidelity.MULTIBODY:
-            raise ValueError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
+            raise InputError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
         return (BENCH_LABEL,)
     return schemes
 
@@ -196,12 +197,12 @@ def run_compare(
     """Fly ``scenario`` with every scheme for seeds 0 … seeds−1 and write the comparison report into ``out``.
 
     Every scheme flies the same reference with the same seed (sensor noise, dropouts: multibody only; the
-    design model is deterministic, so its seeds agree). Input errors raise ``ValueError`` before anything is
-    written. ``progress``: True draws a bar on stderr, a :class:`Progress` is advanced (and left open),
-    None/False is silent. ``charge``: Markdown, or a callable given the seed-0 log of every scheme that returns
-    Markdown (or None), added to the report as the "Charge consumption" section. ``metrics_fn`` makes each
-    run's ``metrics.json`` (default: :func:`twisttilt.app.commands.metrics_document`); the report tabulates
-    whatever sections of numbers it holds. ``gains`` maps a scheme to its gain file (e.g. from
+    design model is deterministic, so its seeds agree). Input errors raise :class:`~twisttilt.errors.InputError`
+    before anything is written. ``progress``: True draws a bar on stderr, a :class:`Progress` is advanced (and
+    left open), None/False is silent. ``charge``: Markdown, or a callable given the seed-0 log of every scheme
+    that returns Markdown (or None), added to the report as the "Charge consumption" section. ``metrics_fn``
+    makes each run's ``metrics.json`` (default: :func:`twisttilt.app.commands.metrics_document`); the report
+    tabulates whatever sections of numbers it holds. ``gains`` maps a scheme to its gain file (e.g. from
     :func:`twisttilt.control.gains.load_tuned`); a scheme without one flies Table 5.1, and the report says which
     gains each scheme flew.
     """
@@ -214,7 +215,7 @@ def run_compare(
     gains = dict(gains or {})
     unknown = sorted(set(gains) - set(schemes))
     if unknown:
-        raise ValueError(f"gains given for scheme {unknown[0]!r}, which this comparison does not fly ({list(schemes)})")
+        raise InputError(f"gains given for scheme {unknown[0]!r}, which this comparison does not fly ({list(schemes)})")
     high_level = {s: gains_for(s, gains.get(s), flag=f"gains for {s}") for s in schemes}
     gains_note = {s: gains[s].describe() if s in gains else "dissertation Table 5.1" for s in schemes}
     RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
@@ -352,7 +353,7 @@ def run_experiments(
         scenarios, skipped = experiment_scenarios(fidelity)
     loaded = [load_scenario(s) for s in scenarios]
     if not loaded:
-        raise ValueError("no scenario to run")
+        raise InputError("no scenario to run")
     for scen in loaded:
         _labels(scen, fidelity, schemes)
     veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)

@@ -38,6 +38,7 @@ import numpy as np
 
 from twisttilt.control.laws import PID3, HighLevelGains
 from twisttilt.control.schemes import Scheme
+from twisttilt.errors import InputError
 from twisttilt.files import write_atomic
 
 SCHEMA = 1
@@ -45,7 +46,7 @@ _LAWS = ("position", "attitude")
 _TERMS = ("kp", "ki", "kd", "integral_limit")
 
 
-class GainFileError(ValueError):
+class GainFileError(InputError):
     """A gain file cannot be read or is invalid: names the file, the key and what was expected."""
 
 

@@ -19,3 +19,7 @@ class Fidelity(StrEnum):
 # ~3e-11 m against 1 kHz on composite-40s (tests/test_sim.py checks the step-halving bound).
 # The multibody model runs RK4 at 1 ms (tests/test_multibody_physics.py compares it with 0.1 ms).
 DEFAULT_PHYSICS_HZ = {Fidelity.DESIGN: 100, Fidelity.MULTIBODY: 1000}
+
+INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
+"""MuJoCo integrators a multibody run may use (``RunConfig.integrator``), by name; the multibody builder maps
+each to its MuJoCo enum. Named here so that the command line can offer them without importing MuJoCo."""

@@ -49,6 +49,7 @@ import numba
 import numpy as np
 from scipy.special import ndtri
 
+from twisttilt.errors import InputError
 from twisttilt.models.signals import Measurement
 from twisttilt.rotations import QUAT_TO_MAT, mat2quat_wxyz
 
@@ -62,7 +63,7 @@ _DRAWS = 14
 _ROTVEC, _DROP, _BURST = slice(3, 6), 6, 13
 
 
-class SensorParamsError(ValueError):
+class SensorParamsError(InputError):
     """A sensor configuration is invalid."""
 
 

@@ -15,13 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
+from twisttilt.errors import InputError
 from twisttilt.files import builtin_names, resolve
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 _SETPOINT_KEYS = {"x_m": 0, "y_m": 1, "z_m": 2, "roll_deg": 3, "pitch_deg": 4, "yaw_deg": 5}
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file or name is invalid: names the file, the key and what was expected."""
 
 

@@ -38,6 +38,7 @@ import pandas as pd
 from twisttilt.analysis.metrics import METRIC_KEYS
 from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
+from twisttilt.errors import InputError
 from twisttilt.files import write_atomic
 from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, load_scenario
@@ -67,7 +68,7 @@ class SweepTask:
 
     def __post_init__(self) -> None:
         if isinstance(self.root_seed, bool) or not isinstance(self.root_seed, int) or self.root_seed < 0:
-            raise ValueError(f"root seed must be a non-negative integer, got {self.root_seed!r}")
+            raise InputError(f"root seed must be a non-negative integer, got {self.root_seed!r}")
 
 
 def run_seeds(root_seed: int, index: int) -> tuple[np.random.SeedSequence, int]:
@@ -105,7 +106,7 @@ def _lost_row(task: SweepTask, index: int, exc: BaseException) -> dict[str, Any]
 def sweep_table(task: SweepTask, runs: int, *, client: Any | None = None, progress: bool = False) -> pd.DataFrame:
     """Return the ``runs``-row table of a sweep (ordered by index), flown serially or on ``client``'s workers."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ValueError(f"runs must be a positive integer, got {runs!r}")
+        raise InputError(f"runs must be a positive integer, got {runs!r}")
     rows = run_tasks(sweep_run, [(task, i) for i in range(runs)], client=client, progress=progress,
                      desc=f"sweep {task.scenario.name}", on_error=lambda a, e: _lost_row(a[0], a[1], e))
     frame = pd.DataFrame(rows)
@@ -138,7 +139,7 @@ def shortened(scen: Scenario, duration_s: float | None) -> Scenario:
     if duration_s is None:
         return scen
     if not (0 < duration_s <= scen.duration_s):
-        raise ValueError(f"--duration {duration_s} s: expected a value in (0, {scen.duration_s:g}] s, the length "
+        raise InputError(f"--duration {duration_s} s: expected a value in (0, {scen.duration_s:g}] s, the length "
                          f"of scenario {scen.name!r}")
     return dataclasses.replace(scen, duration_s=float(duration_s))
 
@@ -153,24 +154,25 @@ def run_sweep(
     """Run a sweep and write ``runs.parquet``, ``sweep.json`` and the plots into ``out``.
 
     ``scheduler``: a Dask scheduler address; else ``workers`` local worker processes (0: serially in this
-    process). Input errors (bad spec, scenario, option) raise ``ValueError`` before anything runs or is written.
+    process). Input errors (bad spec, scenario, option) raise :class:`~twisttilt.errors.InputError` before
+    anything runs or is written.
     """
     variations = parse_variations(vary)
     scheme = str(Scheme(controller)) if controller in {s.value for s in Scheme} else None
     if scheme is None:
-        raise ValueError(f"unknown controller {controller!r}; expected one of {[s.value for s in Scheme]}")
+        raise InputError(f"unknown controller {controller!r}; expected one of {[s.value for s in Scheme]}")
     if fidelity not in {f.value for f in Fidelity}:
-        raise ValueError(f"unknown fidelity {fidelity!r}; expected one of {[f.value for f in Fidelity]}")
+        raise InputError(f"unknown fidelity {fidelity!r}; expected one of {[f.value for f in Fidelity]}")
     veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
     scen = shortened(scenario if isinstance(scenario, Scenario) else load_scenario(scenario), duration_s)
     if scen.kind != "flight":
-        raise ValueError(f"scenario {scen.name!r} is a {scen.kind} scenario; a sweep flies flight scenarios")
+        raise InputError(f"scenario {scen.name!r} is a {scen.kind} scenario; a sweep flies flight scenarios")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
-        raise ValueError(f"workers must be an integer ≥ 0, got {workers!r}")
+        raise InputError(f"workers must be an integer ≥ 0, got {workers!r}")
     config = RunConfig(scheme=scheme, fidelity=fidelity, gains=gains_for(scheme, gains), integrator=integrator)
     task = SweepTask(vehicle=veh, scenario=scen, config=config, variations=variations, root_seed=root_seed)
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ValueError(f"runs must be a positive integer, got {runs!r}")
+        raise InputError(f"runs must be a positive integer, got {runs!r}")
     out_dir = Path(out)
     started = datetime.now(UTC)
     t0 = time.perf_counter()
@@ -224,7 +226,7 @@ def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_d
     """Write ``metrics.png``, ``ecdf.png`` and ``scatter.png`` of a sweep table into ``out_dir``; return them."""
     import matplotlib.pyplot as plt
 
-    from twisttilt.analysis.plots import _save
+    from twisttilt.analysis.plots import save_figure
 
     ok = table[table["completed"]]
     failed = table[~table["completed"]]
@@ -240,7 +242,7 @@ def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_d
         ax.set_ylabel("runs")
     fig.suptitle(f"{title}: RMS tracking error per DOF ({status})")
     paths = [out_dir / "metrics.png"]
-    _save(fig, paths[0])
+    save_figure(fig, paths[0])
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     for ax, what, unit in ((axes[0], "position", "cm"), (axes[1], "attitude", "°")):
@@ -253,7 +255,7 @@ def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_d
         ax.legend()
     fig.suptitle(f"{title}: empirical CDF ({status})")
     paths.append(out_dir / "ecdf.png")
-    _save(fig, paths[1])
+    save_figure(fig, paths[1])
 
     n = max(1, len(variations))
     fig, axes = plt.subplots(2, n, figsize=(3.6 * n + 1, 6), constrained_layout=True, squeeze=False)
@@ -276,5 +278,5 @@ def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_d
             ax.grid(alpha=0.3)
     fig.suptitle(f"{title}: metrics against the varied parameters")
     paths.append(out_dir / "scatter.png")
-    _save(fig, paths[2])
+    save_figure(fig, paths[2])
     return tuple(paths)

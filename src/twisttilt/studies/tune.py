@@ -43,17 +43,15 @@ import pandas as pd
 from twisttilt.control.gains import GainFile, write_gains
 from twisttilt.control.laws import PID3, HighLevelGains
 from twisttilt.control.schemes import Scheme
+from twisttilt.errors import InputError
 from twisttilt.files import write_atomic
 from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, load_scenario
 from twisttilt.sim.loop import RunConfig
+from twisttilt.studies import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS
 from twisttilt.studies.engine import FAILURE_COST, METRIC_COLUMNS, dask_client, flight_row, run_tasks, tracking_cost
 from twisttilt.studies.sweep import shortened
 from twisttilt.vehicle import Vehicle, load_vehicle
-
-DEFAULT_TUNE_SCENARIO = "composite-40s"
-DEFAULT_TUNE_DURATION_S = 20.0
-DEFAULT_TUNE_SEEDS = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,22 +143,22 @@ def run_tune(
     """Tune ``controller``'s gains on ``scenario`` and write the gain file, the study table and its plot.
 
     ``scheduler``/``workers`` as for :func:`twisttilt.studies.sweep.run_sweep` (0 workers: serially). Input
-    errors raise ``ValueError`` before anything runs.
+    errors raise :class:`~twisttilt.errors.InputError` before anything runs.
     """
     import optuna
 
     if controller not in {s.value for s in Scheme}:
-        raise ValueError(f"unknown controller {controller!r}; expected one of {[s.value for s in Scheme]}")
+        raise InputError(f"unknown controller {controller!r}; expected one of {[s.value for s in Scheme]}")
     if fidelity not in {f.value for f in Fidelity}:
-        raise ValueError(f"unknown fidelity {fidelity!r}; expected one of {[f.value for f in Fidelity]}")
+        raise InputError(f"unknown fidelity {fidelity!r}; expected one of {[f.value for f in Fidelity]}")
     for name, v, lo in (("trials", trials, 1), ("seeds", seeds, 1), ("batch", batch, 1), ("workers", workers, 0),
                         ("root seed", root_seed, 0)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise ValueError(f"{name} must be an integer ≥ {lo}, got {v!r}")
+            raise InputError(f"{name} must be an integer ≥ {lo}, got {v!r}")
     veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
     scen = shortened(scenario if isinstance(scenario, Scenario) else load_scenario(scenario), duration_s)
     if scen.kind != "flight":
-        raise ValueError(f"scenario {scen.name!r} is a {scen.kind} scenario; tuning flies flight scenarios")
+        raise InputError(f"scenario {scen.name!r} is a {scen.kind} scenario; tuning flies flight scenarios")
     config = RunConfig(scheme=controller, fidelity=fidelity)
     noise_seeds = tune_seeds(root_seed, seeds)
     out_dir = Path(out)
@@ -254,7 +252,7 @@ def save_history(table: pd.DataFrame, path: Path, *, title: str = "") -> Path:
     """Write the optimisation history (objective per trial, best so far, Table 5.1) to ``path``; return it."""
     import matplotlib.pyplot as plt
 
-    from twisttilt.analysis.plots import _save
+    from twisttilt.analysis.plots import save_figure
 
     fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
     v = table["value"].to_numpy(dtype=float)
@@ -281,5 +279,5 @@ def save_history(table: pd.DataFrame, path: Path, *, title: str = "") -> Path:
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
     return path

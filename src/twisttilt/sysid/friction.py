@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twisttilt.errors import InputError
 from twisttilt.models import actuators as act
 from twisttilt.rotations import AXIS_INDEX, axis_rotation
 from twisttilt.sysid.csvio import write_bench_csv
@@ -138,11 +139,11 @@ class JointPlant:
 def _joint_index(vehicle: Vehicle, joint: str, arm_index: int) -> int:
     names = [j.name for j in vehicle.arms[arm_index].joints]
     if joint not in names:
-        raise ValueError(
+        raise InputError(
             f"vehicle {vehicle.name}: arm {vehicle.arms[arm_index].name} has no joint {joint!r} (it has {names})"
         )
     if vehicle.arms[arm_index].joints[names.index(joint)].motor is None:
-        raise ValueError(f"vehicle {vehicle.name}: joint {joint!r} has no gearmotor")
+        raise InputError(f"vehicle {vehicle.name}: joint {joint!r} has no gearmotor")
     return names.index(joint)
 
 
@@ -659,7 +660,7 @@ def _motor(vehicle: Vehicle, motor_name: str) -> GearMotor:
         for j in arm.joints:
             if j.motor is not None and j.motor.name == motor_name:
                 return j.motor
-    raise ValueError(f"vehicle {vehicle.name} has no gearmotor {motor_name!r}")
+    raise InputError(f"vehicle {vehicle.name} has no gearmotor {motor_name!r}")
 
 
 def with_friction(

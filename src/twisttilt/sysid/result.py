@@ -11,8 +11,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from twisttilt.errors import InputError
 
-class BenchDataError(ValueError):
+
+class BenchDataError(InputError):
     """A bench data file is malformed; the message names the file, line, column and what was expected."""
 
     def __init__(self, path: object, message: str, *, line: int | None = None, column: str | None = None) -> None:
@@ -27,7 +29,7 @@ class BenchDataError(ValueError):
         self.column = column
 
 
-class IllConditionedFit(ValueError):
+class IllConditionedFit(InputError):
     """The data cannot determine a parameter (e.g. all points at one speed); no value is returned."""
 
 

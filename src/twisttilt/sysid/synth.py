@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twisttilt.errors import InputError
 from twisttilt.models.actuators import propeller_spin_inertia_kg_m2
 from twisttilt.sysid.csvio import write_bench_csv
 from twisttilt.sysid.fits import simulate_esc
@@ -63,7 +64,7 @@ def _gear(v: Vehicle, t: SysidTargets) -> GearMotor:
 def _bldc(v: Vehicle) -> PropellerMotor:
     m = v.arms[0].rotor.motor
     if m is None:
-        raise ValueError(f"{v.source}: the first arm's rotor has no motor; the ESC experiment needs one")
+        raise InputError(f"{v.source}: the first arm's rotor has no motor; the ESC experiment needs one")
     return m
 
 

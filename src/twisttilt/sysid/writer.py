@@ -18,6 +18,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from twisttilt.errors import InputError
 from twisttilt.sysid.result import FittedParameter
 from twisttilt.vehicle import load_vehicle
 from twisttilt.vehicle.loader import vehicle_path
@@ -28,7 +29,7 @@ _KEY = re.compile(r"^(\s*)([A-Za-z0-9_-]+)\s*=")
 _INTEGER_KEYS = {"encoder_counts_per_rev"}
 
 
-class VehicleWriteError(ValueError):
+class VehicleWriteError(InputError):
     """A fitted value has no place in the base vehicle file (unknown table), or the result does not load."""
 
 

@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from twisttilt.errors import InputError
 from twisttilt.rotations import AXIS_INDEX, axis_rotation
 
 
-class VehicleError(ValueError):
+class VehicleError(InputError):
     """A vehicle description is physically or structurally invalid."""
 
 

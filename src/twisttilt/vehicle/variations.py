@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from twisttilt.errors import InputError
 from twisttilt.vehicle.params import Vehicle
 
 
@@ -56,7 +57,7 @@ def scaled_vehicle(
 # ---------------------------------------------------------------------------------------------- --vary specs
 
 
-class VariationError(ValueError):
+class VariationError(InputError):
     """A ``--vary`` spec is invalid: names the spec, what was expected and the known parameter names."""
 
 

@@ -74,6 +74,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from twisttilt.models import INTEGRATORS
 from twisttilt.rotations import axis_rotation, mat2quat_wxyz
 from twisttilt.vehicle.params import Vehicle
 
@@ -107,14 +108,8 @@ ENCLOSURE_LABELS = ("x+", "x-", "y+", "y-", "z")
 
 _ENCLOSURE_NORMALS = {"x+": (1, 0, 0), "x-": (-1, 0, 0), "y+": (0, 1, 0), "y-": (0, -1, 0), "z": (0, 0, 1)}
 
-_INTEGRATORS = {
-    "Euler": mujoco.mjtIntegrator.mjINT_EULER,
-    "RK4": mujoco.mjtIntegrator.mjINT_RK4,
-    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
-    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-}
-INTEGRATORS = tuple(_INTEGRATORS)
-"""MuJoCo integrators a multibody run may use (``RunConfig.integrator``)."""
+# The names live in twisttilt.models (light, for the command line); MuJoCo spells each enum mjINT_<NAME>.
+_INTEGRATORS = {name: getattr(mujoco.mjtIntegrator, f"mjINT_{name.upper()}") for name in INTEGRATORS}
 _HINGE = mujoco.mjtJoint.mjJNT_HINGE
 _UNIT_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
