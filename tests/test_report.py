@@ -20,7 +20,8 @@ from twisttilt.analysis.report import (
     verdict,
     write_report,
 )
-from twisttilt.app.experiments import Progress, experiment_scenarios, run_compare, run_experiments
+from twisttilt.app.experiments import experiment_scenarios, run_compare, run_experiments
+from twisttilt.studies.engine import progress_bar
 
 PNG = b"\x89PNG\r\n\x1a\n"
 SHORT = """schema = 1
@@ -211,34 +212,27 @@ def test_any_section_of_numbers_in_the_metrics_becomes_a_table(tmp_path):
     assert "### phases / yaw / offset" in md and "## Charge consumption" in md
 
 
-def test_progress_counts_to_the_total_without_and_with_a_terminal():
-    plain = io.StringIO()
-    with Progress(3, stream=plain) as bar:
+def _bar(total: int, stream) -> object:
+    """A progress bar as the CLI draws it, onto ``stream``, redrawn at every run (no time throttle)."""
+    return progress_bar(total, desc="test", file=stream, mininterval=0)
+
+
+def _counts(text: str, total: int) -> list[str]:
+    """The distinct run counts a bar showed, in the order shown."""
+    return list(dict.fromkeys(re.findall(rf"(\d+)/{total} ", text)))
+
+
+def test_the_progress_bar_counts_to_the_total_and_a_disabled_one_writes_nothing():
+    stream = io.StringIO()
+    with _bar(3, stream) as bar:
         for i in range(3):
-            bar.advance(f"run {i}")
-    lines = plain.getvalue().splitlines()
-    assert [re.search(r"(\d+)/3 runs", line).group(1) for line in lines] == ["1", "2", "3"]
-    assert "\r" not in plain.getvalue() and "100 %" in lines[-1]
-
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    tty = Tty()
-    with Progress(2, stream=tty) as bar:
-        bar.advance("a")
-        bar.advance("b")
-    text = tty.getvalue()
-    assert text.count("\r") == 3 and text.endswith("\n")
-    assert text.rsplit("\r", 1)[1].strip().startswith("[" + "#" * 28 + "] 2/2 runs")
-
-    class Closed(io.StringIO):
-        def isatty(self):
-            raise ValueError("I/O operation on closed file")
-
-    bar = Progress(1, stream=Closed())
-    assert not bar.tty
-    bar.advance()
+            bar.set_postfix_str(f"run {i}", refresh=False)
+            bar.update(1)
+    assert _counts(stream.getvalue(), 3) == ["0", "1", "2", "3"] and "run 2" in stream.getvalue()
+    quiet = io.StringIO()
+    with progress_bar(3, desc="test", file=quiet, enabled=False) as bar:
+        bar.update(3)
+    assert quiet.getvalue() == ""
 
 
 # ---------------------------------------------------------------------------------------------- end to end
@@ -255,8 +249,8 @@ def short_toml(tmp_path_factory):
 def two_seed_compare(tmp_path_factory, short_toml):
     out = tmp_path_factory.mktemp("cmp") / "short"
     stream = io.StringIO()
-    bar = Progress(4, stream=stream)
-    outcome = run_compare(scenario=str(short_toml), seeds=2, out=out, progress=bar)
+    with _bar(4, stream) as bar:
+        outcome = run_compare(scenario=str(short_toml), seeds=2, out=out, progress=bar)
     return outcome, stream.getvalue()
 
 
@@ -274,7 +268,8 @@ def test_compare_writes_runs_and_a_report_whose_tables_are_the_runs_metrics(two_
     assert "all-completed" in page.ids and "failures" not in page.ids
     assert "identical-seeds" in page.ids  # the design model has no noise: both seeds agree
     assert [r[:2] for r in page.tables["runs"][1:]] == [[s, str(k)] for s in SCHEMES for k in range(2)]
-    assert re.findall(r"(\d+)/4 runs", progress) == ["1", "2", "3", "4"]
+    assert _counts(progress, 4) == ["0", "1", "2", "3", "4"]
+    assert "short 6-input seed 1" in progress  # the last run is named
     summary = json.loads((out / "compare.json").read_text())
     assert summary["metrics"] == outcome.metrics and summary["seeds"] == 2
 
@@ -327,7 +322,8 @@ def test_experiments_writes_an_index_linking_every_report(tmp_path):
         scens.append(p)
     stream = io.StringIO()
     out = tmp_path / "exp"
-    outcome = run_experiments(out=out, scenarios=scens, progress=Progress(4, stream=stream))
+    with _bar(4, stream) as bar:
+        outcome = run_experiments(out=out, scenarios=scens, progress=bar)
     assert set(outcome.reports) == {"alpha", "beta"} and outcome.completed
     page = _parse(out / "index.html")
     rows = page.tables["index"][1:]
@@ -339,7 +335,7 @@ def test_experiments_writes_an_index_linking_every_report(tmp_path):
     assert sorted(md_links) == sorted(page.links) and all((out / link).is_file() for link in md_links)
     for name in ("alpha", "beta"):
         _check_report(out / name, seeds=1)
-    assert re.findall(r"(\d+)/4 runs", stream.getvalue()) == ["1", "2", "3", "4"]
+    assert _counts(stream.getvalue(), 4) == ["0", "1", "2", "3", "4"]  # one bar counts all runs
 
 
 def test_experiments_default_set_skips_the_bench_unless_multibody():

@@ -19,12 +19,11 @@ it is flown once per seed under the label ``bench`` and the report shows the ben
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
@@ -37,7 +36,11 @@ from twisttilt.files import write_atomic
 from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, builtin_scenarios, load_scenario
 from twisttilt.sim.loop import RunConfig, RunResult, fly
+from twisttilt.studies.engine import progress_bar
 from twisttilt.vehicle import Vehicle, load_vehicle
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 DEFAULT_SCHEMES = ("12-input", "6-input")
 BENCH_LABEL = "bench"
@@ -51,73 +54,14 @@ ChargeSection = Callable[[Mapping[str, pd.DataFrame]], str | None]
 # ---------------------------------------------------------------------------------------------- progress
 
 
-class Progress:
-    """A plain-text progress bar of runs done out of ``total``, on ``stream`` (default stderr).
-
-    On a terminal one line is redrawn in place (``\\r``); otherwise (a pipe, a log file, a CI job) one line is
-    printed per finished run, so nothing depends on terminal control characters.
-    """
-
-    def __init__(self, total: int, *, stream: TextIO | None = None, width: int = 28) -> None:
-        self.total, self.done, self.width = int(total), 0, int(width)
-        self.stream = stream if stream is not None else sys.stderr
-        try:
-            self.tty = bool(self.stream.isatty())
-        except (AttributeError, ValueError):  # no isatty, or a closed stream
-            self.tty = False
-        self._t0 = time.perf_counter()
-        self._drawn = 0
-        self._closed = False
-        if self.tty:
-            self._draw("")
-
-    def line(self, what: str = "") -> str:
-        """Return the text of the bar now."""
-        frac = self.done / self.total if self.total else 1.0
-        fill = round(self.width * min(1.0, frac))
-        elapsed = time.perf_counter() - self._t0
-        eta = f", ~{elapsed / self.done * (self.total - self.done):.0f} s left" if 0 < self.done < self.total else ""
-        bar = "#" * fill + "-" * (self.width - fill)
-        return f"[{bar}] {self.done}/{self.total} runs ({100 * frac:.0f} %, {elapsed:.0f} s{eta}) {what}".rstrip()
-
-    def _write(self, text: str) -> None:
-        try:
-            self.stream.write(text)
-            self.stream.flush()
-        except (OSError, ValueError):  # a closed or broken stream must not stop the experiments
-            pass
-
-    def _draw(self, what: str) -> None:
-        text = self.line(what)
-        self._write("\r" + text + " " * max(0, self._drawn - len(text)))
-        self._drawn = len(text)
-
-    def advance(self, what: str = "") -> None:
-        """Count one more run done; ``what`` names it."""
-        self.done += 1
-        if self.tty:
-            self._draw(what)
-        else:
-            self._write(self.line(what) + "\n")
-
-    def close(self) -> None:
-        """End the bar (a newline on a terminal)."""
-        if self.tty and not self._closed:
-            self._write("\n")
-        self._closed = True
-
-    def __enter__(self) -> Progress:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def _progress(progress: bool | Progress | None, total: int) -> tuple[Progress | None, bool]:
-    """Return (bar, owned): a new stderr bar for True, the caller's bar as is, or None."""
-    if isinstance(progress, Progress):
-        return progress, False
-    return (Progress(total), True) if progress else (None, False)
+def _progress(progress: bool | tqdm | None, total: int, desc: str) -> tuple[tqdm | None, bool]:
+    """Return (bar, owned): a new stderr bar (:func:`~twisttilt.studies.engine.progress_bar`) for True, the
+    caller's bar as is, or None for False/None."""
+    if progress is None or progress is False:
+        return None, False
+    if progress is True:
+        return progress_bar(total, desc=desc), True
+    return progress, False
 
 
 # ---------------------------------------------------------------------------------------------- compare
@@ -190,7 +134,7 @@ def runs_in(scen: Scenario, *, seeds: int, schemes: Sequence[str] = DEFAULT_SCHE
 def run_compare(
     *, scenario: str | Path | Scenario, seeds: int = 1, out: Path, fidelity: str = "design",
     vehicle: str | Path | Vehicle = "twist-tilt-quad", schemes: Sequence[str] = DEFAULT_SCHEMES,
-    progress: bool | Progress | None = None, charge: ChargeSection | str | None = None,
+    progress: bool | tqdm | None = None, charge: ChargeSection | str | None = None,
     metrics_fn: Callable[[RunResult], dict] = metrics_document, physics_hz: int | None = None,
     gains: Mapping[str, GainFile] | None = None,
 ) -> CompareOutcome:
@@ -198,11 +142,12 @@ def run_compare(
 
     Every scheme flies the same reference with the same seed (sensor noise, dropouts: multibody only; the
     design model is deterministic, so its seeds agree). Input errors raise :class:`~twisttilt.errors.InputError`
-    before anything is written. ``progress``: True draws a bar on stderr, a :class:`Progress` is advanced (and
-    left open), None/False is silent. ``charge``: Markdown, or a callable given the seed-0 log of every scheme
-    that returns Markdown (or None), added to the report as the "Charge consumption" section. ``metrics_fn``
-    makes each run's ``metrics.json`` (default: :func:`twisttilt.app.commands.metrics_document`); the report
-    tabulates whatever sections of numbers it holds. ``gains`` maps a scheme to its gain file (e.g. from
+    before anything is written. ``progress``: True draws a bar on stderr, a tqdm bar (e.g.
+    :func:`~twisttilt.studies.engine.progress_bar`) is advanced and left open, None/False is silent.
+    ``charge``: Markdown, or a callable given the seed-0 log of every scheme that returns Markdown (or None),
+    added to the report as the "Charge consumption" section. ``metrics_fn`` makes each run's ``metrics.json``
+    (default: :func:`twisttilt.app.commands.metrics_document`); the report tabulates whatever sections of
+    numbers it holds. ``gains`` maps a scheme to its gain file (e.g. from
     :func:`twisttilt.control.gains.load_tuned`); a scheme without one flies Table 5.1, and the report says which
     gains each scheme flew.
     """
@@ -220,7 +165,7 @@ def run_compare(
     gains_note = {s: gains[s].describe() if s in gains else "dissertation Table 5.1" for s in schemes}
     RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
     out_dir = Path(out)
-    bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes))
+    bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes), desc=f"compare {scen.name}")
     bench = scen.kind == "single-arm"
 
     t_start = time.perf_counter()
@@ -242,7 +187,8 @@ def run_compare(
                     frames[label] = frame
                 if bar is not None:
                     status = "" if doc["completed"] else " FAILED"
-                    bar.advance(f"{scen.name} {label} seed {seed}{status}")
+                    bar.set_postfix_str(f"{scen.name} {label} seed {seed}{status}", refresh=False)
+                    bar.update(1)
     finally:
         if owned and bar is not None:
             bar.close()
@@ -335,7 +281,7 @@ def experiment_scenarios(fidelity: str = "design") -> tuple[list[str], dict[str,
 
 def run_experiments(
     *, out: Path, scenarios: Sequence[str | Path] | None = None, fidelity: str = "design", seeds: int = 1,
-    progress: bool | Progress | None = True, vehicle: str | Path | Vehicle = "twist-tilt-quad",
+    progress: bool | tqdm | None = True, vehicle: str | Path | Vehicle = "twist-tilt-quad",
     schemes: Sequence[str] = DEFAULT_SCHEMES, charge: ChargeSection | str | None = None,
     physics_hz: int | None = None,
 ) -> ExperimentsOutcome:
@@ -359,7 +305,7 @@ def run_experiments(
     veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
     out_dir = Path(out)
     total = sum(runs_in(s, seeds=seeds, schemes=schemes) for s in loaded)
-    bar, owned = _progress(progress, total)
+    bar, owned = _progress(progress, total, desc="experiments")
 
     reports: dict[str, CompareOutcome] = {}
     folders: dict[str, str] = {}

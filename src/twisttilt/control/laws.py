@@ -22,13 +22,6 @@ from twisttilt.rotations import cross, skew
 from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
 
 
-def _vec3(x) -> np.ndarray:
-    a = np.asarray(x, dtype=float)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"expected 3 finite numbers, got {x!r}")
-    return a
-
-
 @dataclass(frozen=True, slots=True)
 class PID3:
     """Per-axis PID gains ``(3,)`` each (x, y, z or roll, pitch, yaw) and the integral-term limit ``(3,)``."""

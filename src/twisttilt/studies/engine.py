@@ -115,18 +115,24 @@ def dask_client(scheduler: str | None = None, *, workers: int = 2) -> Iterator[A
         cluster.close()
 
 
+def progress_bar(total: int, *, desc: str, unit: str = "run", enabled: bool = True, **options: Any):
+    """Return the progress bar every twisttilt command draws (one style): a tqdm bar on stderr of ``total``
+    ``unit``s, labelled ``desc``; a no-op bar when not ``enabled``. ``options`` go to tqdm (e.g. ``file``)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, **options)
+
+
 def run_tasks(fn: Callable[..., dict], args: Sequence[tuple], *, client: Any | None = None,
               on_error: Callable[[tuple, BaseException], dict], progress: bool = False, desc: str = "runs",
               on_result: Callable[[int, dict], None] | None = None) -> list[dict]:
     """Return ``[fn(*a) for a in args]``, in order: serially without ``client``, else on its workers.
 
     A task whose future fails (a worker died, a result could not be unpickled) gives ``on_error(a, exc)``
-    instead. ``progress`` draws a tqdm bar on stderr; ``on_result(i, row)`` is called as each task finishes.
+    instead. ``progress`` draws a :func:`progress_bar` on stderr; ``on_result(i, row)`` is called as each task finishes.
     """
-    from tqdm.auto import tqdm
-
     out: list[dict | None] = [None] * len(args)
-    with tqdm(total=len(args), desc=desc, unit="run", disable=not progress, dynamic_ncols=True) as bar:
+    with progress_bar(len(args), desc=desc, enabled=progress) as bar:
         if client is None:
             for i, a in enumerate(args):
                 out[i] = fn(*a)

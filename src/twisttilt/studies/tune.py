@@ -49,7 +49,15 @@ from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, load_scenario
 from twisttilt.sim.loop import RunConfig
 from twisttilt.studies import DEFAULT_TUNE_DURATION_S, DEFAULT_TUNE_SCENARIO, DEFAULT_TUNE_SEEDS
-from twisttilt.studies.engine import FAILURE_COST, METRIC_COLUMNS, dask_client, flight_row, run_tasks, tracking_cost
+from twisttilt.studies.engine import (
+    FAILURE_COST,
+    METRIC_COLUMNS,
+    dask_client,
+    flight_row,
+    progress_bar,
+    run_tasks,
+    tracking_cost,
+)
 from twisttilt.studies.sweep import shortened
 from twisttilt.vehicle import Vehicle, load_vehicle
 
@@ -180,9 +188,7 @@ def run_tune(
     started = datetime.now(UTC)
     t0 = time.perf_counter()
     with _client(scheduler, workers) as client:
-        from tqdm.auto import tqdm
-
-        with tqdm(total=trials, desc=f"tune {controller}", unit="trial", disable=not progress) as bar:
+        with progress_bar(trials, desc=f"tune {controller}", unit="trial", enabled=progress) as bar:
             while len(records) < trials:
                 asked = [study.ask(dists) for _ in range(min(batch, trials - len(records)))]
                 args = [(veh, scen, config, dict(t.params), s) for t in asked for s in noise_seeds]

@@ -107,15 +107,3 @@ ESC = BenchFormat(
 
 FORMATS: dict[str, BenchFormat] = {f.key: f for f in (THRUST, DRAG, GEARMOTOR, INDUCTANCE, ENCODER, ESC)}
 """The formats this module fits, by key (joint friction and the single-arm runs are in friction/validation)."""
-
-
-def format_table_markdown() -> str:
-    """Return the Markdown table of the formats (file, columns, constants, minimum rows) for the README."""
-    rows = ["| file | experiment | columns | constants (`# name [unit] = value`) | min rows |", "|---|---|---|---|---|"]
-    for f in FORMATS.values():
-        cols = ", ".join(f"`{n} [{u}]`" for n, u in f.columns.items())
-        if f.optional:
-            cols += " (optional " + ", ".join(f"`{n} [{u}]`" for n, u in f.optional.items()) + ")"
-        consts = ", ".join(f"`{n} [{u}]`" for n, u in f.constants.items()) or "—"
-        rows.append(f"| `{f.pattern}` | {f.description} | {cols} | {consts} | {f.min_rows} |")
-    return "\n".join(rows)
