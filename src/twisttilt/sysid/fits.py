@@ -614,31 +614,62 @@ def _with_model_time_constants(measured: list[dict], model: list[dict]) -> list[
     return [r | {"tau_63_model_s": by_key.get((r["file"], r["direction"]), float("nan"))} for r in measured]
 
 
-def fit_esc(
-    paths: list[Path], *, motor_name: str, drag_coefficient: float, drag_stderr: float, propeller_inertia_kg_m2: float
-) -> EscResult:
-    """Return the ESC/BLDC fit from the step files at several supply voltages (section 4.3.1, Fig. 4.6).
+# Heuristics of :func:`fit_esc`, named so that a reader can find (and question) each one.
+ESC_MIN_MAP_SPEED_RAD_S = 20.0
+"""Plateaus at or below this speed (the propeller barely turning) are no points of the PWM→speed map."""
+ESC_MIN_MAP_VOLTAGES = 3
+"""The map has three unknowns (k_e, R C_τ/k_t, R I_0): it needs plateaus at this many distinct motor voltages."""
+ESC_EDGE_MARGIN_SIGMAS = 3.0
+ESC_EDGE_MARGIN_RAD_S = 2.0
+"""A sample counts as coasting (or current-limited) only while its speed is beyond the regime's edge speed by
+``ESC_EDGE_MARGIN_SIGMAS`` per-sample noise σ plus ``ESC_EDGE_MARGIN_RAD_S``: near the edge the regime is unsure."""
+ESC_MIN_REGIME_SAMPLES = 10
+"""Fewest coasting (or current-limited) samples that the spin-down (spin-up) fit accepts."""
+ESC_INERTIA_START_FACTOR = 1.4
+"""The spin-down fit starts at J = this × the propeller's inertia (the motor's bell adds to it)."""
+ESC_NO_LOAD_CURRENT_START_MIN_A = 0.05
+"""The spin-down fit starts I_0 at the map intercept R·I_0 / R, but no lower than this."""
+ESC_SLOPE_SAMPLES = 5
+"""The spin-up fit starts I_max at the steepest initial slope: a line through this many samples from each step."""
+ESC_MIN_STEP_SAMPLES = 8
+"""An upward step shorter than this many samples gives no starting slope."""
+ESC_LIMIT_ITERATIONS = 4
+ESC_LIMIT_RTOL = 1e-3
+"""The current-limited samples are re-selected with each new I_max, at most ``ESC_LIMIT_ITERATIONS`` times,
+until I_max changes by less than ``ESC_LIMIT_RTOL`` (relative)."""
+ESC_SIMULATION_SUBSTEP_S = 2.5e-3
+"""RK4 substep of the whole-record simulation: 2 per 5 ms sample resolve the 20 ms electrical lag."""
 
-    1. PWM→speed map: on every plateau duty·V_s = k_e ω + (R C_τ/k_t) ω² + R I_0 (the steady state of
-       :func:`~twisttilt.models.actuators.bldc_steady_speed`), linear in (k_e, R C_τ/k_t, R I_0) over all supplies;
-       k_e gives Kv, and with the drag coefficient (from drag.csv) the ω² term gives R.
-    2. Spin-down while coasting (ESC current 0 while k_e ω > V): J ω̇ = −C_τ ω² − k_t I_0, fitted in closed
-       form (tan) to every coasting sample → spin inertia J and no-load current I_0; the motor's bell inertia is
-       J − the propeller's (``propeller_inertia_kg_m2``).
-    3. Spin-up while current-limited ((V − k_e ω)/R > I_max): J ω̇ = k_t (I_max − I_0) − C_τ ω², closed form
-       (tanh) → I_max; the limited samples are re-selected with each new I_max until it settles.
-    The fitted model is then simulated over every file (the simulator's ODE) for the whole-record RMSE. The
-    per-step 63 % times (:func:`step_time_constants`) are the black-box spin-up/spin-down constants.
-    """
-    if not paths:
-        raise IllConditionedFit("ESC fit: no esc_*.csv files")
-    records = [EscRecord.read(p) for p in paths]
-    label = ", ".join(p.name for p in paths) if len(paths) <= 3 else f"{paths[0].name} … ({len(paths)} files)"
-    src = Path(label)
-    per_record = esc_plateaus(records)
-    plats = [p for row in per_record for p in row if p.settled and p.omega_rad_s > 20.0]
-    if len({round(p.motor_V, 6) for p in plats}) < 3:
-        raise IllConditionedFit(f"{label}: the PWM→speed map needs plateaus at ≥ 3 distinct motor voltages")
+
+@dataclass(frozen=True, slots=True)
+class _SpeedMap:
+    """Step 1 of :func:`fit_esc`: the PWM→speed map fit and the motor constants it gives (SI)."""
+
+    fit: RegressionFit
+    k_e: float  # V·s/rad (= k_t in N·m/A)
+    r_cd_over_kt: float  # R C_τ / k_t, V·s²/rad²
+    r_i0: float  # R I_0, V (the map's intercept)
+    kv_rpm_V: float
+    resistance_ohm: float
+    rel_resistance: float  # relative 1σ of R: the map's k_e and ω² terms and drag.csv's C_τ
+
+
+@dataclass(frozen=True, slots=True)
+class _Step:
+    """One duty hold after a settled one: its record, sample range [start, stop), speed before it, motor volts."""
+
+    record: EscRecord
+    start: int
+    stop: int
+    omega_before_rad_s: float
+    motor_V: float
+
+
+def _speed_map(plats: list[Plateau], label: str, *, drag_coefficient: float, drag_stderr: float) -> _SpeedMap:
+    """Fit duty·V_s = k_e ω + (R C_τ/k_t) ω² + R I_0 over the plateaus (linear in the three coefficients)."""
+    if len({round(p.motor_V, 6) for p in plats}) < ESC_MIN_MAP_VOLTAGES:
+        raise IllConditionedFit(
+            f"{label}: the PWM→speed map needs plateaus at ≥ {ESC_MIN_MAP_VOLTAGES} distinct motor voltages")
     w = np.array([p.omega_rad_s for p in plats])
     V = np.array([p.motor_V for p in plats])
     mfit = linear_fit(
@@ -651,104 +682,147 @@ def fit_esc(
     se_ke, se_b2, _ = mfit.stderr
     if ke <= 0 or b2 <= 0:
         raise IllConditionedFit(f"{label}: PWM→speed map gives k_e = {ke:.3g}, R C_τ/k_t = {b2:.3g}; both must be > 0")
-    kv = 60.0 / (2 * math.pi * ke)
-    R = b2 * ke / drag_coefficient
-    rel_R = math.hypot(se_b2 / b2, drag_stderr / drag_coefficient, se_ke / ke)
-    kt = ke
+    return _SpeedMap(
+        fit=mfit, k_e=ke, r_cd_over_kt=b2, r_i0=c, kv_rpm_V=60.0 / (2 * math.pi * ke),
+        resistance_ohm=b2 * ke / drag_coefficient,
+        rel_resistance=math.hypot(se_b2 / b2, drag_stderr / drag_coefficient, se_ke / ke),
+    )
+
+
+def _edge_margin(plats: list[Plateau]) -> float:
+    """Return the margin (rad/s) beyond a regime's edge speed: from the median per-sample noise of the plateaus."""
     noise = float(np.median([p.stderr_rad_s * math.sqrt(SETTLE_FRACTION * (p.hold[1] - p.hold[0])) for p in plats]))
-    margin = 3.0 * noise + 2.0
-    steps = []  # (record, hold start, hold stop, settled speed before the step, motor volts of the hold)
+    return ESC_EDGE_MARGIN_SIGMAS * noise + ESC_EDGE_MARGIN_RAD_S
+
+
+def _steps(records: list[EscRecord], per_record: list[list[Plateau]]) -> list[_Step]:
+    """Return every duty hold that follows a settled one (its starting speed is known)."""
+    steps = []
     for rec, row in zip(records, per_record, strict=True):
         for prev, cur in itertools.pairwise(row):
             if prev.settled:
                 a, b = cur.hold
-                steps.append((rec, a, b, prev.omega_rad_s, cur.motor_V))
+                steps.append(_Step(rec, a, b, prev.omega_rad_s, cur.motor_V))
+    return steps
 
-    # 2. Coasting after a downward step: the ESC current is 0 while k_e ω > V, and
-    #    J ω̇ = −C_τ ω² − k_t I_0 has the closed form ω = s tan(atan(ω0/s) − √(k_t I_0 C_τ) t / J), s = √(k_t I_0/C_τ).
+
+def _concatenated(segments_t: list, segments_w0: list, segments_w: list) -> tuple[np.ndarray, ...]:
+    """Return (t, ω0, ω, group) ``(n,)`` each: the samples of every segment end to end, group = segment index."""
+    groups = [np.full(x.size, k) for k, x in enumerate(segments_t)]
+    return tuple(np.concatenate(x) if x else np.zeros(0) for x in (segments_t, segments_w0, segments_w, groups))
+
+
+def _coasting_samples(steps: list[_Step], *, k_e: float, margin: float) -> tuple[np.ndarray, ...]:
+    """Return (t since the step, ω before it, ω, step index) of the samples where the ESC current is 0: after a
+    downward step, while k_e ω > V (by ``margin``)."""
     ct, cw0, cw = [], [], []
-    for rec, a, b, w_prev, v in steps:
-        if w_prev <= v / ke + margin:
+    for s in steps:
+        if s.omega_before_rad_s <= s.motor_V / k_e + margin:
             continue
+        rec, a, b = s.record, s.start, s.stop
         ww = rec.omega_rad_s[a + 1 : b]
-        below = np.flatnonzero(ww < v / ke + margin)
+        below = np.flatnonzero(ww < s.motor_V / k_e + margin)
         stop = int(below[0]) if below.size else ww.size
         ct.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
         cw.append(ww[:stop])
-        cw0.append(np.full(stop, w_prev))
-    g_c = np.concatenate([np.full(x.size, k) for k, x in enumerate(ct)]) if ct else np.zeros(0)
-    t_c, w_c, w0_c = (np.concatenate(x) if x else np.zeros(0) for x in (ct, cw, cw0))
-    if t_c.size < 10:
-        raise IllConditionedFit(f"{label}: fewer than 10 coasting samples; the spin inertia needs downward duty steps")
+        cw0.append(np.full(stop, s.omega_before_rad_s))
+    return _concatenated(ct, cw0, cw)
+
+
+def _current_limited_samples(steps: list[_Step], i_max: float, *, k_e: float, resistance_ohm: float,
+                             margin: float) -> tuple[np.ndarray, ...]:
+    """Return (t since the step, ω before it, ω, step index) of the samples where the ESC limits the current:
+    after an upward step, while (V − k_e ω)/R > I_max (by ``margin``)."""
+    lt, lw0, lw = [], [], []
+    for s in steps:
+        edge = (s.motor_V - resistance_ohm * i_max) / k_e - margin
+        if s.omega_before_rad_s >= edge:
+            continue
+        rec, a, b = s.record, s.start, s.stop
+        ww = rec.omega_rad_s[a + 1 : b]
+        above = np.flatnonzero(ww > edge)
+        stop = int(above[0]) if above.size else ww.size
+        lt.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
+        lw.append(ww[:stop])
+        lw0.append(np.full(stop, s.omega_before_rad_s))
+    return _concatenated(lt, lw0, lw)
+
+
+def _coast_speed(x: np.ndarray, t_s: np.ndarray, omega0_rad_s: np.ndarray, *, k_t: float, drag_coefficient: float):
+    """ω ``(n,)`` of J ω̇ = −C_τ ω² − k_t I_0 from ω0, x = (log J, I_0): ω = s tan(atan(ω0/s) − √(k_t I_0 C_τ) t / J),
+    s = √(k_t I_0/C_τ)."""
     C = drag_coefficient
+    J, i0 = math.exp(x[0]), max(x[1], 1e-9)
+    s = math.sqrt(k_t * i0 / C)
+    phase = np.clip(np.arctan(omega0_rad_s / s) - math.sqrt(k_t * i0 * C) * t_s / J, 1e-9, math.pi / 2 - 1e-9)
+    return s * np.tan(phase)
 
-    def coast(x: np.ndarray) -> np.ndarray:
-        J, i0 = math.exp(x[0]), max(x[1], 1e-9)
-        s = math.sqrt(kt * i0 / C)
-        phase = np.clip(np.arctan(w0_c / s) - math.sqrt(kt * i0 * C) * t_c / J, 1e-9, math.pi / 2 - 1e-9)
-        return s * np.tan(phase)
 
-    i0_start = max(c / R, 0.05)
-    cfit = robust_fit(
-        lambda x: coast(x) - w_c,
-        np.array([math.log(1.4 * propeller_inertia_kg_m2), i0_start]),
+def _spin_up_speed(x: np.ndarray, t_s: np.ndarray, omega0_rad_s: np.ndarray, *, k_t: float, no_load_current_A: float,
+                   drag_coefficient: float, inertia_kg_m2: float) -> np.ndarray:
+    """ω ``(n,)`` of J ω̇ = k_t (I_max − I_0) − C_τ ω² from ω0, x = (I_max,): ω = s tanh(atanh(ω0/s) + √(A C_τ) t / J),
+    A = k_t (I_max − I_0), s = √(A/C_τ)."""
+    C = drag_coefficient
+    A = k_t * max(x[0] - no_load_current_A, 1e-9)
+    s = math.sqrt(A / C)
+    return s * np.tanh(np.arctanh(np.clip(omega0_rad_s / s, 0.0, 1 - 1e-12)) + math.sqrt(A * C) * t_s / inertia_kg_m2)
+
+
+def _fit_spin_down(steps: list[_Step], label: str, speed_map: _SpeedMap, *, margin: float, drag_coefficient: float,
+                   propeller_inertia_kg_m2: float) -> RegressionFit:
+    """Step 2: fit (log J, I_0) to every coasting sample (closed form, :func:`_coast_speed`)."""
+    t_c, w0_c, w_c, g_c = _coasting_samples(steps, k_e=speed_map.k_e, margin=margin)
+    if t_c.size < ESC_MIN_REGIME_SAMPLES:
+        raise IllConditionedFit(f"{label}: fewer than {ESC_MIN_REGIME_SAMPLES} coasting samples; the spin inertia "
+                                "needs downward duty steps")
+    i0_start = max(speed_map.r_i0 / speed_map.resistance_ohm, ESC_NO_LOAD_CURRENT_START_MIN_A)
+    return robust_fit(
+        lambda x: _coast_speed(x, t_c, w0_c, k_t=speed_map.k_e, drag_coefficient=drag_coefficient) - w_c,
+        np.array([math.log(ESC_INERTIA_START_FACTOR * propeller_inertia_kg_m2), i0_start]),
         what=f"{label} (spin-down)",
         names=("log J", "I_0"),
         y=w_c,
         x_scale=np.array([0.1, 0.1]),
         groups=g_c,
     )
-    # The speed records fix C_τ/J and k_t I_0/J (and k_t (I_max − I_0)/J below): J, I_0 and I_max are all
-    # proportional to the C_τ of drag.csv, whose relative uncertainty therefore adds to theirs.
-    rel_cd = drag_stderr / drag_coefficient
-    J = math.exp(cfit.coef[0])
-    se_J = J * math.hypot(cfit.stderr[0], rel_cd)
-    I0 = float(cfit.coef[1])
-    se_I0 = math.hypot(float(cfit.stderr[1]), I0 * rel_cd)
 
-    # 3. Current-limited spin-up after an upward step: J ω̇ = k_t (I_max − I_0) − C_τ ω² while
-    #    (V − k_e ω)/R > I_max, closed form ω = s tanh(atanh(ω0/s) + √(A C_τ) t / J), A = k_t (I_max − I_0).
-    def limited_samples(i_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        lt, lw0, lw = [], [], []
-        for rec, a, b, w_prev, v in steps:
-            edge = (v - R * i_max) / ke - margin
-            if w_prev >= edge:
-                continue
-            ww = rec.omega_rad_s[a + 1 : b]
-            above = np.flatnonzero(ww > edge)
-            stop = int(above[0]) if above.size else ww.size
-            lt.append(rec.time_s[a + 1 : a + 1 + stop] - rec.time_s[a])
-            lw.append(ww[:stop])
-            lw0.append(np.full(stop, w_prev))
-        lg = [np.full(x.size, k) for k, x in enumerate(lt)]
-        return tuple(np.concatenate(x) if x else np.zeros(0) for x in (lt, lw0, lw, lg))  # type: ignore[return-value]
 
-    def spin_up(x: np.ndarray, t: np.ndarray, w0: np.ndarray) -> np.ndarray:
-        A = kt * max(x[0] - I0, 1e-9)
-        s = math.sqrt(A / C)
-        return s * np.tanh(np.arctanh(np.clip(w0 / s, 0.0, 1 - 1e-12)) + math.sqrt(A * C) * t / J)
-
-    # Start from the steepest initial slope (straight line through the first 4 samples) of the upward steps, whose
-    # plateau lies clearly above the speed before them; then let the limited set settle.
+def _initial_current_limit(steps: list[_Step], label: str, *, margin: float, k_t: float, drag_coefficient: float,
+                           inertia_kg_m2: float, no_load_current_A: float) -> float:
+    """Return the starting I_max (A): the steepest initial slope of the upward steps whose plateau lies clearly
+    (``margin``) above the speed before them, through J ω̇ = k_t (I_max − I_0) − C_τ ω²."""
+    n = ESC_SLOPE_SAMPLES
     first = []
-    for rec, a, b, w_prev, _ in steps:
-        if b - a < 8 or np.median(rec.omega_rad_s[b - (b - a) // 3 : b]) < w_prev + margin:
+    for s in steps:
+        rec, a, b, w_prev = s.record, s.start, s.stop, s.omega_before_rad_s
+        if b - a < ESC_MIN_STEP_SAMPLES or np.median(rec.omega_rad_s[b - (b - a) // 3 : b]) < w_prev + margin:
             continue
-        slope = np.polyfit(rec.time_s[a : a + 5] - rec.time_s[a], np.r_[w_prev, rec.omega_rad_s[a + 1 : a + 5]], 1)[0]
-        first.append((J * slope + C * w_prev**2) / kt + I0)
+        slope = np.polyfit(rec.time_s[a : a + n] - rec.time_s[a], np.r_[w_prev, rec.omega_rad_s[a + 1 : a + n]], 1)[0]
+        first.append((inertia_kg_m2 * slope + drag_coefficient * w_prev**2) / k_t + no_load_current_A)
     if not first:
         raise IllConditionedFit(f"{label}: no upward duty step; the ESC current limit needs spin-up steps")
-    i_max = float(np.max(first))
+    return float(np.max(first))
+
+
+def _fit_spin_up(steps: list[_Step], label: str, speed_map: _SpeedMap, *, margin: float, drag_coefficient: float,
+                 inertia_kg_m2: float, no_load_current_A: float) -> RegressionFit:
+    """Step 3: fit I_max to the current-limited samples (closed form, :func:`_spin_up_speed`), re-selecting
+    them with each new I_max until it settles."""
+    shape = {"k_t": speed_map.k_e, "no_load_current_A": no_load_current_A, "drag_coefficient": drag_coefficient,
+             "inertia_kg_m2": inertia_kg_m2}
+    i_max = _initial_current_limit(steps, label, margin=margin, k_t=speed_map.k_e, drag_coefficient=drag_coefficient,
+                                   inertia_kg_m2=inertia_kg_m2, no_load_current_A=no_load_current_A)
     lfit = None
-    for _ in range(4):
-        t_l, w0_l, w_l, g_l = limited_samples(i_max)
-        if t_l.size < 10:
+    for _ in range(ESC_LIMIT_ITERATIONS):
+        t_l, w0_l, w_l, g_l = _current_limited_samples(steps, i_max, k_e=speed_map.k_e,
+                                                       resistance_ohm=speed_map.resistance_ohm, margin=margin)
+        if t_l.size < ESC_MIN_REGIME_SAMPLES:
             raise IllConditionedFit(
-                f"{label}: no spin-up reaches the ESC current limit (fewer than 10 current-limited samples); "
-                "use larger upward duty steps"
+                f"{label}: no spin-up reaches the ESC current limit (fewer than {ESC_MIN_REGIME_SAMPLES} "
+                "current-limited samples); use larger upward duty steps"
             )
         lfit = robust_fit(
-            lambda x, t=t_l, w0=w0_l, w=w_l: spin_up(x, t, w0) - w,
+            lambda x, t=t_l, w0=w0_l, w=w_l: _spin_up_speed(x, t, w0, **shape) - w,
             np.array([i_max]),
             what=f"{label} (spin-up)",
             names=("I_max",),
@@ -756,24 +830,18 @@ def fit_esc(
             x_scale=np.array([1.0]),
             groups=g_l,
         )
-        converged = abs(lfit.coef[0] - i_max) < 1e-3 * i_max
+        converged = abs(lfit.coef[0] - i_max) < ESC_LIMIT_RTOL * i_max
         i_max = float(lfit.coef[0])
         if converged:
             break
     assert lfit is not None
-    se_imax = math.hypot(float(lfit.stderr[0]), i_max * math.hypot(cfit.stderr[0], rel_cd))
+    return lfit
 
-    bell = J - propeller_inertia_kg_m2
-    motor = PropellerMotor(
-        name=motor_name,
-        kv_rpm_V=kv,
-        resistance_ohm=R,
-        no_load_current_A=I0,
-        rotor_inertia_kg_m2=max(bell, 0.0),
-        current_limit_A=i_max,
-    )
-    # Forward simulation of every file with the fitted model: the goodness of fit of the whole ESC model. Files on
-    # one time grid run as one batch (a column each); 2 RK4 substeps per 5 ms sample resolve the 20 ms electrical lag.
+
+def _simulated_records(records: list[EscRecord], motor: PropellerMotor, *, drag_coefficient: float,
+                       inertia_kg_m2: float) -> tuple[dict[Path, EscRecord], float]:
+    """Return every record with ω replaced by the fitted model's forward simulation, and the whole-record RMSE
+    (rad/s, outliers beyond ``REJECT_SIGMA`` rejected). Files on one time grid run as one batch (a column each)."""
     sq, n_all = 0.0, 0
     simulated: dict[Path, EscRecord] = {}
     groups: dict[bytes, list[EscRecord]] = {}
@@ -786,9 +854,9 @@ def fit_esc(
             supply_V=np.array([r.supply_V for r in group]),
             motor=motor,
             drag_coefficient=drag_coefficient,
-            inertia_kg_m2=J,
+            inertia_kg_m2=inertia_kg_m2,
             omega0_rad_s=np.array([max(r.omega_rad_s[0], 0.0) for r in group]),
-            substep_s=2.5e-3,
+            substep_s=ESC_SIMULATION_SUBSTEP_S,
         )
         for j, rec in enumerate(group):
             simulated[rec.path] = dataclasses.replace(rec, omega_rad_s=sim[:, j])
@@ -796,7 +864,62 @@ def fit_esc(
             r = r[np.abs(r - np.median(r)) <= REJECT_SIGMA * max(_robust_sigma(r), 1e-9)]
             sq += float(r @ r)
             n_all += r.size
-    rmse = math.sqrt(sq / max(n_all, 1))
+    return simulated, math.sqrt(sq / max(n_all, 1))
+
+
+def fit_esc(
+    paths: list[Path], *, motor_name: str, drag_coefficient: float, drag_stderr: float, propeller_inertia_kg_m2: float
+) -> EscResult:
+    """Return the ESC/BLDC fit from the step files at several supply voltages (section 4.3.1, Fig. 4.6).
+
+    1. PWM→speed map (:func:`_speed_map`): on every plateau duty·V_s = k_e ω + (R C_τ/k_t) ω² + R I_0 (the
+       steady state of :func:`~twisttilt.models.actuators.bldc_steady_speed`), linear in (k_e, R C_τ/k_t, R I_0)
+       over all supplies; k_e gives Kv, and with the drag coefficient (from drag.csv) the ω² term gives R.
+    2. Spin-down while coasting (ESC current 0 while k_e ω > V): J ω̇ = −C_τ ω² − k_t I_0, fitted in closed
+       form (tan) to every coasting sample → spin inertia J and no-load current I_0; the motor's bell inertia is
+       J − the propeller's (``propeller_inertia_kg_m2``).
+    3. Spin-up while current-limited ((V − k_e ω)/R > I_max): J ω̇ = k_t (I_max − I_0) − C_τ ω², closed form
+       (tanh) → I_max; the limited samples are re-selected with each new I_max until it settles.
+    The fitted model is then simulated over every file (the simulator's ODE) for the whole-record RMSE. The
+    per-step 63 % times (:func:`step_time_constants`) are the black-box spin-up/spin-down constants. The
+    heuristics (speed and sample thresholds, margins, starting points) are the ``ESC_*`` module constants.
+    """
+    if not paths:
+        raise IllConditionedFit("ESC fit: no esc_*.csv files")
+    records = [EscRecord.read(p) for p in paths]
+    label = ", ".join(p.name for p in paths) if len(paths) <= 3 else f"{paths[0].name} … ({len(paths)} files)"
+    per_record = esc_plateaus(records)
+    plats = [p for row in per_record for p in row if p.settled and p.omega_rad_s > ESC_MIN_MAP_SPEED_RAD_S]
+    speed_map = _speed_map(plats, label, drag_coefficient=drag_coefficient, drag_stderr=drag_stderr)
+    margin = _edge_margin(plats)
+    steps = _steps(records, per_record)
+
+    cfit = _fit_spin_down(steps, label, speed_map, margin=margin, drag_coefficient=drag_coefficient,
+                          propeller_inertia_kg_m2=propeller_inertia_kg_m2)
+    # The speed records fix C_τ/J and k_t I_0/J (and k_t (I_max − I_0)/J below): J, I_0 and I_max are all
+    # proportional to the C_τ of drag.csv, whose relative uncertainty therefore adds to theirs.
+    rel_cd = drag_stderr / drag_coefficient
+    J = math.exp(cfit.coef[0])
+    se_J = J * math.hypot(cfit.stderr[0], rel_cd)
+    I0 = float(cfit.coef[1])
+    se_I0 = math.hypot(float(cfit.stderr[1]), I0 * rel_cd)
+
+    lfit = _fit_spin_up(steps, label, speed_map, margin=margin, drag_coefficient=drag_coefficient, inertia_kg_m2=J,
+                        no_load_current_A=I0)
+    i_max = float(lfit.coef[0])
+    se_imax = math.hypot(float(lfit.stderr[0]), i_max * math.hypot(cfit.stderr[0], rel_cd))
+
+    bell = J - propeller_inertia_kg_m2
+    motor = PropellerMotor(
+        name=motor_name,
+        kv_rpm_V=speed_map.kv_rpm_V,
+        resistance_ohm=speed_map.resistance_ohm,
+        no_load_current_A=I0,
+        rotor_inertia_kg_m2=max(bell, 0.0),
+        current_limit_A=i_max,
+    )
+    simulated, rmse = _simulated_records(records, motor, drag_coefficient=drag_coefficient, inertia_kg_m2=J)
+    V = np.array([p.motor_V for p in plats])
     plat_fit = bldc_steady_speed(V, motor=motor, drag_coefficient=drag_coefficient)
     map_rows = [
         {
@@ -808,11 +931,34 @@ def fit_esc(
         }
         for p, wf in zip(plats, plat_fit, strict=True)
     ]
-    map_note = f"PWM→speed map over {len(plats)} plateaus, RMSE {mfit.rmse:.3g} V"
+    params = _esc_parameters(motor_name, speed_map, cfit, lfit, src=Path(label), J=J, se_J=se_J, I0=I0, se_I0=se_I0,
+                             bell=bell, se_imax=se_imax, rmse=rmse, n_plateaus=len(plats),
+                             propeller_inertia_kg_m2=propeller_inertia_kg_m2)
+    return EscResult(
+        parameters=params,
+        map_rows=map_rows,
+        time_constants=_with_model_time_constants(
+            step_time_constants(records), step_time_constants([simulated[r.path] for r in records])
+        ),
+        motor=motor,
+        inertia_kg_m2=J,
+        rmse_rad_s=rmse,
+    )
+
+
+def _esc_parameters(motor_name: str, speed_map: _SpeedMap, cfit: RegressionFit, lfit: RegressionFit, *, src: Path,
+                    J: float, se_J: float, I0: float, se_I0: float, bell: float, se_imax: float, rmse: float,
+                    n_plateaus: int, propeller_inertia_kg_m2: float) -> list[FittedParameter]:
+    """Return the five fitted motor parameters of :func:`fit_esc`, each with its fit and how it was found."""
+    mfit, ke, kv, R, c = speed_map.fit, speed_map.k_e, speed_map.kv_rpm_V, speed_map.resistance_ohm, speed_map.r_i0
+    se_ke = mfit.stderr[0]
+    i_max = float(lfit.coef[0])
+    map_note = f"PWM→speed map over {n_plateaus} plateaus, RMSE {mfit.rmse:.3g} V"
     m = f"motors.{motor_name}."
-    params = [
+    return [
         _param(m + "kv_rpm_V", kv, kv * se_ke / ke, "rpm/V", src, mfit, note=map_note),
-        _param(m + "resistance_ohm", R, R * rel_R, "ohm", src, mfit, note=map_note + ", with C_τ from drag.csv"),
+        _param(m + "resistance_ohm", R, R * speed_map.rel_resistance, "ohm", src, mfit,
+               note=map_note + ", with C_τ from drag.csv"),
         _param(
             m + "no_load_current_A",
             I0,
@@ -843,13 +989,3 @@ def fit_esc(
             note=f"current-limited spin-ups; whole-record simulation RMSE {rmse:.3g} rad/s",
         ),
     ]
-    return EscResult(
-        parameters=params,
-        map_rows=map_rows,
-        time_constants=_with_model_time_constants(
-            step_time_constants(records), step_time_constants([simulated[r.path] for r in records])
-        ),
-        motor=motor,
-        inertia_kg_m2=J,
-        rmse_rad_s=rmse,
-    )
