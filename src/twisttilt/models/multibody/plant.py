@@ -148,6 +148,44 @@ class MultibodyPlant:
         sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0, nominal_vehicle: Vehicle | None = None,
         integrator: str = "RK4",
     ) -> None:
+        poses, noise_scale = self._checked_inputs(
+            vehicles, rates=rates, initial_poses=initial_poses, seeds=seeds, low_level_hz=low_level_hz,
+            sensor_noise_scale=sensor_noise_scale)
+        self.n = len(vehicles)
+        self.vehicles = tuple(vehicles)
+        self.vehicle = vehicles[0]
+        self.effects = effects
+        self.rates = rates
+        self.low_dt_s = 1.0 / low_level_hz
+        self.physics_per_low = rates.physics_hz // low_level_hz
+        options = MultibodyOptions(
+            timestep_s=rates.physics_dt_s, offset_masses=effects.offset_masses, friction=effects.friction,
+            inductance=effects.inductance and not effects.ideal_actuators,
+            spinning_propellers=effects.gyroscopic and not effects.ideal_actuators,
+            platform=platform, enclosure=enclosure, single_arm=single_arm, integrator=integrator,
+        )
+        self._compile_batch(options, poses, threads=threads)
+        self._bind_state()
+        self._state_maps()
+        arms_of = (lambda v: v.arms[:1]) if single_arm else (lambda v: v.arms)
+        self.arms = arms_of(self.vehicle)
+        self.n_arms = len(self.arms)
+        self.n_joints = self.index.joint_qpos.shape[1]
+        self._place(poses)
+        self._actuator_constants(arms_of, nominal_vehicle)
+        self._joint_loop_gains(derivative_filter_s)
+        self._initial_actuator_state(arms_of)
+        self._low_level_tables()
+        self.time_s = 0.0
+        self.failures: list[str | None] = [None] * self.n
+        self.alive = np.ones(self.n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
+        self._sensors(seeds, noise_scale)
+
+    @staticmethod
+    def _checked_inputs(vehicles: Sequence[Vehicle], *, rates: Rates, initial_poses: np.ndarray,
+                        seeds: Sequence[int], low_level_hz: int,
+                        sensor_noise_scale: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the start poses ``(n, 6)`` and the sensor-noise factors ``(n,)``, after checking the inputs."""
         n = len(vehicles)
         if n < 1:
             raise ValueError("a multibody plant needs at least one vehicle")
@@ -162,52 +200,49 @@ class MultibodyPlant:
         noise_scale = np.broadcast_to(np.asarray(sensor_noise_scale, dtype=float), (n,)).copy()
         if not np.all(np.isfinite(noise_scale) & (noise_scale >= 0)):
             raise ValueError(f"sensor_noise_scale must be finite and ≥ 0, got {sensor_noise_scale!r}")
-        self.n = n
-        self.vehicles = tuple(vehicles)
-        self.vehicle = vehicles[0]
-        self.effects = effects
-        self.rates = rates
-        self.low_dt_s = 1.0 / low_level_hz
-        self.physics_per_low = rates.physics_hz // low_level_hz
-        spinning = effects.gyroscopic and not effects.ideal_actuators
-        base = MultibodyOptions(
-            timestep_s=rates.physics_dt_s, offset_masses=effects.offset_masses, friction=effects.friction,
-            inductance=effects.inductance and not effects.ideal_actuators, spinning_propellers=spinning,
-            platform=platform, enclosure=enclosure, single_arm=single_arm, integrator=integrator,
-        )
-        # One compile per distinct (vehicle, start position): a batch of copies shares one model.
+        return poses, noise_scale
+
+    def _compile_batch(self, options: MultibodyOptions, poses: np.ndarray, *, threads: int) -> None:
+        """Compile each vehicle's MuJoCo model and put them on one batch: ``index``, ``model``, ``batch``.
+
+        One compile per distinct (vehicle, start position): a batch of copies shares one model.
+        """
         cache: dict[tuple, mujoco.MjModel] = {}
         models = []
-        for i, v in enumerate(vehicles):
+        for i, v in enumerate(self.vehicles):
             start = tuple(float(x) for x in poses[i, :3])
             key = (id(v), start)
             if key not in cache:
-                cache[key], index = plant_model(v, replace(base, initial_position_m=start), effects)
+                cache[key], index = plant_model(v, replace(options, initial_position_m=start), self.effects)
                 if i == 0:
                     self.index = index
                 elif not _same_structure(index, self.index):
                     raise ValueError(f"plant vehicle {i} ({v.name}) has another multibody structure than vehicle 0")
             models.append(cache[key])
         self.model = models[0]
-        self.batch = mujoco.batch.Batch(self.model, nsim=n, nthread=1 if n == 1 else threads)
+        self.batch = mujoco.batch.Batch(self.model, nsim=self.n, nthread=1 if self.n == 1 else threads)
         if len(cache) > 1:
             self.batch.set_models(models)
-        b, ix = self.batch, self.index
+
+    def _bind_state(self) -> None:
+        """Bind the batch's state arrays ``(n, …)`` that the plant reads and writes in place."""
+        b = self.batch
         self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self.qfrc_applied, self.xfrc_applied = b.bind("qfrc_applied"), b.bind("xfrc_applied")
         self.qfrc_bias = b.bind("qfrc_bias")
-        self.sensordata = b.bind("sensordata") if ix.enclosure_sensordata.size else None
-        self._state_maps()
-        arms_of = (lambda v: v.arms[:1]) if single_arm else (lambda v: v.arms)
-        arms = arms_of(self.vehicle)
-        self.arms = arms
-        self.n_arms = len(arms)
-        self.n_joints = ix.joint_qpos.shape[1]
+        self.sensordata = b.bind("sensordata") if self.index.enclosure_sensordata.size else None
 
+    def _place(self, poses: np.ndarray) -> None:
+        """Put each free-flying vehicle at its start pose ``(n, 6)`` (position m, ZYX Euler rad)."""
+        ix = self.index
         if ix.free_qpos is not None:
             self.qpos[:, ix.free_qpos[:3]] = poses[:, :3]
             self.qpos[:, ix.free_qpos[3:]] = mat2quat_wxyz(euler_zyx2mat(poses[:, None, 3:]))[:, 0]
 
+    def _actuator_constants(self, arms_of, nominal_vehicle: Vehicle | None) -> None:
+        """Stack every vehicle's gearmotor, propeller-motor, rotor and supply constants to ``(n, …)`` arrays, and
+        the ESC's PWM→speed map constants (from the nominal vehicle)."""
+        vehicles, n = self.vehicles, self.n
         joints_of = lambda v: [j.motor for a in arms_of(v) for j in a.joints]  # noqa: E731
         shape = (n, self.n_arms, self.n_joints)
 
@@ -244,16 +279,21 @@ class MultibodyPlant:
         self.esc_C_tau = _stack(esc, props, lambda r: r.drag_coefficient_N_m_s2)
         self.esc_nominal_V = np.array([v.supply.nominal_V for v in esc])
 
-        # Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch.
+    def _joint_loop_gains(self, derivative_filter_s: float | None) -> None:
+        """Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch."""
         filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
-        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
+        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in self.arms]
         self.loop_gains = act.JointLoopGains(**{
             f: np.array([[getattr(g, f) for g in row] for row in gains])
             for f in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s")
         })
+
+    def _initial_actuator_state(self, arms_of) -> None:
+        """Start at rest with the arms held, and zero the per-tick arrays the low level updates in place."""
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
-        b.forward()
+        ix, n, shape = self.index, self.n, (self.n, self.n_arms, self.n_joints)
+        self.batch.forward()
         mo = self.motors
         holding_V = self.qfrc_bias[:, ix.joint_qvel] / (mo.N * mo.kt / mo.R)
         # The loop and supply states' arrays, and the per-tick arrays below, are updated in place by the low level.
@@ -262,7 +302,7 @@ class MultibodyPlant:
         self.stribeck_eps = np.array([[
             [act.stribeck_smoothing_velocity(motor=a.joints[j].motor, inertia_kg_m2=_joint_inertia(a, j)
                                              + a.joints[j].motor.armature_kg_m2, dt_s=self.low_dt_s)
-             for j in range(self.n_joints)] for a in arms_of(v)] for v in vehicles
+             for j in range(self.n_joints)] for a in arms_of(v)] for v in self.vehicles
         ])
         self.joint_ref = np.zeros(shape)
         self.open_loop_V = np.full(shape, np.nan)  # NaN: the joint's loop is closed (see set_open_loop_volts)
@@ -274,11 +314,10 @@ class MultibodyPlant:
         self.joint_volts = np.zeros(shape)
         self.charge_As = np.zeros((n, self.n_arms))
         self.supply_charge_As = np.zeros(n)
-        self._low_level_tables()
-        self.time_s = 0.0
-        self.failures: list[str | None] = [None] * n
-        self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
+    def _sensors(self, seeds: Sequence[int], noise_scale: np.ndarray) -> None:
+        """Set up the pose sensors: their parameters, one noise stream per vehicle, and their state at the start."""
+        effects = self.effects
         self.sensor_params = SensorParams(
             mount_B_m=SENSOR_SITES_B_M, noise=effects.sensor_noise, latency=effects.latency,
             dropouts=effects.dropouts,
