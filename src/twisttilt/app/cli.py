@@ -23,8 +23,8 @@ from twisttilt.vehicle.variations import PARAMETERS
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_CODES = {
-    EXIT_OK: "done; every run completed",
-    EXIT_RUN_FAILED: "a run failed (diverged, left the enclosure, ...); everything it logged is still written",
+    EXIT_OK: "done (sweep, tune: whatever their runs did; failed runs are in their tables)",
+    EXIT_RUN_FAILED: "fly, compare, experiments: a run failed (diverged, ...); everything it logged is written",
     EXIT_BAD_INPUT: "bad input: unknown option or name, invalid file or value (one line on stderr, nothing written)",
     EXIT_INTERNAL: "internal error, a bug in twisttilt: the traceback is written to a log file, please report it",
 }
