@@ -172,13 +172,8 @@ class MultibodyPlant:
         self.n_arms = len(self.arms)
         self.n_joints = self.index.joint_qpos.shape[1]
         self._place(poses)
-        self._actuator_constants(arms_of, nominal_vehicle)
-        self._joint_loop_gains(derivative_filter_s)
-        self._initial_actuator_state(arms_of)
-        self._low_level_tables()
-        self.time_s = 0.0
-        self.failures: list[str | None] = [None] * self.n
-        self.alive = np.ones(self.n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
+        self._actuator_constants(arms_of)
+        self._low_level_state(arms_of, nominal_vehicle, derivative_filter_s)
         self._sensors(seeds, noise_scale)
 
     @staticmethod
@@ -239,9 +234,8 @@ class MultibodyPlant:
             self.qpos[:, ix.free_qpos[:3]] = poses[:, :3]
             self.qpos[:, ix.free_qpos[3:]] = mat2quat_wxyz(euler_zyx2mat(poses[:, None, 3:]))[:, 0]
 
-    def _actuator_constants(self, arms_of, nominal_vehicle: Vehicle | None) -> None:
-        """Stack every vehicle's gearmotor, propeller-motor, rotor and supply constants to ``(n, …)`` arrays, and
-        the ESC's PWM→speed map constants (from the nominal vehicle)."""
+    def _actuator_constants(self, arms_of) -> None:
+        """Stack every vehicle's gearmotor, propeller-motor, rotor and supply constants to ``(n, …)`` arrays."""
         vehicles, n = self.vehicles, self.n
         joints_of = lambda v: [j.motor for a in arms_of(v) for j in a.joints]  # noqa: E731
         shape = (n, self.n_arms, self.n_joints)
@@ -272,6 +266,14 @@ class MultibodyPlant:
             for f in ("nominal_V", "empty_V", "internal_resistance_ohm", "capacity_Ah")
         })
         self.nominal_V = self.supply.nominal_V
+
+    def _low_level_state(self, arms_of, nominal_vehicle: Vehicle | None, derivative_filter_s: float | None) -> None:
+        """Set up the 500 Hz low level: the ESC's PWM→speed map, the Table 5.2 joint-loop gains, the loops' start
+        (arms held against gravity), the per-tick arrays it updates in place, packed for the kernel
+        (:meth:`_low_level_tables`); the clock at 0 and no vehicle failed yet."""
+        b, ix, n, arms, vehicles = self.batch, self.index, self.n, self.arms, self.vehicles
+        shape = (n, self.n_arms, self.n_joints)
+        props = lambda v: [a.rotor for a in arms_of(v)]  # noqa: E731
         # The ESC's PWM→speed map is the controller's (DESIGN.md §5): built from the nominal vehicle, so a plant
         # with another supply voltage, C_τ or motor reaches another speed for the same duty (section 6.4.2).
         esc = [nominal_vehicle] * n if nominal_vehicle is not None else vehicles
@@ -279,21 +281,16 @@ class MultibodyPlant:
         self.esc_C_tau = _stack(esc, props, lambda r: r.drag_coefficient_N_m_s2)
         self.esc_nominal_V = np.array([v.supply.nominal_V for v in esc])
 
-    def _joint_loop_gains(self, derivative_filter_s: float | None) -> None:
-        """Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch."""
+        # Table 5.2 gains by joint name (the same for every vehicle), stacked to the (n_arms, n_joints) batch.
         filt = DERIVATIVE_FILTER_S if derivative_filter_s is None else derivative_filter_s
-        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in self.arms]
+        gains = [[act.JointLoopGains.table_5_2(j.name, derivative_filter_s=filt) for j in a.joints] for a in arms]
         self.loop_gains = act.JointLoopGains(**{
             f: np.array([[getattr(g, f) for g in row] for row in gains])
             for f in ("kp", "ki", "kd", "integral_limit_V", "derivative_filter_s")
         })
-
-    def _initial_actuator_state(self, arms_of) -> None:
-        """Start at rest with the arms held, and zero the per-tick arrays the low level updates in place."""
         # The run starts at rest with the arms already held (the MyRIO homes and settles them first):
         # each joint integrator holds its gravity load, V = τ_bias / (N k_t / R).
-        ix, n, shape = self.index, self.n, (self.n, self.n_arms, self.n_joints)
-        self.batch.forward()
+        b.forward()
         mo = self.motors
         holding_V = self.qfrc_bias[:, ix.joint_qvel] / (mo.N * mo.kt / mo.R)
         # The loop and supply states' arrays, and the per-tick arrays below, are updated in place by the low level.
@@ -302,7 +299,7 @@ class MultibodyPlant:
         self.stribeck_eps = np.array([[
             [act.stribeck_smoothing_velocity(motor=a.joints[j].motor, inertia_kg_m2=_joint_inertia(a, j)
                                              + a.joints[j].motor.armature_kg_m2, dt_s=self.low_dt_s)
-             for j in range(self.n_joints)] for a in arms_of(v)] for v in self.vehicles
+             for j in range(self.n_joints)] for a in arms_of(v)] for v in vehicles
         ])
         self.joint_ref = np.zeros(shape)
         self.open_loop_V = np.full(shape, np.nan)  # NaN: the joint's loop is closed (see set_open_loop_volts)
@@ -314,6 +311,10 @@ class MultibodyPlant:
         self.joint_volts = np.zeros(shape)
         self.charge_As = np.zeros((n, self.n_arms))
         self.supply_charge_As = np.zeros(n)
+        self._low_level_tables()
+        self.time_s = 0.0
+        self.failures: list[str | None] = [None] * n
+        self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
     def _sensors(self, seeds: Sequence[int], noise_scale: np.ndarray) -> None:
         """Set up the pose sensors: their parameters, one noise stream per vehicle, and their state at the start."""
