@@ -32,13 +32,15 @@ EXIT_CODES = {
 
 SCHEMES = ("12-input", "6-input")
 """The values of :class:`twisttilt.control.schemes.Scheme` (tests/test_cli.py checks that they agree): named
-here because importing the control package compiles its kernels (numba), which ``--help`` must not wait for."""
+here because importing the control package loads numba (through the kinematics kernels), which ``--help``
+must not wait for."""
+
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error on one line (plus the usage) and exits with 2."""
+    """argparse that reports a usage error on one line and exits with :data:`EXIT_BAD_INPUT`."""
 
     def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"twisttilt: error: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"twisttilt: error: {message}\n")
 
 
 def _non_negative_int(text: str) -> int:
