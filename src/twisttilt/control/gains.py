@@ -37,12 +37,13 @@ import numpy as np
 
 from twisttilt.control.laws import LAWS, PID3, PID_TERMS, TABLE_5_1_PATH, HighLevelGains
 from twisttilt.control.schemes import Scheme
+from twisttilt.errors import InputError
 from twisttilt.files import read_toml, write_atomic
 
 SCHEMA = 1
 
 
-class GainFileError(ValueError):
+class GainFileError(InputError):
     """A gain file cannot be read or is invalid: names the file, the key and what was expected."""
 
 

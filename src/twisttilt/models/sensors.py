@@ -52,6 +52,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from twisttilt import kernels
+from twisttilt.errors import InputError
 from twisttilt.models.signals import Measurement
 from twisttilt.rotations import QUAT_TO_MAT, mat2quat_wxyz
 from twisttilt.vehicle.loader import load_pose_sensors
@@ -67,7 +68,7 @@ _DRAWS = kernels.DRAW_WIDTH
 _ROTVEC, _DROP, _BURST = slice(3, 6), kernels.DRAW_DROP, kernels.DRAW_BURST
 
 
-class SensorParamsError(ValueError):
+class SensorParamsError(InputError):
     """A sensor configuration is invalid."""
 
 
