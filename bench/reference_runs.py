@@ -40,6 +40,11 @@ def _api():
                 fly_multibody_batch=fly_multibody_batch)
 
 
+def _message(failure) -> str | None:
+    """Return a run's failure as its sentence: a string on older commits, a Failure (whose str is it) since."""
+    return None if failure is None else str(failure)
+
+
 def _short(scenario, duration_s: float):
     return dataclasses.replace(scenario, duration_s=duration_s)
 
@@ -53,7 +58,7 @@ def reference_runs():
 
     def single(name, scenario, config):
         r = fly(vehicle, scenario, config)
-        return name, r.log.to_frame(), r.failure
+        return name, r.log.to_frame(), _message(r.failure)
 
     for scheme in ("12-input", "6-input"):
         yield single(f"design-{scheme}", composite, RunConfig(scheme=scheme, fidelity="design"))
@@ -68,7 +73,7 @@ def reference_runs():
         yield single(f"multibody-toggle-{name}", _short(composite, SHORT_S),
                      RunConfig(fidelity="multibody", effects=effects, seed=1))
     r = api["fly_bench"](vehicle, api["load_scenario"]("single-arm-75"), RunConfig(fidelity="multibody"))
-    yield "bench-single-arm-75", r.log.to_frame(), r.failure
+    yield "bench-single-arm-75", r.log.to_frame(), _message(r.failure)
 
     offsets = np.array([[0.0, 0.0, 0.0], [0.05, -0.02, 0.0], [-0.03, 0.04, 0.01]])
     b = api["fly_design_batch"](vehicle, _short(composite, MEDIUM_S), RunConfig(fidelity="design"), n=3,
@@ -80,7 +85,7 @@ def reference_runs():
     m = api["fly_multibody_batch"](vehicle, _short(composite, SHORT_S), RunConfig(fidelity="multibody", seed=5),
                                    n=2, full_log=True, threads=1)
     for i in range(2):
-        yield f"multibody-batch-{i}", m.log(i).to_frame(), m.failure[i]
+        yield f"multibody-batch-{i}", m.log(i).to_frame(), _message(m.failure[i])
 
 
 def save(out: Path) -> None:

@@ -21,6 +21,7 @@ from twisttilt.analysis.metrics import (
     step_response,
     tracking_metrics,
 )
+from twisttilt.models.signals import Failure, FailureKind, failure_message
 from twisttilt.scenarios import Scenario, Setpoint
 
 INF6 = (math.inf,) * 6
@@ -246,7 +247,7 @@ def test_run_metrics_layout_and_json_round_trip():
     err = {"x": 0.02 * np.sin(2 * np.pi * t), "roll": np.full_like(t, np.radians(1.0))}
     fr = frame(t, ref={"z": np.where(t >= 1.0 - 1e-9, 0.3, 0.0)}, err=err)
     sc = scenario([setpoint(1.0, z=0.3), setpoint(8.0, yaw=math.radians(30.0))])
-    doc = run_metrics(fr, sc, failure="failed at t = 5.99 s: touched the enclosure (y-)")
+    doc = run_metrics(fr, sc, failure=Failure(5.99, FailureKind.ENCLOSURE_CONTACT, "y-"))
 
     assert set(doc) == {"rms_error", "max_error", "mean_offset", "oscillation_range", "settling_time_s",
                         "settle_band", "first_contact", "phases"}
@@ -285,15 +286,38 @@ def test_json_safe():
 @pytest.mark.parametrize(
     ("failure", "expected"),
     [
-        ("failed at t = 17.66 s: touched the enclosure (x+)", {"time_s": 17.66, "axis": "x+"}),
-        ("failed at t = 0.40 s: touched the enclosure (y-)", {"time_s": 0.40, "axis": "y-"}),
-        ("failed at t = 3.00 s: touched the enclosure (z)", {"time_s": 3.0, "axis": "z"}),
-        ("diverged at t = 2.10 s: tilted 121° (limit 120°)", None),
-        ("failed at t = 4.00 s: both pose sensors silent for 0.5 s", None),
-        ("failed at t = 1.00 s: MuJoCo warning mjWARN_BADQACC", None),
-        ("", None),
+        (Failure(17.66, FailureKind.ENCLOSURE_CONTACT, "x+"), {"time_s": 17.66, "axis": "x+"}),
+        # the plant's clock sums physics steps: the time keeps the message's 0.01 s, as metrics.json always had
+        (Failure(0.4000000000000002, FailureKind.ENCLOSURE_CONTACT, "y-"), {"time_s": 0.40, "axis": "y-"}),
+        (Failure(3.0, FailureKind.ENCLOSURE_CONTACT, "z"), {"time_s": 3.0, "axis": "z"}),
+        (Failure(2.1, FailureKind.TILT, value=math.radians(121.0), limit=math.radians(120.0)), None),
+        (Failure(4.0, FailureKind.SENSORS_SILENT, value=50, limit=50), None),
+        (Failure(1.0, FailureKind.MUJOCO_WARNING, "mjWARN_BADQACC"), None),
         (None, None),
     ],
 )
 def test_first_contact(failure, expected):
     assert first_contact(failure) == expected
+
+
+@pytest.mark.parametrize(
+    ("failure", "message"),
+    [
+        (Failure(17.664, FailureKind.ENCLOSURE_CONTACT, "x+"), "failed at t = 17.66 s: touched the enclosure (x+)"),
+        (Failure(2.1, FailureKind.NOT_FINITE), "diverged at t = 2.10 s: the state is no longer finite"),
+        (Failure(2.1, FailureKind.LEFT_BOUNDS, value=101.2, limit=100.0),
+         "diverged at t = 2.10 s: 101 m from the origin along an axis (limit 100 m)"),
+        (Failure(2.1, FailureKind.TILT, value=math.radians(121.0), limit=math.radians(120.0)),
+         "diverged at t = 2.10 s: tilted 121° (limit 120°)"),
+        (Failure(4.0, FailureKind.SENSORS_SILENT, value=50, limit=50),
+         "failed at t = 4.00 s: both pose sensors silent for 50 ticks"),
+        (Failure(1.0, FailureKind.MUJOCO_WARNING, "mjWARN_BADQACC"),
+         "failed at t = 1.00 s: MuJoCo warning mjWARN_BADQACC"),
+        (Failure(1.0, FailureKind.MUJOCO_ERROR, "nan in qacc"), "failed at t = 1.00 s: MuJoCo error nan in qacc"),
+    ],
+)
+def test_failure_message_is_rendered_from_its_fields(failure, message):
+    """The sentences run logs and metrics.json have always carried, now rendered from the data."""
+    assert failure.message == message == str(failure)
+    assert failure.diverged == (failure.kind in {"not_finite", "left_bounds", "tilt"})
+    assert failure_message(failure) == message and failure_message(None) is None

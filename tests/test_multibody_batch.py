@@ -129,7 +129,9 @@ def test_a_failing_vehicle_is_frozen_with_its_reason_and_the_others_go_on(vehicl
     scenario = load_scenario(p)
     batch = fly_multibody_batch(vehicle, scenario, MB, n=2, force_scale=np.array([0.0, 1.0]))
     assert batch.completed.tolist() == [True, False]
-    assert "touched the enclosure (x+)" in batch.failure[1]
+    assert "touched the enclosure (x+)" in batch.failure[1].message
+    assert batch.failure[1].kind == "enclosure_contact" and batch.failure[1].detail == "x+"
+    assert batch.failure_messages == (None, batch.failure[1].message)
     single = fly(vehicle, scenario, dc.replace(MB, seed=1))
     assert single.failure == batch.failure[1] and len(single.log) == batch.rows[1]
     assert np.isnan(batch.p_WB_m[batch.rows[1]:, 1]).all() and np.isfinite(batch.p_WB_m[:, 0]).all()

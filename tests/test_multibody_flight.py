@@ -123,7 +123,7 @@ def test_enclosure_contact_fails_the_run_with_time_and_side(vehicle, tmp_path):
                  "[[setpoints]]\nt_s = 0.5\nz_m = 0.3\n[[disturbances]]\nt_start_s = 2.0\nforce_N = [15.0, 0.0, 0.0]\n")
     r = fly(vehicle, load_scenario(p), RunConfig(fidelity="multibody", scheme="6-input"))
     assert not r.completed
-    assert "touched the enclosure (x+)" in r.failure and "failed at t = " in r.failure
+    assert "touched the enclosure (x+)" in r.failure.message and "failed at t = " in r.failure.message
     assert len(r.log) > 200
 
 

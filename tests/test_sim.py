@@ -94,7 +94,9 @@ def test_divergence_stops_with_time_and_reason_and_keeps_the_log(vehicle, tmp_pa
     )
     r = fly(vehicle, load_scenario(p), RunConfig())
     assert not r.completed
-    assert "diverged at t = " in r.failure and "from the origin" in r.failure
+    assert "diverged at t = " in r.failure.message and "from the origin" in r.failure.message
+    assert r.failure.kind == "left_bounds" and r.failure.diverged and r.failure.value >= r.failure.limit == 100.0
+    assert r.failure_message == r.failure.message
     t_end = r.log.columns["time_s"][-1]
     assert 1.0 < t_end < 10.0
     assert np.isfinite(r.log.to_frame().drop(columns=["saturated", "singular"]).to_numpy()).all()

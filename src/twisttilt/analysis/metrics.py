@@ -8,12 +8,12 @@ puts both into the ``metrics.json`` layout; :func:`first_contact` reads an enclo
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from twisttilt.models.signals import Failure, FailureKind
 from twisttilt.rotations import wrap_angle
 
 POSITION_AXES = ("x", "y", "z")
@@ -86,7 +86,6 @@ def step_response(t_s: np.ndarray, y: np.ndarray, *, t_step_s: float, y0: float,
 _CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")  # the order of Setpoint.mask / Setpoint.target (scenarios)
 _TIME_EPS_S = 1e-9  # setpoint times vs sample times: the reference generator starts a target at ceil(t/dt − 1e-9)
 _REST_TOL = 1e-9  # SI: a reference closer than this to its final value in a phase is "at rest"
-_CONTACT = re.compile(r"at t = (?P<t>[-+0-9.eE]+) s: touched the enclosure \((?P<axis>[^)]+)\)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -295,7 +294,7 @@ def phase_metrics(frame: pd.DataFrame, phases: list[Phase], *, settle_band: Sett
     return out
 
 
-def run_metrics(frame: pd.DataFrame, scenario, *, failure: str | None = None,
+def run_metrics(frame: pd.DataFrame, scenario, *, failure: Failure | None = None,
                 settle_band: SettleBand | None = None) -> dict:
     """Return the whole-run metrics block of ``metrics.json``, JSON-safe (None where a value is undefined).
 
@@ -334,19 +333,16 @@ def run_metrics(frame: pd.DataFrame, scenario, *, failure: str | None = None,
     return json_safe(doc)
 
 
-def first_contact(failure: str | None) -> dict[str, float | str] | None:
-    """Return ``{"time_s", "axis"}`` of an enclosure contact from a run's failure message, else None.
+def first_contact(failure: Failure | None) -> dict[str, float | str] | None:
+    """Return ``{"time_s", "axis"}`` of a run's enclosure contact (axis ``x+, x-, y+, y-, z``), else None.
 
-    Parses the multibody loop's ``"failed at t = 17.66 s: touched the enclosure (x+)"`` (axis ``x+, x-, y+, y-,
-    z``); any other failure (divergence, silent sensors) or None gives None. The time has the message's 0.01 s
-    resolution.
+    Read from the :class:`~twisttilt.models.signals.Failure`'s fields; any other failure (divergence, silent
+    sensors) or None gives None. The time is rounded to the 0.01 s of the failure's message, as metrics.json has
+    always reported it.
     """
-    if not failure:
+    if failure is None or failure.kind is not FailureKind.ENCLOSURE_CONTACT:
         return None
-    m = _CONTACT.search(failure)
-    if m is None:
-        return None
-    return {"time_s": float(m["t"]), "axis": m["axis"]}
+    return {"time_s": float(f"{failure.t_s:.2f}"), "axis": failure.detail}
 
 
 def json_safe(obj):

@@ -60,7 +60,7 @@ def metrics_document(result: RunResult) -> dict:
         "controller": str(result.config.scheme),
         "fidelity": str(result.config.fidelity),
         "completed": result.completed,
-        "failure": result.failure,
+        "failure": result.failure_message,
     }
     if result.scenario.kind == "single-arm":
         return head | joint_tracking_metrics(frame)
@@ -140,7 +140,7 @@ def run_fly(
         "wall_time_s": wall,
         "simulated_s": float(frame["time_s"].iloc[-1]) if len(frame) else 0.0,
         "completed": result.completed,
-        "failure": result.failure,
+        "failure": result.failure_message,
     }
     write_atomic(out_dir / "run.json", json.dumps(run_doc, indent=2) + "\n")
     return FlyOutcome(out_dir=out_dir, metrics=metrics, result=result, wall_s=wall)

@@ -288,7 +288,7 @@ def _fly_one(veh: Vehicle, scen: Scenario, config: RunConfig, run_dir: Path, *, 
     if bench:
         doc["controller"] = "none (single-arm bench)"
     doc.setdefault("completed", result.completed)
-    doc.setdefault("failure", result.failure)
+    doc.setdefault("failure", result.failure_message)
     write_atomic(run_dir / "metrics.json", json.dumps(doc, indent=2) + "\n")
     run_doc = {
         "vehicle": {"name": veh.name, "source": veh.source},
@@ -297,7 +297,7 @@ def _fly_one(veh: Vehicle, scen: Scenario, config: RunConfig, run_dir: Path, *, 
         "rates_hz": {"physics": config.rates.physics_hz, "control": config.rates.control_hz},
         "package_version": __version__, "wall_time_s": wall,
         "simulated_s": float(frame["time_s"].iloc[-1]) if len(frame) else 0.0,
-        "completed": result.completed, "failure": result.failure,
+        "completed": result.completed, "failure": result.failure_message,
     }
     write_atomic(run_dir / "run.json", json.dumps(run_doc, indent=2) + "\n")
     return doc, frame

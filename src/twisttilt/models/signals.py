@@ -1,4 +1,5 @@
-"""The signals that cross between a plant and a controller: what is measured and what is commanded.
+"""The signals that cross between a plant and a controller: what is measured and what is commanded, and how a
+run ended when a plant (or the loop) could not go on.
 
 Both sides import them from here, so neither depends on the other.
 """
@@ -6,6 +7,7 @@ Both sides import them from here, so neither depends on the other.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -20,7 +22,6 @@ class Measurement:
     w_WB_B_rad_s: np.ndarray  # (..., 3)
 
 
-
 @dataclass(frozen=True, slots=True)
 class Command:
     """Actuator commands and what the high level asked for."""
@@ -30,3 +31,67 @@ class Command:
     wrench_B: np.ndarray  # (..., 6) u_F (N) and u_τ (N·m) in B, as requested by the laws
     saturated: np.ndarray  # (...,) bool
     singular: np.ndarray  # (...,) bool
+
+
+class FailureKind(StrEnum):
+    """Why a run stopped: the plant or the loop can no longer go on."""
+
+    NOT_FINITE = "not_finite"  # the true state is no longer finite (diverged)
+    LEFT_BOUNDS = "left_bounds"  # farther than the loop's distance bound from the origin along an axis (diverged)
+    TILT = "tilt"  # tilted past the loop's attitude bound (diverged; the bound goes with all-attitude control)
+    ENCLOSURE_CONTACT = "enclosure_contact"  # the multibody vehicle touched its safety enclosure
+    SENSORS_SILENT = "sensors_silent"  # both pose sensors silent too long: the position is lost
+    MUJOCO_WARNING = "mujoco_warning"  # MuJoCo counted a warning (e.g. bad acceleration): its state is unreliable
+    MUJOCO_ERROR = "mujoco_error"  # MuJoCo's batch stopped this simulation with an error
+
+
+@dataclass(frozen=True, slots=True)
+class Failure:
+    """How one run ended early, as data: when (``t_s``, s), why (``kind``) and the particulars.
+
+    ``detail`` names what was hit (the enclosure side ``"x+"``, MuJoCo's warning name or error text); ``value`` and
+    ``limit`` are the measured quantity and its bound in SI (distance m, tilt rad, silent sensor ticks). The
+    sentence that run logs, metrics.json and the CLI print is :attr:`message`, rendered from these fields.
+    """
+
+    t_s: float
+    kind: FailureKind
+    detail: str = ""
+    value: float = float("nan")
+    limit: float = float("nan")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", FailureKind(self.kind))
+        if not isinstance(self.detail, str):
+            raise ValueError(f"failure detail must be a string, got {type(self.detail).__name__}")
+
+    @property
+    def diverged(self) -> bool:
+        """True when the loop's bounds stopped the run (the state left them), False when the plant did."""
+        return self.kind in (FailureKind.NOT_FINITE, FailureKind.LEFT_BOUNDS, FailureKind.TILT)
+
+    @property
+    def message(self) -> str:
+        """Return the one-line reason, e.g. ``"failed at t = 17.66 s: touched the enclosure (x+)"``."""
+        k, head = self.kind, f"at t = {self.t_s:.2f} s: "
+        if k is FailureKind.NOT_FINITE:
+            return f"diverged {head}the state is no longer finite"
+        if k is FailureKind.LEFT_BOUNDS:
+            return f"diverged {head}{self.value:.0f} m from the origin along an axis (limit {self.limit:.0f} m)"
+        if k is FailureKind.TILT:
+            return f"diverged {head}tilted {np.degrees(self.value):.0f}° (limit {np.degrees(self.limit):.0f}°)"
+        if k is FailureKind.SENSORS_SILENT:
+            return f"failed {head}both pose sensors silent for {int(self.value)} ticks"
+        if k is FailureKind.MUJOCO_WARNING:
+            return f"failed {head}MuJoCo warning {self.detail}"
+        if k is FailureKind.MUJOCO_ERROR:
+            return f"failed {head}MuJoCo error {self.detail}"
+        return f"failed {head}touched the enclosure ({self.detail})"
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def failure_message(failure: Failure | None) -> str | None:
+    """Return ``failure``'s :attr:`~Failure.message`, or None: the text writers store (metrics.json, tables)."""
+    return None if failure is None else failure.message

@@ -19,6 +19,7 @@ from twisttilt.control.schemes import (
 from twisttilt.models import DEFAULT_PHYSICS_HZ, Fidelity
 from twisttilt.models.design.plant import DesignBackend
 from twisttilt.models.effects import Effects
+from twisttilt.models.signals import Failure, FailureKind, Measurement, failure_message
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import Scenario, reference_trajectory
 from twisttilt.sim.log import Log
@@ -70,14 +71,19 @@ class RunConfig:
 
 @dataclass(frozen=True, slots=True)
 class RunResult:
-    """The log of a run and how it ended."""
+    """The log of a run and how it ended: ``failure`` is None when it completed."""
 
     log: Log
     completed: bool
-    failure: str | None
+    failure: Failure | None
     config: RunConfig
     scenario: Scenario
     vehicle_name: str
+
+    @property
+    def failure_message(self) -> str | None:
+        """Return the failure's one-line reason (what metrics.json and the CLI print), or None."""
+        return failure_message(self.failure)
 
 
 def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, nominal: Vehicle):
@@ -133,7 +139,7 @@ def fly(
     R_meas = np.full((K, 3, 3), np.nan)
     extra_names = backend.log_names()
     extras = np.full((K, len(extra_names)), np.nan)  # the backend's extra signals, one row per tick
-    failure: str | None = None
+    failure: Failure | None = None
     k_done = 0
     for k in range(K):
         meas = backend.observe()
@@ -151,7 +157,7 @@ def fly(
         k_done = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
         if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > COS_MAX_TILT):
-            failure = _divergence(truth, ref.t_s[k])
+            failure = divergence(truth, ref.t_s[k])
             break
         failure = backend.failure()
         if failure is not None:
@@ -204,13 +210,13 @@ def fly(
     )
 
 
-def _divergence(meas, t_s: float) -> str:
-    """Return why the run diverged at ``t_s``."""
-    values = np.concatenate([meas.p_WB_m, meas.v_WB_m_s, meas.R_WB.ravel(), meas.w_WB_B_rad_s])
+def divergence(truth: Measurement, t_s: float) -> Failure:
+    """Return the :class:`Failure` of one vehicle whose true state ``truth`` (unbatched) left the bounds at ``t_s``."""
+    values = np.concatenate([truth.p_WB_m, truth.v_WB_m_s, truth.R_WB.ravel(), truth.w_WB_B_rad_s])
     if not np.all(np.isfinite(values)):
-        return f"diverged at t = {t_s:.2f} s: the state is no longer finite"
-    dist = float(np.abs(meas.p_WB_m).max())
+        return Failure(float(t_s), FailureKind.NOT_FINITE)
+    dist = float(np.abs(truth.p_WB_m).max())
     if dist >= MAX_DISTANCE_M:
-        return f"diverged at t = {t_s:.2f} s: {dist:.0f} m from the origin along an axis (limit {MAX_DISTANCE_M:.0f} m)"
-    tilt = float(np.arccos(np.clip(meas.R_WB[2, 2], -1, 1)))
-    return f"diverged at t = {t_s:.2f} s: tilted {np.degrees(tilt):.0f}° (limit {np.degrees(MAX_TILT_RAD):.0f}°)"
+        return Failure(float(t_s), FailureKind.LEFT_BOUNDS, value=dist, limit=MAX_DISTANCE_M)
+    tilt = float(np.arccos(np.clip(truth.R_WB[2, 2], -1, 1)))
+    return Failure(float(t_s), FailureKind.TILT, value=tilt, limit=float(MAX_TILT_RAD))

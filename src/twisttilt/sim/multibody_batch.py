@@ -25,10 +25,11 @@ from twisttilt.control.schemes import (
     reference_attitude,
 )
 from twisttilt.models.multibody.plant import MultibodyPlant, log_columns
+from twisttilt.models.signals import Failure, Measurement, failure_message
 from twisttilt.rotations import mat2euler_zyx
 from twisttilt.scenarios import ReferenceTrajectory, Scenario, reference_trajectory
 from twisttilt.sim.log import Log
-from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig, _divergence
+from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig, divergence
 from twisttilt.vehicle.params import Vehicle
 
 _FULL = ("v", "w", "p_meas", "R_meas", "wrench_cmd", "wrench_applied", "joint_cmd", "joint_act", "omega_cmd",
@@ -48,7 +49,7 @@ class MultibodyBatchResult:
     p_WB_m: np.ndarray  # (K, n, 3)
     rpy_rad: np.ndarray  # (K, n, 3)
     completed: np.ndarray  # (n,) bool
-    failure: tuple[str | None, ...]  # (n,)
+    failure: tuple[Failure | None, ...]  # (n,)
     rows: np.ndarray  # (n,) int
     seeds: tuple[int, ...]
     signals: dict[str, np.ndarray] | None = None  # full_log: the other signals, (K, n, …)
@@ -59,6 +60,11 @@ class MultibodyBatchResult:
     @property
     def n(self) -> int:
         return self.p_WB_m.shape[1]
+
+    @property
+    def failure_messages(self) -> tuple[str | None, ...]:
+        """Return each vehicle's failure as its one-line reason (None: completed)."""
+        return tuple(failure_message(f) for f in self.failure)
 
     def log(self, i: int) -> Log:
         """Return vehicle i's log with the columns of :func:`twisttilt.sim.loop.fly` (needs ``full_log=True``)."""
@@ -167,7 +173,7 @@ def fly_multibody_batch(
         signals["saturated"] = np.zeros((K, n), dtype=bool)
         signals["singular"] = np.zeros((K, n), dtype=bool)
     extras: dict[str, np.ndarray] | None = {} if full_log else None
-    failure: list[str | None] = [None] * n
+    failure: list[Failure | None] = [None] * n
     rows = np.zeros(n, dtype=np.int64)
     alive = np.ones(n, dtype=bool)
     force = np.zeros((n, 3))
@@ -201,7 +207,7 @@ def fly_multibody_batch(
         # NaN fails both comparisons, so a non-finite state is caught here too.
         ok = (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
         for i in np.flatnonzero(alive & ~ok):
-            failure[i] = _divergence(_Truth(p[i], v[i], R[i], w[i]), ref.t_s[k])
+            failure[i] = divergence(Measurement(p[i], v[i], R[i], w[i]), ref.t_s[k])
         for i in np.flatnonzero(alive & ok):
             if plant.failures[i] is not None:
                 failure[i] = plant.failures[i]
@@ -218,13 +224,3 @@ def fly_multibody_batch(
         failure=tuple(failure), rows=rows, seeds=seeds, signals=signals, extras=extras, reference=ref,
         vehicle=vehicle,
     )
-
-
-@dataclass(frozen=True, slots=True)
-class _Truth:
-    """One vehicle's true state in the fields :func:`twisttilt.sim.loop._divergence` reads."""
-
-    p_WB_m: np.ndarray
-    v_WB_m_s: np.ndarray
-    R_WB: np.ndarray
-    w_WB_B_rad_s: np.ndarray

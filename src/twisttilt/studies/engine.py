@@ -48,7 +48,7 @@ def flight_row(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, plant
     try:
         result = fly(vehicle, scenario, config, plant_vehicle=plant_vehicle)
         frame = result.log.to_frame()
-        row["completed"], row["failure"] = bool(result.completed), result.failure
+        row["completed"], row["failure"] = bool(result.completed), result.failure_message
         row["sim_s"] = float(frame["time_s"].iloc[-1]) if len(frame) else 0.0
         if len(frame):
             err = tracking_errors(frame)

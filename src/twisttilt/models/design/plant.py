@@ -21,7 +21,7 @@ from twisttilt.models.design.dynamics import (
     rotor_wrench_B,
     state_at_rest,
 )
-from twisttilt.models.signals import Command, Measurement
+from twisttilt.models.signals import Command, Failure, Measurement
 from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz
 from twisttilt.vehicle.params import Vehicle
 
@@ -64,7 +64,7 @@ class DesignBackend:
     def true_state(self) -> Measurement:
         return self.observe()
 
-    def failure(self) -> str | None:
+    def failure(self) -> Failure | None:
         return None
 
     def log_names(self) -> tuple[str, ...]:

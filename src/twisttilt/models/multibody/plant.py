@@ -40,7 +40,7 @@ from twisttilt.models.multibody.builder import (
     enclosure_side_touched,
 )
 from twisttilt.models.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
-from twisttilt.models.signals import Command, Measurement
+from twisttilt.models.signals import Command, Failure, FailureKind, Measurement
 from twisttilt.models.wrench import wrench_matrix
 from twisttilt.rotations import QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
 from twisttilt.vehicle.params import Vehicle
@@ -276,7 +276,7 @@ class MultibodyPlant:
         self.supply_charge_As = np.zeros(n)
         self._low_level_tables()
         self.time_s = 0.0
-        self.failures: list[str | None] = [None] * n
+        self.failures: list[Failure | None] = [None] * n
         self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
         self.sensor_params = SensorParams(
@@ -423,8 +423,8 @@ class MultibodyPlant:
         if stale.any():
             for i in np.flatnonzero(stale):
                 if self.failures[i] is None:
-                    self.failures[i] = (f"failed at t = {self.time_s:.2f} s: both pose sensors silent for "
-                                        f"{int(info.stale_ticks[i])} ticks")
+                    self.failures[i] = Failure(self.time_s, FailureKind.SENSORS_SILENT,
+                                               value=int(info.stale_ticks[i]), limit=MAX_STALE_TICKS)
         self.last_measurement = meas
         return meas
 
@@ -459,7 +459,7 @@ class MultibodyPlant:
             except mujoco.batch.SimulationError as e:
                 for i in e.ids:
                     if self.failures[i] is None:
-                        self.failures[i] = f"failed at t = {self.time_s:.2f} s: MuJoCo error {self.batch.error(i)}"
+                        self.failures[i] = Failure(self.time_s, FailureKind.MUJOCO_ERROR, str(self.batch.error(i)))
                 self.alive[e.ids] = False
                 ids = self.alive
             done += self.physics_per_low
@@ -502,10 +502,9 @@ class MultibodyPlant:
                 continue
             if warned[i]:
                 name = mujoco.mjtWarning(int(np.argmax(number[i, :_N_WARNINGS] > 0))).name
-                self.failures[i] = f"failed at t = {self.time_s:.2f} s: MuJoCo warning {name}"
+                self.failures[i] = Failure(self.time_s, FailureKind.MUJOCO_WARNING, name)
             elif side is not None and side[i] >= 0:
-                self.failures[i] = (f"failed at t = {self.time_s:.2f} s: touched the enclosure "
-                                    f"({ENCLOSURE_LABELS[side[i]]})")
+                self.failures[i] = Failure(self.time_s, FailureKind.ENCLOSURE_CONTACT, ENCLOSURE_LABELS[side[i]])
 
     def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Return (joint angles ``(n, n_arms, n_joints)`` rad, rotor speeds ``(n, n_arms)`` rad/s) reached."""
@@ -635,7 +634,7 @@ class MultibodyBackend:
         """Return the ``(n_arms,)`` rotor speeds in rad/s."""
         return self.plant.rotor_speeds()[0]
 
-    def failure(self) -> str | None:
+    def failure(self) -> Failure | None:
         """Return why the plant cannot go on (enclosure contact, silent sensors, MuJoCo warning), or None."""
         return self.plant.failures[0]
 
