@@ -131,3 +131,29 @@ def controller_step(
         singular=res.singular,
     )
     return cmd, ControllerMemory(pos_int, att_int, res.joint_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class SchemeController:
+    """The 12-input or 6-input scheme as a :class:`~twisttilt.control.protocol.Controller` object.
+
+    Wraps :func:`controller_step` with its constants: ``SchemeController(controller_params(vehicle, scheme=…,
+    dt_s=…))``, or :meth:`for_vehicle`. The memory is a :class:`ControllerMemory`.
+    """
+
+    params: ControllerParams
+
+    @classmethod
+    def for_vehicle(cls, vehicle: Vehicle, *, scheme: Scheme | str, dt_s: float = 0.01,
+                    gains: HighLevelGains | None = None) -> SchemeController:
+        """Return the scheme for ``vehicle`` at period ``dt_s`` with ``gains`` (Table 5.1 when None)."""
+        return cls(controller_params(vehicle, scheme=scheme, dt_s=dt_s, gains=gains))
+
+    def initial_memory(self, batch_shape: tuple[int, ...] = ()) -> ControllerMemory:
+        """Return zeroed integrators with the joints at 0 for ``batch_shape`` vehicles."""
+        return initial_memory(self.params, batch_shape)
+
+    def step(self, measurement: Measurement, reference: Reference, memory: ControllerMemory
+             ) -> tuple[Command, ControllerMemory]:
+        """Return (actuator commands, new memory) of one high-level tick (:func:`controller_step`)."""
+        return controller_step(measurement, reference, memory, params=self.params)

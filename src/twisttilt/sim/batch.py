@@ -1,10 +1,10 @@
 """Many design-model vehicles in one run: the same controller and plant functions on ``(n, ...)`` arrays.
 
-Batch = single: :func:`fly_design_batch` calls exactly the functions that :func:`twisttilt.sim.loop.fly`
-calls for one vehicle, with a leading vehicle axis. Vehicles differ by their initial pose, by a scale on the
-scenario's disturbance force and, for domain randomisation, by their plant (mass properties and rotor
-coefficients, see :func:`twisttilt.vehicle.variations.scaled_vehicle`); the controller always models the
-nominal vehicle.
+Batch = single: :func:`fly_design_batch` flies n vehicles through the one loop,
+:func:`twisttilt.sim.loop.fly_plant`, of which :func:`twisttilt.sim.loop.fly` is the n = 1 case. Vehicles
+differ by their initial pose, by a scale on the scenario's disturbance force and, for domain randomisation, by
+their plant (mass properties and rotor coefficients, see :func:`twisttilt.vehicle.variations.scaled_vehicle`);
+the controller always models the nominal vehicle.
 """
 
 from __future__ import annotations
@@ -15,24 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.control.schemes import (
-    Measurement,
-    Reference,
-    controller_params,
-    controller_step,
-    initial_memory,
-    reference_attitude,
-)
-from twisttilt.models.design.dynamics import (
-    body_origin_kinematics,
-    design_plant,
-    design_plant_batch,
-    rk4_step,
-    rotor_wrench_B,
-)
-from twisttilt.rotations import euler_zyx2mat, mat2euler_zyx, mat2quat_wxyz
-from twisttilt.scenarios import Scenario, reference_trajectory
-from twisttilt.sim.loop import MAX_DISTANCE_M, MAX_TILT_RAD, RunConfig
+from twisttilt.scenarios import Scenario
+from twisttilt.sim.loop import RunConfig, fly_plant, plant_for, scheme_controller
 from twisttilt.vehicle.params import Vehicle
 
 
@@ -73,51 +57,18 @@ def fly_design_batch(
         raise ValueError(f"fly_design_batch flies the design model, got fidelity {config.fidelity}")
     if n < 1:
         raise ValueError(f"n must be ≥ 1, got {n}")
-    rates = config.rates
-    if plant_vehicles is None:
-        plant = design_plant(vehicle, offset_masses=config.offset_masses)
-    else:
-        if len(plant_vehicles) != n:
-            raise ValueError(f"expected {n} plant vehicles, got {len(plant_vehicles)}")
-        plant = design_plant_batch(plant_vehicles, offset_masses=config.offset_masses)
-    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
-    ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
-    R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
-    offset = np.zeros((n, 3)) if initial_offset_m is None else np.asarray(initial_offset_m, float).reshape(n, 3)
-    scale = np.ones(n) if force_scale is None else np.asarray(force_scale, float).reshape(n)
-
-    pose = np.array(scenario.initial, dtype=float)
-    x = np.zeros((n, 13))
-    x[:, 0:3] = pose[:3] + offset + plant.com_B_m
-    x[:, 6:10] = mat2quat_wxyz(euler_zyx2mat(pose[3:]))
-    memory = initial_memory(params, (n,))
-
-    K = len(ref.t_s)
-    p_log = np.full((K, n, 3), np.nan)
-    rpy_log = np.full((K, n, 3), np.nan)  # Euler angles per tick: a third of the memory of R (K, n, 3, 3)
-    alive = np.ones(n, dtype=bool)
-    all_alive = True
-    cos_max_tilt = np.cos(MAX_TILT_RAD)
-    for k in range(K):
-        p, v, R = body_origin_kinematics(x, plant=plant)
-        if all_alive:  # the common case: plain row copies instead of masked scatters
-            p_log[k], rpy_log[k] = p, mat2euler_zyx(R)
-        else:
-            p_log[k, alive], rpy_log[k, alive] = p[alive], mat2euler_zyx(R[alive])
-        alive &= (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_max_tilt)
-        all_alive = bool(alive.all())
-        if k == K - 1 or not alive.any():
-            break
-        meas = Measurement(p, v, R, x[:, 10:13])
-        # One reference row for all vehicles: the laws broadcast it, so R_ref and Ω_ref are computed once.
-        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k], R_ref[k], w_ref[k])
-        cmd, memory = controller_step(meas, reference, memory, params=params)
-        U = rotor_wrench_B(cmd.joint_rad, cmd.omega_rad_s, plant=plant)
-        force = scale[:, None] * ref.force_W_N[k]
-        for _ in range(rates.physics_per_control):
-            x_next = rk4_step(x, U, force, rates.physics_dt_s, plant=plant)
-            x = x_next if all_alive else np.where(alive[:, None], x_next, x)
-    return BatchResult(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, completed=alive)
+    if plant_vehicles is not None and len(plant_vehicles) != n:
+        raise ValueError(f"expected {n} plant vehicles, got {len(plant_vehicles)}")
+    poses = np.tile(np.array(scenario.initial, dtype=float), (n, 1))
+    if initial_offset_m is not None:
+        poses[:, :3] += np.asarray(initial_offset_m, float).reshape(n, 3)
+    # One vehicle's constants shared by all, or n stacked (design_plant_batch): a shared plant keeps the
+    # single run's products, so vehicle i of an unrandomised batch is its fly() run to the last bits of BLAS.
+    plant = plant_for(config, scenario, vehicle if plant_vehicles is None else plant_vehicles, n=n,
+                      initial_poses=poses, nominal=vehicle)
+    flight = fly_plant(plant, scheme_controller(vehicle, config), scenario, config, arms=vehicle.arms,
+                       force_scale=force_scale)
+    return BatchResult(t_s=flight.t_s, p_WB_m=flight.p_WB_m, rpy_rad=flight.rpy_rad, completed=flight.completed)
 
 
 def _fly_group(vehicle, scenario, config, n, offset, scale, plants) -> BatchResult:

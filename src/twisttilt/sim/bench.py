@@ -8,6 +8,7 @@ import numpy as np
 from twisttilt.clock import Rates
 from twisttilt.scenarios import Scenario, ScenarioError
 from twisttilt.sim.log import Log
+from twisttilt.sim.logschema import LogSchema
 from twisttilt.sim.loop import RunConfig, RunResult
 from twisttilt.vehicle.params import Vehicle
 
@@ -45,8 +46,9 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
     K = len(t)
     joints = np.full((K, len(names)), np.nan)
     omega = np.full(K, np.nan)
-    extra_names = backend.log_names()
-    extras = np.full((K, len(extra_names)), np.nan)
+    plant = backend.plant  # the n = 1 MultibodyPlant, whose log_arrays the schema names
+    schema = LogSchema.of(backend.arms, plant.log_arrays())
+    extras = {name: np.full((K, *a.shape[1:]), np.nan) for name, a in plant.log_arrays().items()}
     failure = None
     k_done = 0
     for k in range(K):
@@ -54,7 +56,8 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
         joint_now, omega_now = backend.actuator_state()
         joints[k] = joint_now[0]
         omega[k] = omega_now[0]
-        backend.log_values(extras[k])
+        for name, value in plant.log_arrays().items():
+            extras[name][k] = value[0]
         k_done = k + 1
         failure = backend.failure()
         if failure is not None or k == K - 1:
@@ -62,13 +65,8 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
         backend.advance(backend.physics_per_low, np.zeros(3))
 
     s = slice(0, k_done)
-    cols: dict[str, np.ndarray] = {"time_s": t[s]}
-    for j, name in enumerate(names):
-        cols[f"{name}_ref_rad_1"] = joint_ref[s, j]
-        cols[f"{name}_rad_1"] = joints[s, j]
-    cols["omega_cmd_rad_s_1"] = np.full(k_done, omega_cmd)
-    cols["omega_rad_s_1"] = omega[s]
-    for j, name in enumerate(extra_names):
-        cols[name] = extras[s, j]
+    cols = schema.bench_log(t_s=t[s], joint_ref_rad=joint_ref[s], joint_rad=joints[s],
+                            omega_cmd_rad_s=np.full(k_done, omega_cmd), omega_rad_s=omega[s],
+                            extras={name: a[s] for name, a in extras.items()})
     return RunResult(log=Log(cols), completed=failure is None, failure=failure, config=config,
                      scenario=scenario, vehicle_name=vehicle.name)

@@ -1,28 +1,31 @@
-"""The multi-rate simulation loop: reference → controller → plant, on integer ticks of the physics step."""
+"""The simulation loop: reference → controller → plant, on integer ticks of the physics step, for n vehicles.
+
+One loop (:func:`fly_plant`) flies every run: a single :func:`fly` is its n = 1 case on either fidelity, and the
+design and multibody batches (:mod:`twisttilt.sim.batch`, :mod:`twisttilt.sim.multibody_batch`) are it with n
+vehicles. The plant is any :class:`~twisttilt.models.plant.Plant`, the controller any
+:class:`~twisttilt.control.protocol.Controller`.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from twisttilt.clock import Rates
 from twisttilt.control.laws import HighLevelGains
-from twisttilt.control.schemes import (
-    Reference,
-    Scheme,
-    controller_params,
-    controller_step,
-    initial_memory,
-    reference_attitude,
-)
+from twisttilt.control.protocol import Controller
+from twisttilt.control.schemes import Reference, Scheme, SchemeController, reference_attitude
 from twisttilt.models import DEFAULT_PHYSICS_HZ, Fidelity
-from twisttilt.models.design.plant import DesignBackend
+from twisttilt.models.design.plant import RigidBodyPlant
 from twisttilt.models.effects import Effects
+from twisttilt.models.plant import Plant
 from twisttilt.models.signals import Failure, FailureKind, Measurement, failure_message
 from twisttilt.rotations import mat2euler_zyx
-from twisttilt.scenarios import Scenario, reference_trajectory
+from twisttilt.scenarios import ReferenceTrajectory, Scenario, reference_trajectory
 from twisttilt.sim.log import Log
+from twisttilt.sim.logschema import LogSchema
 from twisttilt.vehicle.params import Vehicle
 
 # A run is declared diverged past these bounds (the design model has no enclosure to hit).
@@ -86,128 +89,204 @@ class RunResult:
         return failure_message(self.failure)
 
 
-def _backend(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, nominal: Vehicle):
-    pose = np.array(scenario.initial, dtype=float)
-    if config.fidelity is Fidelity.DESIGN:
-        return DesignBackend(vehicle, rates=config.rates, initial_pose=pose, offset_masses=config.offset_masses)
-    from twisttilt.models.multibody.plant import MultibodyBackend
+def plant_for(config: RunConfig, scenario: Scenario, plant_vehicles: Sequence[Vehicle] | Vehicle, *, n: int,
+              initial_poses: np.ndarray, nominal: Vehicle, seeds: Sequence[int] | None = None,
+              sensor_noise_scale: np.ndarray | float = 1.0, threads: int = 0) -> Plant:
+    """Return the :class:`~twisttilt.models.plant.Plant` of ``n`` vehicles that ``config.fidelity`` names.
 
-    return MultibodyBackend(
-        vehicle, rates=config.rates, initial_pose=pose, effects=config.effects, seed=config.seed,
-        platform=scenario.platform, enclosure=scenario.enclosure, sensor_noise_scale=config.sensor_noise_scale,
-        nominal_vehicle=nominal, integrator=config.integrator,
+    ``plant_vehicles``: one vehicle (the design model then shares its constants) or ``n``; ``initial_poses``
+    ``(n, 6)``; ``nominal`` is the controller's vehicle (the multibody ESCs' PWM→speed map is its).
+    """
+    if config.fidelity is Fidelity.DESIGN:
+        return RigidBodyPlant(plant_vehicles, n=n, rates=config.rates, initial_poses=initial_poses,
+                              offset_masses=config.offset_masses)
+    from twisttilt.models.multibody.plant import MultibodyPlant
+
+    vehicles = [plant_vehicles] * n if isinstance(plant_vehicles, Vehicle) else plant_vehicles
+    return MultibodyPlant(
+        vehicles, rates=config.rates, initial_poses=initial_poses, effects=config.effects,
+        seeds=[config.seed] if seeds is None else seeds, platform=scenario.platform, enclosure=scenario.enclosure,
+        sensor_noise_scale=np.asarray(sensor_noise_scale, dtype=float) * config.sensor_noise_scale,
+        threads=threads, nominal_vehicle=nominal, integrator=config.integrator,
     )
+
+
+def scheme_controller(vehicle: Vehicle, config: RunConfig) -> SchemeController:
+    """Return the controller ``config`` names for ``vehicle``: its scheme at the control rate with its gains."""
+    return SchemeController.for_vehicle(vehicle, scheme=config.scheme, dt_s=config.rates.control_dt_s,
+                                        gains=config.gains)
 
 
 def fly(
-    vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, plant_vehicle: Vehicle | None = None
+    vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, plant_vehicle: Vehicle | None = None,
+    controller: Controller | None = None,
 ) -> RunResult:
     """Return the :class:`RunResult` of flying ``scenario`` with ``vehicle`` under ``config``.
 
-    The controller always models ``vehicle``, with ``config.gains`` (Table 5.1 when None); the plant is
-    ``plant_vehicle`` when given (a vehicle that differs from the controller's model: a heavier body, other
-    rotor coefficients …). On the multibody model the ESC's PWM→speed map stays the controller's (``vehicle``'s
-    motor, C_τ and nominal supply), and ``config.sensor_noise_scale`` scales the pose-sensor noise.
+    The controller is ``controller`` when given (any object with the :class:`~twisttilt.control.protocol.Controller`
+    methods, called every ``1 / config.control_hz`` s on ``(1, …)`` arrays), else the scheme of ``config`` modelling
+    ``vehicle`` with ``config.gains`` (Table 5.1 when None). The plant is ``plant_vehicle`` when given (a vehicle
+    that differs from the controller's model: a heavier body, other rotor coefficients …). On the multibody model
+    the ESC's PWM→speed map stays the controller's (``vehicle``'s motor, C_τ and nominal supply), and
+    ``config.sensor_noise_scale`` scales the pose-sensor noise.
 
-    The high level runs every ``physics_hz / control_hz`` physics ticks; commands are held in between.
-    A run that diverges stops at once and keeps the rows logged so far, with the reason in ``failure``.
+    The run is the n = 1 case of the batch loop (:func:`fly_plant`): the high level runs every
+    ``physics_hz / control_hz`` physics ticks; commands are held in between. A run that diverges or whose plant
+    fails stops at once and keeps the rows logged so far, with the reason in ``failure``.
     """
     config = config or RunConfig()
+    plant = plant_for(config, scenario, plant_vehicle or vehicle, n=1,
+                      initial_poses=np.array(scenario.initial, dtype=float)[None], nominal=vehicle)
+    flight = fly_plant(plant, controller or scheme_controller(vehicle, config), scenario, config, arms=vehicle.arms,
+                       full_log=True)
+    return RunResult(log=flight.log(0), completed=flight.failure[0] is None, failure=flight.failure[0],
+                     config=config, scenario=scenario, vehicle_name=vehicle.name)
+
+
+@dataclass(frozen=True, slots=True)
+class Flight:
+    """Histories of n vehicles flown by :func:`fly_plant`, at the control rate (vehicle axis second).
+
+    A vehicle's rows after the tick it failed on are NaN; ``rows[i]`` counts its logged rows. With a full log
+    (``signals`` not None) :meth:`log` gives vehicle i's :class:`~twisttilt.sim.log.Log`, named by ``schema``.
+    """
+
+    t_s: np.ndarray  # (K,)
+    p_WB_m: np.ndarray  # (K, n, 3)
+    rpy_rad: np.ndarray  # (K, n, 3)
+    failure: tuple[Failure | None, ...]  # (n,)
+    rows: np.ndarray  # (n,) int
+    reference: ReferenceTrajectory
+    schema: LogSchema
+    signals: dict[str, np.ndarray] | None = None  # full log: the other signals, (K, n, …)
+    extras: dict[str, np.ndarray] | None = None  # full log: the plant's log_arrays histories, (K, n, …)
+
+    @property
+    def completed(self) -> np.ndarray:
+        """Return ``(n,)`` bool: which vehicles flew the whole scenario."""
+        return np.array([f is None for f in self.failure], dtype=bool)
+
+    def log(self, i: int) -> Log:
+        """Return vehicle i's log with every column of :meth:`LogSchema.flight_columns` (needs a full log)."""
+        if self.signals is None:
+            raise ValueError("this batch kept only the poses: fly it with full_log=True to get whole logs")
+        sig, ref, s = self.signals, self.reference, slice(0, int(self.rows[i]))
+
+        def at(name):
+            return sig[name][s, i]
+
+        return Log(self.schema.flight_log(
+            t_s=ref.t_s[s], p_ref_W_m=ref.p_W_m[s], rpy_ref_rad=ref.rpy_rad[s], p_WB_m=self.p_WB_m[s, i],
+            rpy_rad=self.rpy_rad[s, i], v_WB_m_s=at("v"), w_WB_B_rad_s=at("w"), wrench_cmd_B=at("wrench_cmd"),
+            wrench_applied_B=at("wrench_applied"), force_W_N=at("force_W_N"), joint_cmd_rad=at("joint_cmd"),
+            joint_rad=at("joint_act"), omega_cmd_rad_s=at("omega_cmd"), omega_rad_s=at("omega_act"),
+            p_meas_W_m=at("p_meas"), rpy_meas_rad=mat2euler_zyx(at("R_meas")),
+            extras={name: arr[s, i] for name, arr in self.extras.items()}, saturated=at("saturated"),
+            singular=at("singular"),
+        ))
+
+
+def fly_plant(
+    plant: Plant, controller: Controller, scenario: Scenario, config: RunConfig, *, arms,
+    force_scale: np.ndarray | None = None, full_log: bool = False,
+) -> Flight:
+    """Return the :class:`Flight` of ``plant``'s ``n`` vehicles flying ``scenario`` with ``controller``: the loop.
+
+    Every control tick: observe → one controller call on ``(n, …)`` arrays → actuate → log → check → advance
+    ``physics_hz / control_hz`` physics ticks under the scenario's disturbance (times ``force_scale`` ``(n,)``
+    per vehicle). A vehicle whose true state leaves the bounds (:data:`MAX_DISTANCE_M`, :data:`MAX_TILT_RAD`) or
+    whose plant fails is frozen with its :class:`~twisttilt.models.signals.Failure`; the others go on, and the
+    loop stops when none is left. ``arms`` (the controller's vehicle's) name the log columns. ``full_log``
+    keeps every signal of a flight log; otherwise only the poses.
+    """
     rates = config.rates
-    params = controller_params(vehicle, scheme=config.scheme, dt_s=rates.control_dt_s, gains=config.gains)
+    n = plant.n
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
     R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
-    backend = _backend(plant_vehicle or vehicle, scenario, config, nominal=vehicle)
-    memory = initial_memory(params)
+    scale = np.ones(n) if force_scale is None else np.asarray(force_scale, dtype=float).reshape(n)
+    memory = controller.initial_memory((n,))
+    schema = LogSchema.of(arms, plant.log_arrays())
+    n_arms, n_joints = len(schema.arm_joints), max((len(j) for j in schema.arm_joints), default=0)
 
     K = len(ref.t_s)
-    n_arms, n_joints = memory.joint_rad.shape[-2:]
-    # Per-tick signals go into preallocated arrays; derived columns (Euler angles) are computed once at the end.
-    p = np.full((K, 3), np.nan)
-    v = np.full((K, 3), np.nan)
-    R = np.full((K, 3, 3), np.nan)
-    w = np.full((K, 3), np.nan)
-    wrench_cmd = np.full((K, 6), np.nan)
-    wrench_applied = np.full((K, 6), np.nan)
-    joint_cmd = np.full((K, n_arms, n_joints), np.nan)
-    joint_act = np.full((K, n_arms, n_joints), np.nan)
-    omega_cmd = np.full((K, n_arms), np.nan)
-    omega_act = np.full((K, n_arms), np.nan)
-    saturated = np.zeros(K, dtype=bool)
-    singular = np.zeros(K, dtype=bool)
-    p_meas = np.full((K, 3), np.nan)
-    R_meas = np.full((K, 3, 3), np.nan)
-    extra_names = backend.log_names()
-    extras = np.full((K, len(extra_names)), np.nan)  # the backend's extra signals, one row per tick
-    failure: Failure | None = None
-    k_done = 0
+    p_log = np.full((K, n, 3), np.nan)
+    rpy_log = np.full((K, n, 3), np.nan)  # converted per tick: a (K, n, 3, 3) history is 3× larger
+    signals = extras = None
+    if full_log:
+        shapes = {"v": (3,), "w": (3,), "p_meas": (3,), "R_meas": (3, 3), "wrench_cmd": (6,), "wrench_applied": (6,),
+                  "joint_cmd": (n_arms, n_joints), "joint_act": (n_arms, n_joints), "omega_cmd": (n_arms,),
+                  "omega_act": (n_arms,), "force_W_N": (3,)}
+        signals = {name: np.full((K, n, *shp), np.nan) for name, shp in shapes.items()}
+        signals["saturated"] = np.zeros((K, n), dtype=bool)
+        signals["singular"] = np.zeros((K, n), dtype=bool)
+        extras = {}
+    failure: list[Failure | None] = [None] * n
+    rows = np.zeros(n, dtype=np.int64)
+    alive = np.ones(n, dtype=bool)
+    all_alive = True
+    force = np.zeros((n, 3))
+    cos_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
-        meas = backend.observe()
-        reference = Reference(ref.p_W_m[k], ref.v_W_m_s[k], ref.rpy_rad[k], ref.rpy_rate_rad_s[k], R_ref[k], w_ref[k])
-        cmd, memory = controller_step(meas, reference, memory, params=params)
-        backend.actuate(cmd)
-        joint_act[k], omega_act[k] = backend.actuator_state()
-        truth = backend.true_state()
-        p[k], v[k], R[k], w[k] = truth.p_WB_m, truth.v_WB_m_s, truth.R_WB, truth.w_WB_B_rad_s
-        p_meas[k], R_meas[k] = meas.p_WB_m, meas.R_WB
-        backend.log_values(extras[k])
-        wrench_cmd[k] = cmd.wrench_B
-        joint_cmd[k], omega_cmd[k] = cmd.joint_rad, cmd.omega_rad_s
-        saturated[k], singular[k] = cmd.saturated, cmd.singular
-        k_done = k + 1
+        meas = plant.observe()
+        reference = Reference(
+            np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
+            np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
+            # contiguous rows per vehicle, as the laws would have computed them from the broadcast angles
+            np.broadcast_to(R_ref[k], (n, 3, 3)).copy(), np.broadcast_to(w_ref[k], (n, 3)).copy(),
+        )
+        cmd, memory = controller.step(meas, reference, memory)
+        plant.actuate(cmd)
+        truth = plant.true_state()
+        p, R = truth.p_WB_m, truth.R_WB
+        np.multiply(scale[:, None], ref.force_W_N[k], out=force)
+        if all_alive:  # the common case: plain row copies instead of masked scatters
+            p_log[k], rpy_log[k] = p, mat2euler_zyx(R)
+        else:
+            p_log[k, alive], rpy_log[k, alive] = p[alive], mat2euler_zyx(R[alive])
+        if full_log:
+            joint_act, omega_act = plant.actuator_state()
+            for name, value in (("v", truth.v_WB_m_s), ("w", truth.w_WB_B_rad_s), ("p_meas", meas.p_WB_m),
+                                ("R_meas", meas.R_WB), ("wrench_cmd", cmd.wrench_B),
+                                ("joint_cmd", cmd.joint_rad), ("joint_act", joint_act),
+                                ("omega_cmd", cmd.omega_rad_s), ("omega_act", omega_act), ("force_W_N", force),
+                                ("saturated", cmd.saturated), ("singular", cmd.singular)):
+                if all_alive:
+                    signals[name][k] = value
+                else:
+                    signals[name][k, alive] = value[alive]
+            for name, value in plant.log_arrays().items():
+                if name not in extras:
+                    extras[name] = np.full((K, *value.shape), np.nan)
+                if all_alive:
+                    extras[name][k] = value
+                else:
+                    extras[name][k, alive] = value[alive]
+        rows[alive] = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
-        if not (np.abs(truth.p_WB_m).max() < MAX_DISTANCE_M and truth.R_WB[2, 2] > COS_MAX_TILT):
-            failure = divergence(truth, ref.t_s[k])
+        ok = (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
+        diverged = alive & ~ok
+        for i in np.flatnonzero(diverged):
+            failure[i] = divergence(Measurement(p[i], truth.v_WB_m_s[i], R[i], truth.w_WB_B_rad_s[i]), ref.t_s[k])
+        reported = plant.failure()
+        plant_failed = reported.count(None) != n  # C speed: the common case at n = 1024 costs no Python loop
+        if plant_failed:
+            for i in np.flatnonzero(alive & ok):
+                if reported[i] is not None:
+                    failure[i] = reported[i]
+        if plant_failed or diverged.any():
+            alive &= np.array([f is None for f in failure])
+            all_alive = bool(alive.all())
+            plant.freeze(alive)
+        if k == K - 1 or not alive.any():
             break
-        failure = backend.failure()
-        if failure is not None:
-            break
-        if k < K - 1:
-            backend.advance(rates.physics_per_control, ref.force_W_N[k])
-
-    s = slice(0, k_done)
-    # Derived from the logged actuator states once, not per tick (the same bits: see applied_wrench_B).
-    wrench_applied[s] = backend.applied_wrench_B(joint_act[s], omega_act[s])
-    cols: dict[str, np.ndarray] = {"time_s": ref.t_s[s]}
-    for i, c in enumerate("xyz"):
-        cols[f"{c}_ref_m"] = ref.p_W_m[s, i]
-    for i, a in enumerate(("roll", "pitch", "yaw")):
-        cols[f"{a}_ref_rad"] = ref.rpy_rad[s, i]
-    rpy = mat2euler_zyx(R[s])
-    for i, c in enumerate("xyz"):
-        cols[f"{c}_m"] = p[s, i]
-    for i, a in enumerate(("roll", "pitch", "yaw")):
-        cols[f"{a}_rad"] = rpy[:, i]
-    for i, c in enumerate("xyz"):
-        cols[f"v{c}_m_s"] = v[s, i]
-    for i, c in enumerate("xyz"):
-        cols[f"w{c}_rad_s"] = w[s, i]
-    for prefix, arr in (("", wrench_cmd), ("applied_", wrench_applied)):
-        for i, c in enumerate("xyz"):
-            cols[f"{prefix}uF_{c}_N"] = arr[s, i]
-        for i, c in enumerate("xyz"):
-            cols[f"{prefix}utau_{c}_N_m"] = arr[s, 3 + i]
-    for i, c in enumerate("xyz"):
-        cols[f"disturbance_{c}_N"] = ref.force_W_N[s, i]
-    for a, arm in enumerate(vehicle.arms):
-        for j, joint in enumerate(arm.joints):
-            cols[f"{joint.name}_cmd_rad_{a + 1}"] = joint_cmd[s, a, j]
-            cols[f"{joint.name}_rad_{a + 1}"] = joint_act[s, a, j]
-        cols[f"omega_cmd_rad_s_{a + 1}"] = omega_cmd[s, a]
-        cols[f"omega_rad_s_{a + 1}"] = omega_act[s, a]
-    rpy_meas = mat2euler_zyx(R_meas[s])
-    for i, c in enumerate("xyz"):
-        cols[f"{c}_meas_m"] = p_meas[s, i]
-    for i, a in enumerate(("roll", "pitch", "yaw")):
-        cols[f"{a}_meas_rad"] = rpy_meas[:, i]
-    for j, name in enumerate(extra_names):
-        cols[name] = extras[s, j]
-    cols["saturated"] = saturated[s]
-    cols["singular"] = singular[s]
-    return RunResult(
-        log=Log(cols), completed=failure is None, failure=failure, config=config, scenario=scenario,
-        vehicle_name=vehicle.name,
-    )
+        plant.advance(rates.physics_per_control, force)
+    if full_log:
+        # Derived from the logged actuator states once, not per tick (the same bits: see applied_wrench_B),
+        # over the rows any vehicle logged (NaN after a vehicle's failure, as the rows it derives from).
+        s = slice(0, int(rows.max()))
+        signals["wrench_applied"][s] = plant.applied_wrench_B(signals["joint_act"][s], signals["omega_act"][s])
+    return Flight(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, failure=tuple(failure), rows=rows, reference=ref,
+                  schema=schema, signals=signals, extras=extras)
 
 
 def divergence(truth: Measurement, t_s: float) -> Failure:

@@ -1,15 +1,14 @@
-"""Plant backends the simulation loop drives. Each holds the plant state and exposes the same calls.
+"""The design model as a :class:`~twisttilt.models.plant.Plant`: ``n`` rigid bodies with ideal actuators, RK4.
 
-- ``observe()`` → what the controller may see (a :class:`~twisttilt.control.Measurement`);
-- ``actuate(command)`` → hand the latest actuator commands to the plant;
-- ``advance(n_ticks, force_W_N)`` → step the physics ``n_ticks`` times under an external force;
-- ``actuator_state()`` → (joint angles, rotor speeds) actually reached, for the log;
-- ``applied_wrench_B(joint_rad, omega_rad_s)`` → the rotors' wrench at logged actuator states, all ticks at once;
-- ``log_names()`` → the names of the backend's extra per-tick signals, which ``log_values(out)`` writes into
-  a row (``log_signals()``: the same as a dict).
+The joints and rotor speeds reach their commands at once (chapter 4's design model), so the rotor wrench is
+constant between control ticks and RK4 at the control rate is exact to ~3e-11 m (see
+:data:`twisttilt.models.DEFAULT_PHYSICS_HZ`). There are no sensors: the controller sees the true state, and the
+plant itself never fails (the loop's divergence bounds still apply).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -17,38 +16,64 @@ from twisttilt.clock import Rates
 from twisttilt.models.design.dynamics import (
     body_origin_kinematics,
     design_plant,
+    design_plant_batch,
     rk4_step,
     rotor_wrench_B,
-    state_at_rest,
 )
 from twisttilt.models.signals import Command, Failure, Measurement
 from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz
 from twisttilt.vehicle.params import Vehicle
 
 
-class DesignBackend:
-    """Rigid body with ideal actuators (joints and rotor speeds reach their commands at once), RK4."""
+class RigidBodyPlant:
+    """``n`` design-model vehicles stepped together on ``(n, 13)`` states (position of C, velocity, q_WB, Ω_B).
 
-    def __init__(
-        self, vehicle: Vehicle, *, rates: Rates, initial_pose: np.ndarray, offset_masses: bool = False
-    ) -> None:
-        self.plant = design_plant(vehicle, offset_masses=offset_masses)
+    ``vehicles`` is one :class:`Vehicle` whose constants all ``n`` share, or ``n`` vehicles of one arm geometry
+    (domain randomisation: mass properties and rotor coefficients per vehicle, stacked by
+    :func:`~twisttilt.models.design.dynamics.design_plant_batch`). ``initial_poses`` ``(n, 6)``: position of B (m)
+    and Z-Y-X Euler angles (rad), at rest.
+
+    The batch's matrix products go through BLAS on ``(n, …)`` stacks, whose last bits can depend on n: a vehicle
+    of a batch equals its single run (n = 1) to ~1e-12 m, and n = 1 is the single run bit for bit.
+    """
+
+    def __init__(self, vehicles: Vehicle | Sequence[Vehicle], *, n: int, rates: Rates, initial_poses: np.ndarray,
+                 offset_masses: bool = False) -> None:
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be an integer ≥ 1, got {n!r}")
+        if isinstance(vehicles, Vehicle):
+            self.plant = design_plant(vehicles, offset_masses=offset_masses)
+        else:
+            if len(vehicles) != n:
+                raise ValueError(f"expected {n} plant vehicles, got {len(vehicles)}")
+            self.plant = design_plant_batch(vehicles, offset_masses=offset_masses)
+        self.n = n
         self.dt_s = rates.physics_dt_s
-        self.x = state_at_rest(initial_pose[:3], plant=self.plant)
-        self.x[6:10] = mat2quat_wxyz(euler_zyx2mat(initial_pose[3:]))
+        poses = np.asarray(initial_poses, dtype=float).reshape(n, 6)
+        self.x = np.zeros((n, 13))
+        self.x[:, 0:3] = poses[:, :3] + self.plant.com_B_m
+        self.x[:, 6:10] = mat2quat_wxyz(euler_zyx2mat(poses[:, 3:]))
         arms = self.plant.arms
-        self.joint_rad = np.zeros((arms.R_BA.shape[0], len(arms.joint_axes)))
-        self.omega_rad_s = np.zeros(arms.R_BA.shape[0])
-        self.wrench_B = np.zeros(6)
+        self.joint_rad = np.zeros((n, arms.R_BA.shape[0], len(arms.joint_axes)))
+        self.omega_rad_s = np.zeros((n, arms.R_BA.shape[0]))
+        self.wrench_B = np.zeros((n, 6))
+        self.alive = np.ones(n, dtype=bool)
+        self._all_alive = True
+        self._no_failures: tuple[None, ...] = (None,) * n  # the design model itself never fails
         self._measured: Measurement | None = None  # observe() of this tick, until advance() moves on
 
     def observe(self) -> Measurement:
+        """Return the true state: the design model has no sensors."""
         if self._measured is None:
             p, v, R = body_origin_kinematics(self.x, plant=self.plant)
-            self._measured = Measurement(p_WB_m=p, v_WB_m_s=v, R_WB=R, w_WB_B_rad_s=self.x[10:13].copy())
+            self._measured = Measurement(p_WB_m=p, v_WB_m_s=v, R_WB=R, w_WB_B_rad_s=self.x[:, 10:13])
         return self._measured
 
+    def true_state(self) -> Measurement:
+        return self.observe()
+
     def actuate(self, command: Command) -> None:
+        """Ideal actuators: the commands are reached at once, and the wrench they give holds until the next call."""
         self.joint_rad = command.joint_rad
         self.omega_rad_s = command.omega_rad_s
         self.wrench_B = rotor_wrench_B(self.joint_rad, self.omega_rad_s, plant=self.plant)
@@ -56,32 +81,24 @@ class DesignBackend:
     def advance(self, n_ticks: int, force_W_N: np.ndarray) -> None:
         self._measured = None
         for _ in range(n_ticks):
-            self.x = rk4_step(self.x, self.wrench_B, force_W_N, self.dt_s, plant=self.plant)
+            x_next = rk4_step(self.x, self.wrench_B, force_W_N, self.dt_s, plant=self.plant)
+            self.x = x_next if self._all_alive else np.where(self.alive[:, None], x_next, self.x)
 
     def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.joint_rad, self.omega_rad_s
 
-    def true_state(self) -> Measurement:
-        return self.observe()
+    def applied_wrench_B(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> np.ndarray:
+        """Return the ``(..., n, 6)`` rotor wrench at actuator states ``(..., n, n_arms, n_joints)``, ``(..., n,
+        n_arms)``: per vehicle and tick a stacked ``(1, 3 n_arms) @ (3 n_arms, 6)`` product, the bits of
+        :meth:`actuate`'s own."""
+        return rotor_wrench_B(joint_rad, omega_rad_s, plant=self.plant)
 
-    def failure(self) -> Failure | None:
-        return None
-
-    def log_names(self) -> tuple[str, ...]:
-        return ()
-
-    def log_values(self, out: np.ndarray) -> None:
-        pass
-
-    def log_signals(self) -> dict[str, float]:
+    def log_arrays(self) -> dict[str, np.ndarray]:
         return {}
 
-    def applied_wrench_B(self, joint_rad: np.ndarray | None = None, omega_rad_s: np.ndarray | None = None
-                         ) -> np.ndarray:
-        """Return the ``(..., 6)`` rotor wrench at the actuator states ``(..., n_arms, n_joints)``, ``(..., n_arms)``
-        (a whole log at once), by default the current one, which the plant flies with."""
-        if joint_rad is None or omega_rad_s is None:
-            return self.wrench_B
-        # A stacked (1, 3n) @ (3n, 6) product per tick has the bits of the (3n,) one that actuate() computed.
-        return rotor_wrench_B(np.asarray(joint_rad)[..., None, :, :], np.asarray(omega_rad_s)[..., None, :],
-                              plant=self.plant)[..., 0, :]
+    def failure(self) -> tuple[Failure | None, ...]:
+        return self._no_failures
+
+    def freeze(self, alive: np.ndarray) -> None:
+        self.alive = np.array(alive, dtype=bool).reshape(self.n)
+        self._all_alive = bool(self.alive.all())

@@ -129,6 +129,8 @@ def _same_structure(a: ModelIndex, b: ModelIndex) -> bool:
 class MultibodyPlant:
     """``n`` multibody vehicles with their low-level loops and sensors, stepped together; ``(n, …)`` arrays.
 
+    A :class:`~twisttilt.models.plant.Plant`: the loop drives it through observe → actuate → advance.
+
     Each vehicle has its own plant (``vehicles[i]``: mass properties, motors, rotor coefficients, supply; all
     with one structure), start pose ``initial_poses[i]`` ``(6,)`` (position m, ZYX Euler rad), noise stream
     ``np.random.default_rng(seeds[i])`` and sensor-noise factor ``sensor_noise_scale[i]``. Vehicle i's
@@ -431,6 +433,18 @@ class MultibodyPlant:
     def true_state(self) -> Measurement:
         p, v, R, w = self._truth()
         return Measurement(p, v, R, w)
+
+    def actuate(self, command: Command) -> None:
+        """Hand the commands' joint angles and rotor speeds ``(n, …)`` to the joint loops and ESCs (:class:`Plant`)."""
+        self.set_references(command.joint_rad, command.omega_rad_s)
+
+    def failure(self) -> tuple[Failure | None, ...]:
+        """Return why each vehicle cannot go on (enclosure contact, silent sensors, MuJoCo warning or error)."""
+        return tuple(self.failures)
+
+    def freeze(self, alive: np.ndarray) -> None:
+        """Stop stepping the vehicles where ``alive`` ``(n,)`` is False; MuJoCo's batch steps only the others."""
+        self.alive[:] = alive
 
     def set_references(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> None:
         """Hand new joint-angle ``(n, n_arms, n_joints)`` and rotor-speed ``(n, n_arms)`` references to the loops."""
