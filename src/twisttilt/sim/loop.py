@@ -203,6 +203,8 @@ def fly_plant(
     n = plant.n
     ref = reference_trajectory(scenario, dt_s=rates.control_dt_s)
     R_ref, w_ref = reference_attitude(ref.rpy_rad, ref.rpy_rate_rad_s)
+    # (K, 1, …) views: row k is the (1, …) reference of one vehicle without a copy, repeated for n vehicles.
+    P, V, A, AR, RR, WR = (a[:, None] for a in (ref.p_W_m, ref.v_W_m_s, ref.rpy_rad, ref.rpy_rate_rad_s, R_ref, w_ref))
     scale = np.ones(n) if force_scale is None else np.asarray(force_scale, dtype=float).reshape(n)
     memory = controller.initial_memory((n,))
     schema = LogSchema.of(arms, plant.log_arrays())
@@ -210,12 +212,14 @@ def fly_plant(
 
     K = len(ref.t_s)
     p_log = np.full((K, n, 3), np.nan)
-    rpy_log = np.full((K, n, 3), np.nan)  # converted per tick: a (K, n, 3, 3) history is 3× larger
+    # Poses only (large batches): Euler angles converted per tick, as a (K, n, 3, 3) history is 3× larger; a full
+    # log keeps R and converts it once at the end (mat2euler_zyx is elementwise: the same bits, ~30 µs a tick less).
+    rpy_log = np.full((K, n, 3), np.nan)
     signals = extras = None
     if full_log:
-        shapes = {"v": (3,), "w": (3,), "p_meas": (3,), "R_meas": (3, 3), "wrench_cmd": (6,), "wrench_applied": (6,),
-                  "joint_cmd": (n_arms, n_joints), "joint_act": (n_arms, n_joints), "omega_cmd": (n_arms,),
-                  "omega_act": (n_arms,), "force_W_N": (3,)}
+        shapes = {"R": (3, 3), "v": (3,), "w": (3,), "p_meas": (3,), "R_meas": (3, 3), "wrench_cmd": (6,),
+                  "wrench_applied": (6,), "joint_cmd": (n_arms, n_joints), "joint_act": (n_arms, n_joints),
+                  "omega_cmd": (n_arms,), "omega_act": (n_arms,), "force_W_N": (3,)}
         signals = {name: np.full((K, n, *shp), np.nan) for name, shp in shapes.items()}
         signals["saturated"] = np.zeros((K, n), dtype=bool)
         signals["singular"] = np.zeros((K, n), dtype=bool)
@@ -228,24 +232,28 @@ def fly_plant(
     cos_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
         meas = plant.observe()
-        reference = Reference(
-            np.broadcast_to(ref.p_W_m[k], (n, 3)), np.broadcast_to(ref.v_W_m_s[k], (n, 3)),
-            np.broadcast_to(ref.rpy_rad[k], (n, 3)), np.broadcast_to(ref.rpy_rate_rad_s[k], (n, 3)),
-            # contiguous rows per vehicle, as the laws would have computed them from the broadcast angles
-            np.broadcast_to(R_ref[k], (n, 3, 3)).copy(), np.broadcast_to(w_ref[k], (n, 3)).copy(),
-        )
+        # One reference row per vehicle, contiguous, as the laws would have computed R and Ω from (n, 3) angles
+        # (a view at n = 1; np.broadcast_to would cost ~8 µs a call here).
+        if n == 1:
+            reference = Reference(P[k], V[k], A[k], AR[k], RR[k], WR[k])
+        else:
+            reference = Reference(*(a[k].repeat(n, axis=0) for a in (P, V, A, AR, RR, WR)))
         cmd, memory = controller.step(meas, reference, memory)
         plant.actuate(cmd)
         truth = plant.true_state()
         p, R = truth.p_WB_m, truth.R_WB
         np.multiply(scale[:, None], ref.force_W_N[k], out=force)
         if all_alive:  # the common case: plain row copies instead of masked scatters
-            p_log[k], rpy_log[k] = p, mat2euler_zyx(R)
+            p_log[k] = p
+            if not full_log:
+                rpy_log[k] = mat2euler_zyx(R)
         else:
-            p_log[k, alive], rpy_log[k, alive] = p[alive], mat2euler_zyx(R[alive])
+            p_log[k, alive] = p[alive]
+            if not full_log:
+                rpy_log[k, alive] = mat2euler_zyx(R[alive])
         if full_log:
             joint_act, omega_act = plant.actuator_state()
-            for name, value in (("v", truth.v_WB_m_s), ("w", truth.w_WB_B_rad_s), ("p_meas", meas.p_WB_m),
+            for name, value in (("R", R), ("v", truth.v_WB_m_s), ("w", truth.w_WB_B_rad_s), ("p_meas", meas.p_WB_m),
                                 ("R_meas", meas.R_WB), ("wrench_cmd", cmd.wrench_B),
                                 ("joint_cmd", cmd.joint_rad), ("joint_act", joint_act),
                                 ("omega_cmd", cmd.omega_rad_s), ("omega_act", omega_act), ("force_W_N", force),
@@ -261,7 +269,10 @@ def fly_plant(
                     extras[name][k] = value
                 else:
                     extras[name][k, alive] = value[alive]
-        rows[alive] = k + 1
+        if all_alive:
+            rows[:] = k + 1
+        else:
+            rows[alive] = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
         ok = (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
         diverged = alive & ~ok
@@ -285,6 +296,8 @@ def fly_plant(
         # over the rows any vehicle logged (NaN after a vehicle's failure, as the rows it derives from).
         s = slice(0, int(rows.max()))
         signals["wrench_applied"][s] = plant.applied_wrench_B(signals["joint_act"][s], signals["omega_act"][s])
+        with np.errstate(invalid="ignore"):  # NaN rows of failed vehicles stay NaN
+            rpy_log[s] = mat2euler_zyx(signals.pop("R")[s])
     return Flight(t_s=ref.t_s, p_WB_m=p_log, rpy_rad=rpy_log, failure=tuple(failure), rows=rows, reference=ref,
                   schema=schema, signals=signals, extras=extras)
 
