@@ -12,15 +12,14 @@ As in section 6.6, only the propellers count (the α/β gearmotors, controller a
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-_CHARGE = re.compile(r"^prop_charge_As_(\d+)$")
-_CURRENT = re.compile(r"^prop_current_A_(\d+)$")
+from twisttilt.sim.logschema import LogSchema
+
 _DESIGN_HINT = "design-model logs have no currents; fly the scenario with the multibody fidelity"
 
 
@@ -82,9 +81,9 @@ class ChargeTable:
         return compare_charge_tables({label: self})
 
 
-def _arm_columns(frame: pd.DataFrame, pattern: re.Pattern) -> list[tuple[int, str]]:
-    found = [(int(m[1]), c) for c in frame.columns if (m := pattern.match(str(c)))]
-    return sorted(found)
+def _arm_columns(frame: pd.DataFrame, schema: LogSchema, signal: str) -> list[tuple[int, str]]:
+    """Return ``(arm, column)`` of the per-arm extra signal ``signal`` for every arm the log has it for."""
+    return [(i, c) for i in schema.arms if (c := schema.extra_column(signal, i)) in frame.columns]
 
 
 def charge_table(frame: pd.DataFrame, *, arm_names: Sequence[str] | None = None) -> ChargeTable:
@@ -107,8 +106,9 @@ def charge_table(frame: pd.DataFrame, *, arm_names: Sequence[str] | None = None)
     t = frame["time_s"].to_numpy(dtype=float)
     if len(t) < 2:
         raise ValueError(f"charge_table needs at least 2 log rows, got {len(t)}")
-    charge_cols = _arm_columns(frame, _CHARGE)
-    current_cols = _arm_columns(frame, _CURRENT)
+    schema = LogSchema.from_columns(frame.columns)
+    charge_cols = _arm_columns(frame, schema, "prop_charge_As")
+    current_cols = _arm_columns(frame, schema, "prop_current_A")
     if charge_cols:
         source = "cumulative"
         idx = [i for i, _ in charge_cols]

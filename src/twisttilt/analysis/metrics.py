@@ -15,6 +15,7 @@ import pandas as pd
 
 from twisttilt.models.signals import Failure, FailureKind
 from twisttilt.rotations import wrap_angle
+from twisttilt.sim.logschema import LogSchema
 
 POSITION_AXES = ("x", "y", "z")
 ATTITUDE_AXES = ("roll", "pitch", "yaw")
@@ -46,9 +47,12 @@ def tracking_metrics(frame: pd.DataFrame) -> dict[str, dict[str, float]]:
 
 
 def joint_tracking_metrics(frame: pd.DataFrame) -> dict[str, dict[str, float]]:
-    """Return RMS and maximum joint tracking errors in degrees of a bench log (``<joint>_ref_rad_1`` columns)."""
-    joints = [c.removesuffix("_ref_rad_1") for c in frame.columns if c.endswith("_ref_rad_1")]
-    err = {j: np.degrees(frame[f"{j}_rad_1"].to_numpy() - frame[f"{j}_ref_rad_1"].to_numpy()) for j in joints}
+    """Return RMS and maximum joint tracking errors in degrees of a bench log (arm 1's joints against their
+    references, :meth:`~twisttilt.sim.logschema.LogSchema.bench_columns`)."""
+    schema = LogSchema.from_columns(frame.columns)
+    joints = [j for j in schema.joints(1) if schema.joint_column(1, j, ref=True) in frame.columns]
+    err = {j: np.degrees(frame[schema.joint_column(1, j)].to_numpy()
+                         - frame[schema.joint_column(1, j, ref=True)].to_numpy()) for j in joints}
     return {
         "rms_error": {f"{j}_deg": float(np.sqrt(np.mean(e**2))) for j, e in err.items()},
         "max_error": {f"{j}_deg": float(np.max(np.abs(e))) for j, e in err.items()},

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from twisttilt.files import write_atomic
+from twisttilt.sim.logschema import LogSchema
 
 
 def _save(fig, path: Path) -> None:
@@ -53,11 +53,9 @@ def tracking_figure(frames: dict[str, pd.DataFrame], title: str = ""):
 
 def actuator_figure(frame: pd.DataFrame, title: str = ""):
     """Return a figure with one column per arm and one row per joint plus the rotor speed (Fig. 6.4)."""
-    arms = sorted({int(m.group(1)) for c in frame.columns if (m := re.fullmatch(r"omega_rad_s_(\d+)", c))})
-    joints = sorted(
-        {m.group(1) for c in frame.columns if (m := re.fullmatch(r"([a-z]+)_rad_(\d+)", c)) and m.group(1) != "omega"},
-        key=lambda j: {"alpha": 0, "beta": 1}.get(j, 2),
-    )
+    schema = LogSchema.from_columns(frame.columns)
+    arms = schema.arms
+    joints = schema.joints(1)  # every arm has the vehicle's joints, in its order
     rows = [*joints, "omega"]
     fig, axes = plt.subplots(len(rows), len(arms), figsize=(3.2 * len(arms), 2.4 * len(rows)), sharex=True,
                              squeeze=False)
@@ -66,12 +64,12 @@ def actuator_figure(frame: pd.DataFrame, title: str = ""):
         for r, name in enumerate(rows):
             ax = axes[r, c]
             if name == "omega":
-                ax.plot(t, frame[f"omega_rad_s_{i}"], lw=1.2, label="actual")
-                ax.plot(t, frame[f"omega_cmd_rad_s_{i}"], "k--", lw=0.9, label="command")
+                ax.plot(t, frame[schema.omega_column(i)], lw=1.2, label="actual")
+                ax.plot(t, frame[schema.omega_column(i, cmd=True)], "k--", lw=0.9, label="command")
                 ax.set_ylabel(f"ω{i} (rad/s)")
             else:
-                ax.plot(t, np.degrees(frame[f"{name}_rad_{i}"]), lw=1.2, label="actual")
-                ax.plot(t, np.degrees(frame[f"{name}_cmd_rad_{i}"]), "k--", lw=0.9, label="command")
+                ax.plot(t, np.degrees(frame[schema.joint_column(i, name)]), lw=1.2, label="actual")
+                ax.plot(t, np.degrees(frame[schema.joint_column(i, name, cmd=True)]), "k--", lw=0.9, label="command")
                 ax.set_ylabel(f"{name} {i} (deg)")
             ax.grid(alpha=0.3)
         axes[-1, c].set_xlabel("time (s)")
@@ -83,18 +81,19 @@ def actuator_figure(frame: pd.DataFrame, title: str = ""):
 
 def bench_figure(frame: pd.DataFrame, title: str = ""):
     """Return a figure of a single-arm bench run: each joint against its reference (deg), and ω (Fig. 4.8/4.9)."""
-    joints = [m.group(1) for c in frame.columns if (m := re.fullmatch(r"([a-z]+)_ref_rad_1", c))]
+    schema = LogSchema.from_columns(frame.columns)
+    joints = schema.joints(1)
     fig, axes = plt.subplots(len(joints) + 1, 1, figsize=(10, 2.6 * (len(joints) + 1)), sharex=True, squeeze=False)
     t = frame["time_s"]
     for r, name in enumerate(joints):
         ax = axes[r, 0]
-        ax.plot(t, np.degrees(frame[f"{name}_ref_rad_1"]), "k--", lw=1.2, label="reference")
-        ax.plot(t, np.degrees(frame[f"{name}_rad_1"]), lw=1.2, label="simulation")
+        ax.plot(t, np.degrees(frame[schema.joint_column(1, name, ref=True)]), "k--", lw=1.2, label="reference")
+        ax.plot(t, np.degrees(frame[schema.joint_column(1, name)]), lw=1.2, label="simulation")
         ax.set_ylabel(f"{name} (deg)")
         ax.grid(alpha=0.3)
     ax = axes[-1, 0]
-    ax.plot(t, frame["omega_rad_s_1"], lw=1.2, label="actual")
-    ax.plot(t, frame["omega_cmd_rad_s_1"], "k--", lw=0.9, label="command")
+    ax.plot(t, frame[schema.omega_column(1)], lw=1.2, label="actual")
+    ax.plot(t, frame[schema.omega_column(1, cmd=True)], "k--", lw=0.9, label="command")
     ax.set_ylabel("ω (rad/s)")
     ax.set_xlabel("time (s)")
     ax.grid(alpha=0.3)

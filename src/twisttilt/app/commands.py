@@ -17,6 +17,7 @@ from twisttilt.files import write_atomic
 from twisttilt.models.effects import Effects
 from twisttilt.scenarios import builtin_scenarios, load_scenario
 from twisttilt.sim.bench import fly_bench
+from twisttilt.sim.logschema import LogSchema
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import load_vehicle
 
@@ -65,7 +66,7 @@ def metrics_document(result: RunResult) -> dict:
     if result.scenario.kind == "single-arm":
         return head | joint_tracking_metrics(frame)
     doc = head | run_metrics(frame, result.scenario, failure=result.failure)
-    if "prop_charge_As_1" in frame.columns:
+    if LogSchema.extra_column("prop_charge_As", 1) in frame.columns:
         doc["charge"] = charge_table(frame).to_dict()
     return json_safe(doc)
 
@@ -163,7 +164,7 @@ def list_scenarios() -> list[tuple[str, str]]:
 
 def charge_section(frames) -> str | None:
     """Return the Table 6.1-style charge comparison of the schemes' logs (Markdown), or None on the design model."""
-    if not all("prop_charge_As_1" in f.columns for f in frames.values()):
+    if not all(LogSchema.extra_column("prop_charge_As", 1) in f.columns for f in frames.values()):
         return None
     return compare_charge_tables({label: charge_table(f) for label, f in frames.items()})
 

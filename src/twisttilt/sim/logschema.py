@@ -186,7 +186,9 @@ class LogSchema:
         columns (flight or bench), extra signals from what is left. Inverse of :meth:`flight_columns` /
         :meth:`bench_columns` for the arms, joints and extras."""
         columns = [str(c) for c in columns]
-        arms = sorted({int(tail) for c in columns if (tail := _arm_of(c, "omega_rad_s")) is not None})
+        # Every per-arm column ends in _<arm number>: the largest is the arm count (a log of extra signals
+        # alone, e.g. currents, has arms too).
+        arms = range(1, 1 + max((int(tail) for c in columns if (tail := _arm_number(c)) is not None), default=0))
         arm_joints = []
         for arm in arms:
             suffix = f"_rad_{arm}"
@@ -194,7 +196,7 @@ class LogSchema:
                       and c.removesuffix(suffix) != "omega"]
             arm_joints.append(tuple(joints))
         schema = cls(arm_joints=tuple(arm_joints))
-        known = set(schema.flight_columns()) | set(schema.bench_columns()) if arms else set()
+        known = set(schema.flight_columns()) | (set(schema.bench_columns()) if arms else set())
         extras: dict[str, str] = {}
         for c in columns:
             if c in known or c in _FLAGS or c == "time_s":
@@ -241,10 +243,10 @@ class LogSchema:
         return Column(head, arm)
 
 
-def _arm_of(name: str, stem: str) -> str | None:
-    """Return the arm number's digits of ``<stem>_<digits>``, else None."""
+def _arm_number(name: str) -> str | None:
+    """Return the arm number's digits of a per-arm column ``<name>_<digits>``, else None."""
     head, _, tail = name.rpartition("_")
-    return tail if head == stem and tail.isdigit() else None
+    return tail if head and tail.isdigit() else None
 
 
 def _is_word(s: str) -> bool:

@@ -19,6 +19,7 @@ import numpy as np
 
 from twisttilt.analysis.metrics import METRIC_KEYS, tracking_errors
 from twisttilt.scenarios import Scenario
+from twisttilt.sim.logschema import LogSchema
 from twisttilt.sim.loop import RunConfig, fly
 from twisttilt.vehicle.params import Vehicle
 
@@ -60,7 +61,7 @@ def flight_row(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, plant
             att = np.linalg.norm(err[["roll_deg", "pitch_deg", "yaw_deg"]].to_numpy(dtype=float), axis=1)
             row["rms_position_cm"], row["max_position_cm"] = float(np.sqrt(np.mean(pos**2))), float(pos.max())
             row["rms_attitude_deg"], row["max_attitude_deg"] = float(np.sqrt(np.mean(att**2))), float(att.max())
-        if "prop_charge_As_1" in frame.columns and len(frame) >= 2:
+        if LogSchema.extra_column("prop_charge_As", 1) in frame.columns and len(frame) >= 2:
             from twisttilt.analysis.charge import charge_table
 
             row["charge_total_As"] = charge_table(frame).total_As
