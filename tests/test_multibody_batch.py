@@ -8,7 +8,7 @@ import pytest
 
 from twisttilt.models.effects import Effects
 from twisttilt.models.multibody.builder import MultibodyOptions, build_model, enclosure_contact, enclosure_side_touched
-from twisttilt.models.multibody.plant import MultibodyBackend, MultibodyPlant, log_columns
+from twisttilt.models.multibody.plant import MultibodyBackend, MultibodyPlant
 from twisttilt.models.sensors import NormalBlocks
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig, fly
@@ -109,8 +109,10 @@ def test_the_plant_of_n_vehicles_is_n_single_plants_bit_for_bit(vehicle, effects
     for i, b in enumerate(singles):
         np.testing.assert_array_equal(b.true_state().p_WB_m, batch.true_state().p_WB_m[i])
         np.testing.assert_array_equal(b.applied_wrench_B(), batch.applied_wrench_B()[i])
-        for name, value in b.log_signals().items():
-            assert value == log_columns(logs, b.arms, i)[name], name
+        single = b.plant.log_arrays()
+        assert list(single) == list(logs)
+        for name, value in logs.items():
+            np.testing.assert_array_equal(single[name][0], value[i], err_msg=name)
     assert np.linalg.norm(batch.true_state().p_WB_m, axis=1).min() > 5e-4  # they moved off the platform
 
 

@@ -572,29 +572,10 @@ def _unit_quaternions(q_raw):
     return q, outer
 
 
-def log_columns(arrays: dict[str, np.ndarray], arms, i: int = 0) -> dict[str, np.ndarray | float]:
-    """Return vehicle i's extra signals of :meth:`MultibodyPlant.log_arrays` under the multibody log's names.
-
-    The vehicle axis is the first: one tick's ``(n, …)`` arrays give scalars, a history's ``(n, K, …)`` columns.
-    """
-    out: dict[str, np.ndarray | float] = {}
-    jc, jv = arrays["joint_current_A"][i], arrays["joint_volts_V"][i]
-    for a, arm in enumerate(arms):
-        for j, joint in enumerate(arm.joints):
-            out[f"{joint.name}_current_A_{a + 1}"] = jc[..., a, j]
-            out[f"{joint.name}_volts_V_{a + 1}"] = jv[..., a, j]
-        out[f"prop_current_A_{a + 1}"] = arrays["prop_current_A"][i][..., a]
-        out[f"prop_charge_As_{a + 1}"] = arrays["prop_charge_As"][i][..., a]
-        out[f"esc_duty_{a + 1}"] = arrays["esc_duty"][i][..., a]
-    out["supply_V"] = arrays["supply_V"][i]
-    out["supply_charge_As"] = arrays["supply_charge_As"][i]
-    return out
-
-
 class MultibodyBackend:
-    """The multibody plant of one run with its low-level loops: the ``n = 1`` :class:`MultibodyPlant`.
-
-    Same four calls as the design backend, on single-vehicle shapes.
+    """One multibody vehicle with its low-level loops on single-vehicle shapes: the ``n = 1`` :class:`MultibodyPlant`
+    (``plant``), for set-ups driven by hand (the single-arm bench, sysid's friction runs). Flights go through the
+    loop, which drives the :class:`MultibodyPlant` itself; its extra signals are ``plant.log_arrays()``.
     """
 
     def __init__(
@@ -616,7 +597,6 @@ class MultibodyBackend:
         # Writable views of the vehicle's state rows, for set-ups that poke the state (the bench spins up).
         self.data = SimpleNamespace(qpos=pl.qpos[0], qvel=pl.qvel[0], ctrl=pl.ctrl[0])
         self.omega_state = pl.omega_state[0]
-        self._log_order: tuple[tuple[str, ...], np.ndarray] | None = None
 
     @property
     def time_s(self) -> float:
@@ -664,28 +644,3 @@ class MultibodyBackend:
             return self.plant.applied_wrench_B()[0]
         return self.plant.applied_wrench_B(np.asarray(joint_rad)[..., None, :, :],
                                            np.asarray(omega_rad_s)[..., None, :])[..., 0, :]
-
-    def log_names(self) -> tuple[str, ...]:
-        """Return the names of the extra per-tick signals (currents, supply, charge), in :meth:`log_values` order."""
-        if self._log_order is None:
-            # Name each entry once through log_columns (flat positions as values): then a tick is one
-            # concatenate and one gather, not forty scalar indexings.
-            arrays = self.plant.log_arrays()
-            sizes = np.cumsum([0] + [a.size for a in arrays.values()])
-            marks = {k: np.arange(sizes[j], sizes[j + 1]).reshape(a.shape)
-                     for j, (k, a) in enumerate(arrays.items())}
-            cols = log_columns(marks, self.arms)
-            self._log_order = (tuple(cols), np.array([int(v) for v in cols.values()]))
-        return self._log_order[0]
-
-    def log_values(self, out: np.ndarray) -> None:
-        """Write this tick's extra signals into ``out`` ``(len(log_names()),)``, in :meth:`log_names` order."""
-        self.log_names()
-        flat = np.concatenate([a.ravel() for a in self.plant.log_arrays().values()])
-        flat.take(self._log_order[1], out=out)
-
-    def log_signals(self) -> dict[str, float]:
-        """Return the extra per-tick signals of the multibody plant (currents, supply, charge) by name."""
-        values = np.empty(len(self.log_names()))
-        self.log_values(values)
-        return dict(zip(self.log_names(), values.tolist(), strict=True))
