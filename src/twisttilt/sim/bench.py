@@ -3,14 +3,41 @@ joint references set by hand, the propeller held at a fixed speed by its ESC, no
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, replace
+
 import numpy as np
 
-from twisttilt.clock import Rates
+from twisttilt.models.signals import Command, Measurement
 from twisttilt.scenarios import Scenario, ScenarioError
 from twisttilt.sim.log import Log
-from twisttilt.sim.logschema import LogSchema
-from twisttilt.sim.loop import RunConfig, RunResult
+from twisttilt.sim.loop import RunConfig, RunResult, fly_plant
 from twisttilt.vehicle.params import Vehicle
+
+
+@dataclass(frozen=True, slots=True)
+class BenchSchedule:
+    """The bench's "controller" (a :class:`~twisttilt.control.protocol.Controller`): open loop, it commands arm 1's
+    joints to ``joint_ref_rad`` ``(K, n_joints)`` rad at tick k and its rotor to ``omega_rad_s``, whatever it
+    measures. The memory is the tick index."""
+
+    joint_ref_rad: np.ndarray
+    omega_rad_s: float
+    _rest: Command = field(init=False, repr=False, compare=False)  # the parts that do not change, for one arm
+
+    def __post_init__(self) -> None:
+        ref = np.asarray(self.joint_ref_rad, dtype=float)
+        object.__setattr__(self, "joint_ref_rad", ref[:, None, None, :])  # (K, 1, 1, n_joints): row k is (n, 1, …)
+        object.__setattr__(self, "_rest", Command(
+            joint_rad=ref[:0], omega_rad_s=np.full((1, 1), float(self.omega_rad_s)), wrench_B=np.zeros((1, 6)),
+            saturated=np.zeros(1, dtype=bool), singular=np.zeros(1, dtype=bool)))
+
+    def initial_memory(self, batch_shape: tuple[int, ...]) -> int:
+        if tuple(batch_shape) != (1,):
+            raise ValueError(f"the bench holds one arm: batch shape (1,), got {batch_shape}")
+        return 0
+
+    def step(self, measurement: Measurement, reference, memory: int) -> tuple[Command, int]:
+        return replace(self._rest, joint_rad=self.joint_ref_rad[memory]), memory + 1
 
 
 def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *,
@@ -18,55 +45,42 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
     """Return the :class:`RunResult` of a single-arm bench scenario, logged at the 500 Hz low-level rate.
 
     The first arm of ``vehicle`` is mounted on the bench. The propeller starts at its commanded speed
-    (``propeller_speed_fraction`` of the rotor's maximum), as on the bench where it is spun up first.
+    (``propeller_speed_fraction`` of the rotor's maximum), as on the bench where it is spun up first. The run
+    is the one loop (:func:`~twisttilt.sim.loop.fly_plant`) at the low-level rate with a :class:`BenchSchedule`
+    for controller and no sensors read; the log has the bench's columns (:meth:`LogSchema.bench_columns`).
     """
-    from twisttilt.models.multibody.plant import MultibodyBackend
-
     config = config or RunConfig(fidelity="multibody")
     if scenario.bench is None:
         raise ScenarioError(f"{scenario.source}: scenario {scenario.name!r} is not a single-arm bench scenario")
     if str(config.fidelity) != "multibody":
         raise ScenarioError(f"single-arm scenario {scenario.name!r} needs the multibody fidelity, "
                             f"got --fidelity {config.fidelity}")
-    rates = config.rates
-    backend = MultibodyBackend(
-        vehicle, rates=Rates(physics_hz=rates.physics_hz, control_hz=low_level_hz), initial_pose=np.zeros(6),
-        effects=config.effects, seed=config.seed, single_arm=True, low_level_hz=low_level_hz,
+    from twisttilt.models.multibody.plant import MultibodyPlant
+
+    # One loop tick per low-level tick: the references change at 500 Hz, as the bench's MyRIO sets them.
+    bench = replace(config, control_hz=low_level_hz)
+    plant = MultibodyPlant(
+        [vehicle], rates=bench.rates, initial_poses=np.zeros((1, 6)), effects=config.effects, seeds=[config.seed],
+        single_arm=True, low_level_hz=low_level_hz,
     )
-    arm = backend.arms[0]
+    arm = plant.arms[0]
     names = tuple(j.name for j in arm.joints)
     dt = 1.0 / low_level_hz
     t = np.arange(round(scenario.duration_s / dt) + 1) * dt
     joint_ref = scenario.bench.joint_reference(names, t)
     omega_cmd = scenario.bench.propeller_speed_fraction * arm.rotor.max_speed_rad_s
-    if backend.index.prop_qvel[0] >= 0:
-        backend.data.qvel[backend.index.prop_qvel[0]] = omega_cmd
-    backend.omega_state[:] = omega_cmd
+    if plant.index.prop_qvel[0] >= 0:
+        plant.qvel[0, plant.index.prop_qvel[0]] = omega_cmd
+    plant.omega_state[:] = omega_cmd
 
-    K = len(t)
-    joints = np.full((K, len(names)), np.nan)
-    omega = np.full(K, np.nan)
-    plant = backend.plant  # the n = 1 MultibodyPlant, whose log_arrays the schema names
-    schema = LogSchema.of(backend.arms, plant.log_arrays())
-    extras = {name: np.full((K, *a.shape[1:]), np.nan) for name, a in plant.log_arrays().items()}
-    failure = None
-    k_done = 0
-    for k in range(K):
-        backend.set_references(joint_ref[k], np.array([omega_cmd]))
-        joint_now, omega_now = backend.actuator_state()
-        joints[k] = joint_now[0]
-        omega[k] = omega_now[0]
-        for name, value in plant.log_arrays().items():
-            extras[name][k] = value[0]
-        k_done = k + 1
-        failure = backend.failure()
-        if failure is not None or k == K - 1:
-            break
-        backend.advance(backend.physics_per_low, np.zeros(3))
-
-    s = slice(0, k_done)
-    cols = schema.bench_log(t_s=t[s], joint_ref_rad=joint_ref[s], joint_rad=joints[s],
-                            omega_cmd_rad_s=np.full(k_done, omega_cmd), omega_rad_s=omega[s],
-                            extras={name: a[s] for name, a in extras.items()})
+    flight = fly_plant(plant, BenchSchedule(joint_ref, omega_cmd), scenario, bench, arms=plant.arms, full_log=True,
+                       measure=False)
+    sig, s = flight.signals, slice(0, int(flight.rows[0]))
+    cols = flight.schema.bench_log(
+        t_s=flight.t_s[s], joint_ref_rad=sig["joint_cmd"][s, 0, 0], joint_rad=sig["joint_act"][s, 0, 0],
+        omega_cmd_rad_s=sig["omega_cmd"][s, 0, 0], omega_rad_s=sig["omega_act"][s, 0, 0],
+        extras={name: a[s, 0] for name, a in flight.extras.items()},
+    )
+    failure = flight.failure[0]
     return RunResult(log=Log(cols), completed=failure is None, failure=failure, config=config,
                      scenario=scenario, vehicle_name=vehicle.name)

@@ -188,7 +188,7 @@ class Flight:
 
 def fly_plant(
     plant: Plant, controller: Controller, scenario: Scenario, config: RunConfig, *, arms,
-    force_scale: np.ndarray | None = None, full_log: bool = False,
+    force_scale: np.ndarray | None = None, full_log: bool = False, measure: bool = True,
 ) -> Flight:
     """Return the :class:`Flight` of ``plant``'s ``n`` vehicles flying ``scenario`` with ``controller``: the loop.
 
@@ -197,7 +197,8 @@ def fly_plant(
     per vehicle). A vehicle whose true state leaves the bounds (:data:`MAX_DISTANCE_M`, :data:`MAX_TILT_RAD`) or
     whose plant fails is frozen with its :class:`~twisttilt.models.signals.Failure`; the others go on, and the
     loop stops when none is left. ``arms`` (the controller's vehicle's) name the log columns. ``full_log``
-    keeps every signal of a flight log; otherwise only the poses.
+    keeps every signal of a flight log; otherwise only the poses. ``measure=False`` runs open loop: no sensor
+    is read, the controller is handed the true state (a bench schedule that ignores it, :mod:`twisttilt.sim.bench`).
     """
     rates = config.rates
     n = plant.n
@@ -231,7 +232,7 @@ def fly_plant(
     force = np.zeros((n, 3))
     cos_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
-        meas = plant.observe()
+        meas = plant.observe() if measure else plant.true_state()
         # One reference row per vehicle, contiguous, as the laws would have computed R and Ω from (n, 3) angles
         # (a view at n = 1; np.broadcast_to would cost ~8 µs a call here).
         if n == 1:
@@ -275,20 +276,23 @@ def fly_plant(
             rows[alive] = k + 1
         # NaN fails both comparisons, so a non-finite state is caught here too.
         ok = (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
-        diverged = alive & ~ok
-        for i in np.flatnonzero(diverged):
-            failure[i] = divergence(Measurement(p[i], truth.v_WB_m_s[i], R[i], truth.w_WB_B_rad_s[i]), ref.t_s[k])
+        diverged = False
+        if not (all_alive and ok.all()):  # the common case in one reduction: every vehicle alive and inside
+            for i in np.flatnonzero(alive & ~ok):
+                failure[i] = divergence(Measurement(p[i], truth.v_WB_m_s[i], R[i], truth.w_WB_B_rad_s[i]),
+                                        ref.t_s[k])
+                diverged = True
         reported = plant.failure()
         plant_failed = reported.count(None) != n  # C speed: the common case at n = 1024 costs no Python loop
         if plant_failed:
             for i in np.flatnonzero(alive & ok):
                 if reported[i] is not None:
                     failure[i] = reported[i]
-        if plant_failed or diverged.any():
+        if plant_failed or diverged:
             alive &= np.array([f is None for f in failure])
             all_alive = bool(alive.all())
             plant.freeze(alive)
-        if k == K - 1 or not alive.any():
+        if k == K - 1 or not (all_alive or alive.any()):
             break
         plant.advance(rates.physics_per_control, force)
     if full_log:

@@ -17,6 +17,7 @@ its own, then handed to the batch with ``Batch.set_models`` (see :class:`Multibo
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
@@ -394,8 +395,8 @@ class MultibodyPlant:
         if self._truth_now is not None:
             return self._truth_now
         if self._free is None:
-            z = np.zeros((self.n, 3))
-            p, v, q, w = z, z.copy(), np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy(), z.copy()
+            self._truth_now = self._fixed_base_truth
+            return self._truth_now
         else:
             g = self.batch.state[:, self._free]
             # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
@@ -407,8 +408,13 @@ class MultibodyPlant:
             R = (outer.reshape(self.n, 1, 16) @ QUAT_TO_MAT).reshape(self.n, 3, 3)
             self._truth_now = (p, v, q, w, R)
             return self._truth_now
-        self._truth_now = (p, v, q, w, quat_wxyz2mat(q[:, None])[:, 0])
-        return self._truth_now
+
+    @functools.cached_property
+    def _fixed_base_truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The truth of a model without a free joint (the single-arm bench): B at rest at W, once for the run."""
+        z = np.zeros((self.n, 3))
+        q = np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy()
+        return z, z.copy(), q, z.copy(), quat_wxyz2mat(q[:, None])[:, 0]
 
     def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the true (p_WB m, v_WB m/s, R_WB, w_B rad/s) of every vehicle, ``(n, …)``."""
