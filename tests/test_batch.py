@@ -68,6 +68,17 @@ def test_identical_vehicles_in_a_batch_equal_one_single_run(vehicle):
                                    rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("offset_masses", [False, True])
+def test_a_batch_of_one_is_the_single_run_bit_for_bit(vehicle, offset_masses):
+    """fly() is the n = 1 case of the one loop: a design batch of one flies the same bits (BLAS's kernels pick
+    their rounding by n, so only a batch of one, not a vehicle of a larger batch, is bit-identical)."""
+    scenario, config = load_scenario("composite-40s"), RunConfig(offset_masses=offset_masses)
+    batch = fly_design_batch(vehicle, scenario, config, n=1)
+    f = fly(vehicle, scenario, config).log.to_frame()
+    np.testing.assert_array_equal(batch.p_WB_m[:, 0], f[["x_m", "y_m", "z_m"]].to_numpy())
+    np.testing.assert_array_equal(batch.rpy_rad[:, 0], f[["roll_rad", "pitch_rad", "yaw_rad"]].to_numpy())
+
+
 def test_a_diverging_vehicle_is_frozen_and_the_others_go_on(vehicle, tmp_path):
     p = tmp_path / "shove.toml"
     p.write_text('schema = 1\nname = "shove"\nduration_s = 4.0\n'
@@ -75,6 +86,11 @@ def test_a_diverging_vehicle_is_frozen_and_the_others_go_on(vehicle, tmp_path):
     batch = fly_design_batch(vehicle, load_scenario(p), RunConfig(), n=2, force_scale=np.array([0.0, 1.0]))
     assert batch.completed.tolist() == [True, False]
     assert np.isfinite(batch.p_WB_m[:, 0]).all()
+    # Frozen from the tick it left the bounds on: its rows after that are NaN, as fly() would stop there.
+    single = fly(vehicle, load_scenario(p), RunConfig())
+    rows = len(single.log)
+    assert single.failure.kind == "left_bounds" and rows < len(batch.t_s)
+    assert np.isfinite(batch.p_WB_m[:rows, 1]).all() and np.isnan(batch.p_WB_m[rows:, 1]).all()
 
 
 def test_randomised_plants_in_a_batch_equal_single_runs_with_those_plants(vehicle):

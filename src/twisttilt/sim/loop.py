@@ -224,6 +224,10 @@ def fly_plant(
         signals = {name: np.full((K, n, *shp), np.nan) for name, shp in shapes.items()}
         signals["saturated"] = np.zeros((K, n), dtype=bool)
         signals["singular"] = np.zeros((K, n), dtype=bool)
+        # The histories written every tick, in the order of the tick's values below.
+        per_tick = [signals[name] for name in ("R", "v", "w", "p_meas", "R_meas", "wrench_cmd", "joint_cmd",
+                                               "joint_act", "omega_cmd", "omega_act", "force_W_N", "saturated",
+                                               "singular")]
         extras = {}
     failure: list[Failure | None] = [None] * n
     rows = np.zeros(n, dtype=np.int64)
@@ -254,15 +258,14 @@ def fly_plant(
                 rpy_log[k, alive] = mat2euler_zyx(R[alive])
         if full_log:
             joint_act, omega_act = plant.actuator_state()
-            for name, value in (("R", R), ("v", truth.v_WB_m_s), ("w", truth.w_WB_B_rad_s), ("p_meas", meas.p_WB_m),
-                                ("R_meas", meas.R_WB), ("wrench_cmd", cmd.wrench_B),
-                                ("joint_cmd", cmd.joint_rad), ("joint_act", joint_act),
-                                ("omega_cmd", cmd.omega_rad_s), ("omega_act", omega_act), ("force_W_N", force),
-                                ("saturated", cmd.saturated), ("singular", cmd.singular)):
-                if all_alive:
-                    signals[name][k] = value
-                else:
-                    signals[name][k, alive] = value[alive]
+            values = (R, truth.v_WB_m_s, truth.w_WB_B_rad_s, meas.p_WB_m, meas.R_WB, cmd.wrench_B, cmd.joint_rad,
+                      joint_act, cmd.omega_rad_s, omega_act, force, cmd.saturated, cmd.singular)
+            if all_alive:
+                for history, value in zip(per_tick, values, strict=True):
+                    history[k] = value
+            else:
+                for history, value in zip(per_tick, values, strict=True):
+                    history[k, alive] = value[alive]
             for name, value in plant.log_arrays().items():
                 if name not in extras:
                     extras[name] = np.full((K, *value.shape), np.nan)
