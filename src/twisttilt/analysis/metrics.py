@@ -8,13 +8,14 @@ puts both into the ``metrics.json`` layout; :func:`first_contact` reads an enclo
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from twisttilt.models.signals import Failure, FailureKind
 from twisttilt.rotations import wrap_angle
+from twisttilt.sim.logschema import LogSchema
 
 POSITION_AXES = ("x", "y", "z")
 ATTITUDE_AXES = ("roll", "pitch", "yaw")
@@ -46,9 +47,12 @@ def tracking_metrics(frame: pd.DataFrame) -> dict[str, dict[str, float]]:
 
 
 def joint_tracking_metrics(frame: pd.DataFrame) -> dict[str, dict[str, float]]:
-    """Return RMS and maximum joint tracking errors in degrees of a bench log (``<joint>_ref_rad_1`` columns)."""
-    joints = [c.removesuffix("_ref_rad_1") for c in frame.columns if c.endswith("_ref_rad_1")]
-    err = {j: np.degrees(frame[f"{j}_rad_1"].to_numpy() - frame[f"{j}_ref_rad_1"].to_numpy()) for j in joints}
+    """Return RMS and maximum joint tracking errors in degrees of a bench log (arm 1's joints against their
+    references, :meth:`~twisttilt.sim.logschema.LogSchema.bench_columns`)."""
+    schema = LogSchema.from_columns(frame.columns)
+    joints = [j for j in schema.joints(1) if schema.joint_column(1, j, ref=True) in frame.columns]
+    err = {j: np.degrees(frame[schema.joint_column(1, j)].to_numpy()
+                         - frame[schema.joint_column(1, j, ref=True)].to_numpy()) for j in joints}
     return {
         "rms_error": {f"{j}_deg": float(np.sqrt(np.mean(e**2))) for j, e in err.items()},
         "max_error": {f"{j}_deg": float(np.max(np.abs(e))) for j, e in err.items()},
@@ -86,7 +90,6 @@ def step_response(t_s: np.ndarray, y: np.ndarray, *, t_step_s: float, y0: float,
 _CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")  # the order of Setpoint.mask / Setpoint.target (scenarios)
 _TIME_EPS_S = 1e-9  # setpoint times vs sample times: the reference generator starts a target at ceil(t/dt − 1e-9)
 _REST_TOL = 1e-9  # SI: a reference closer than this to its final value in a phase is "at rest"
-_CONTACT = re.compile(r"at t = (?P<t>[-+0-9.eE]+) s: touched the enclosure \((?P<axis>[^)]+)\)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -295,7 +298,7 @@ def phase_metrics(frame: pd.DataFrame, phases: list[Phase], *, settle_band: Sett
     return out
 
 
-def run_metrics(frame: pd.DataFrame, scenario, *, failure: str | None = None,
+def run_metrics(frame: pd.DataFrame, scenario, *, failure: Failure | None = None,
                 settle_band: SettleBand | None = None) -> dict:
     """Return the whole-run metrics block of ``metrics.json``, JSON-safe (None where a value is undefined).
 
@@ -334,19 +337,16 @@ def run_metrics(frame: pd.DataFrame, scenario, *, failure: str | None = None,
     return json_safe(doc)
 
 
-def first_contact(failure: str | None) -> dict[str, float | str] | None:
-    """Return ``{"time_s", "axis"}`` of an enclosure contact from a run's failure message, else None.
+def first_contact(failure: Failure | None) -> dict[str, float | str] | None:
+    """Return ``{"time_s", "axis"}`` of a run's enclosure contact (axis ``x+, x-, y+, y-, z``), else None.
 
-    Parses the multibody loop's ``"failed at t = 17.66 s: touched the enclosure (x+)"`` (axis ``x+, x-, y+, y-,
-    z``); any other failure (divergence, silent sensors) or None gives None. The time has the message's 0.01 s
-    resolution.
+    Read from the :class:`~twisttilt.models.signals.Failure`'s fields; any other failure (divergence, silent
+    sensors) or None gives None. The time is rounded to the 0.01 s of the failure's message, as metrics.json has
+    always reported it.
     """
-    if not failure:
+    if failure is None or failure.kind is not FailureKind.ENCLOSURE_CONTACT:
         return None
-    m = _CONTACT.search(failure)
-    if m is None:
-        return None
-    return {"time_s": float(m["t"]), "axis": m["axis"]}
+    return {"time_s": float(f"{failure.t_s:.2f}"), "axis": failure.detail}
 
 
 def json_safe(obj):

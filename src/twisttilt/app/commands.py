@@ -19,6 +19,7 @@ from twisttilt.files import write_atomic
 from twisttilt.models.effects import Effects
 from twisttilt.scenarios import builtin_scenarios, load_scenario
 from twisttilt.sim.bench import fly_bench
+from twisttilt.sim.logschema import LogSchema
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import load_vehicle
 
@@ -61,12 +62,12 @@ def metrics_document(result: RunResult) -> dict:
         "controller": str(result.config.scheme),
         "fidelity": str(result.config.fidelity),
         "completed": result.completed,
-        "failure": result.failure,
+        "failure": result.failure_message,
     }
     if result.scenario.kind == "single-arm":
         return head | joint_tracking_metrics(frame)
     doc = head | run_metrics(frame, result.scenario, failure=result.failure)
-    if "prop_charge_As_1" in frame.columns:
+    if LogSchema.extra_column("prop_charge_As", 1) in frame.columns:
         doc["charge"] = charge_table(frame).to_dict()
     return json_safe(doc)
 
@@ -141,7 +142,7 @@ def run_fly(
         "wall_time_s": wall,
         "simulated_s": float(frame["time_s"].iloc[-1]) if len(frame) else 0.0,
         "completed": result.completed,
-        "failure": result.failure,
+        "failure": result.failure_message,
     }
     write_atomic(out_dir / "run.json", json.dumps(run_doc, indent=2) + "\n")
     return FlyOutcome(out_dir=out_dir, metrics=metrics, result=result, wall_s=wall)
@@ -164,7 +165,7 @@ def list_scenarios() -> list[tuple[str, str]]:
 
 def charge_section(frames) -> str | None:
     """Return the Table 6.1-style charge comparison of the schemes' logs (Markdown), or None on the design model."""
-    if not all("prop_charge_As_1" in f.columns for f in frames.values()):
+    if not all(LogSchema.extra_column("prop_charge_As", 1) in f.columns for f in frames.values()):
         return None
     return compare_charge_tables({label: charge_table(f) for label, f in frames.items()})
 

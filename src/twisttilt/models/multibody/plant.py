@@ -17,6 +17,7 @@ its own, then handed to the batch with ``Batch.set_models`` (see :class:`Multibo
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
@@ -39,7 +40,7 @@ from twisttilt.models.multibody.builder import (
     pose_sensor_suite,
 )
 from twisttilt.models.sensors import NormalBlocks, SensorParams, fuse, initial_sensor_state, sensor_step
-from twisttilt.models.signals import Command, Measurement
+from twisttilt.models.signals import Command, Failure, FailureKind, Measurement
 from twisttilt.models.wrench import wrench_matrix
 from twisttilt.rotations import QUAT_TO_MAT, euler_zyx2mat, mat2quat_wxyz, quat_wxyz2mat
 from twisttilt.vehicle.params import JointLoopGains, Vehicle
@@ -123,6 +124,8 @@ def _same_structure(a: ModelIndex, b: ModelIndex) -> bool:
 
 class MultibodyPlant:
     """``n`` multibody vehicles with their low-level loops and sensors, stepped together; ``(n, …)`` arrays.
+
+    A :class:`~twisttilt.models.plant.Plant`: the loop drives it through observe → actuate → advance.
 
     Each vehicle has its own plant (``vehicles[i]``: mass properties, motors, rotor coefficients, supply; all
     with one structure), start pose ``initial_poses[i]`` ``(6,)`` (position m, ZYX Euler rad), noise stream
@@ -304,7 +307,7 @@ class MultibodyPlant:
         self.supply_charge_As = np.zeros(n)
         self._low_level_tables()
         self.time_s = 0.0
-        self.failures: list[str | None] = [None] * n
+        self.failures: list[Failure | None] = [None] * n
         self.alive = np.ones(n, dtype=bool)  # vehicles still stepped (a failed one is frozen by its owner)
 
     def _sensors(self, seeds: Sequence[int], noise_scale: np.ndarray) -> None:
@@ -423,8 +426,8 @@ class MultibodyPlant:
         if self._truth_now is not None:
             return self._truth_now
         if self._free is None:
-            z = np.zeros((self.n, 3))
-            p, v, q, w = z, z.copy(), np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy(), z.copy()
+            self._truth_now = self._fixed_base_truth
+            return self._truth_now
         else:
             g = self.batch.state[:, self._free]
             # MuJoCo keeps the free joint's quaternion unit to rounding; normalised with w ≥ 0 it is what
@@ -436,8 +439,13 @@ class MultibodyPlant:
             R = (outer.reshape(self.n, 1, 16) @ QUAT_TO_MAT).reshape(self.n, 3, 3)
             self._truth_now = (p, v, q, w, R)
             return self._truth_now
-        self._truth_now = (p, v, q, w, quat_wxyz2mat(q[:, None])[:, 0])
-        return self._truth_now
+
+    @functools.cached_property
+    def _fixed_base_truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The truth of a model without a free joint (the single-arm bench): B at rest at W, once for the run."""
+        z = np.zeros((self.n, 3))
+        q = np.broadcast_to([1.0, 0.0, 0.0, 0.0], (self.n, 4)).copy()
+        return z, z.copy(), q, z.copy(), quat_wxyz2mat(q[:, None])[:, 0]
 
     def _truth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the true (p_WB m, v_WB m/s, R_WB, w_B rad/s) of every vehicle, ``(n, …)``."""
@@ -454,14 +462,26 @@ class MultibodyPlant:
         if stale.any():
             for i in np.flatnonzero(stale):
                 if self.failures[i] is None:
-                    self.failures[i] = (f"failed at t = {self.time_s:.2f} s: both pose sensors silent for "
-                                        f"{int(info.stale_ticks[i])} ticks")
+                    self.failures[i] = Failure(self.time_s, FailureKind.SENSORS_SILENT,
+                                               value=int(info.stale_ticks[i]), limit=MAX_STALE_TICKS)
         self.last_measurement = meas
         return meas
 
     def true_state(self) -> Measurement:
         p, v, R, w = self._truth()
         return Measurement(p, v, R, w)
+
+    def actuate(self, command: Command) -> None:
+        """Hand the commands' joint angles and rotor speeds ``(n, …)`` to the joint loops and ESCs (:class:`Plant`)."""
+        self.set_references(command.joint_rad, command.omega_rad_s)
+
+    def failure(self) -> tuple[Failure | None, ...]:
+        """Return why each vehicle cannot go on (enclosure contact, silent sensors, MuJoCo warning or error)."""
+        return tuple(self.failures)
+
+    def freeze(self, alive: np.ndarray) -> None:
+        """Stop stepping the vehicles where ``alive`` ``(n,)`` is False; MuJoCo's batch steps only the others."""
+        self.alive[:] = alive
 
     def set_references(self, joint_rad: np.ndarray, omega_rad_s: np.ndarray) -> None:
         """Hand new joint-angle ``(n, n_arms, n_joints)`` and rotor-speed ``(n, n_arms)`` references to the loops."""
@@ -490,7 +510,7 @@ class MultibodyPlant:
             except mujoco.batch.SimulationError as e:
                 for i in e.ids:
                     if self.failures[i] is None:
-                        self.failures[i] = f"failed at t = {self.time_s:.2f} s: MuJoCo error {self.batch.error(i)}"
+                        self.failures[i] = Failure(self.time_s, FailureKind.MUJOCO_ERROR, str(self.batch.error(i)))
                 self.alive[e.ids] = False
                 ids = self.alive
             done += self.physics_per_low
@@ -533,10 +553,9 @@ class MultibodyPlant:
                 continue
             if warned[i]:
                 name = mujoco.mjtWarning(int(np.argmax(number[i, :_N_WARNINGS] > 0))).name
-                self.failures[i] = f"failed at t = {self.time_s:.2f} s: MuJoCo warning {name}"
+                self.failures[i] = Failure(self.time_s, FailureKind.MUJOCO_WARNING, name)
             elif side is not None and side[i] >= 0:
-                self.failures[i] = (f"failed at t = {self.time_s:.2f} s: touched the enclosure "
-                                    f"({ENCLOSURE_LABELS[side[i]]})")
+                self.failures[i] = Failure(self.time_s, FailureKind.ENCLOSURE_CONTACT, ENCLOSURE_LABELS[side[i]])
 
     def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Return (joint angles ``(n, n_arms, n_joints)`` rad, rotor speeds ``(n, n_arms)`` rad/s) reached."""
@@ -568,29 +587,12 @@ class MultibodyPlant:
         }
 
 
-def log_columns(arrays: dict[str, np.ndarray], arms, i: int = 0) -> dict[str, np.ndarray | float]:
-    """Return vehicle i's extra signals of :meth:`MultibodyPlant.log_arrays` under the multibody log's names.
-
-    The vehicle axis is the first: one tick's ``(n, …)`` arrays give scalars, a history's ``(n, K, …)`` columns.
-    """
-    out: dict[str, np.ndarray | float] = {}
-    jc, jv = arrays["joint_current_A"][i], arrays["joint_volts_V"][i]
-    for a, arm in enumerate(arms):
-        for j, joint in enumerate(arm.joints):
-            out[f"{joint.name}_current_A_{a + 1}"] = jc[..., a, j]
-            out[f"{joint.name}_volts_V_{a + 1}"] = jv[..., a, j]
-        out[f"prop_current_A_{a + 1}"] = arrays["prop_current_A"][i][..., a]
-        out[f"prop_charge_As_{a + 1}"] = arrays["prop_charge_As"][i][..., a]
-        out[f"esc_duty_{a + 1}"] = arrays["esc_duty"][i][..., a]
-    out["supply_V"] = arrays["supply_V"][i]
-    out["supply_charge_As"] = arrays["supply_charge_As"][i]
-    return out
 
 
 class MultibodyBackend:
-    """The multibody plant of one run with its low-level loops: the ``n = 1`` :class:`MultibodyPlant`.
-
-    Same four calls as the design backend, on single-vehicle shapes.
+    """One multibody vehicle with its low-level loops on single-vehicle shapes: the ``n = 1`` :class:`MultibodyPlant`
+    (``plant``), for set-ups driven by hand (the single-arm bench, sysid's friction runs). Flights go through the
+    loop, which drives the :class:`MultibodyPlant` itself; its extra signals are ``plant.log_arrays()``.
     """
 
     def __init__(
@@ -612,7 +614,6 @@ class MultibodyBackend:
         # Writable views of the vehicle's state rows, for set-ups that poke the state (the bench spins up).
         self.data = SimpleNamespace(qpos=pl.qpos[0], qvel=pl.qvel[0], ctrl=pl.ctrl[0])
         self.omega_state = pl.omega_state[0]
-        self._log_order: tuple[tuple[str, ...], np.ndarray] | None = None
 
     @property
     def time_s(self) -> float:
@@ -644,7 +645,7 @@ class MultibodyBackend:
         """Return the ``(n_arms,)`` rotor speeds in rad/s."""
         return self.plant.rotor_speeds()[0]
 
-    def failure(self) -> str | None:
+    def failure(self) -> Failure | None:
         """Return why the plant cannot go on (enclosure contact, silent sensors, MuJoCo warning), or None."""
         return self.plant.failures[0]
 
@@ -660,28 +661,3 @@ class MultibodyBackend:
             return self.plant.applied_wrench_B()[0]
         return self.plant.applied_wrench_B(np.asarray(joint_rad)[..., None, :, :],
                                            np.asarray(omega_rad_s)[..., None, :])[..., 0, :]
-
-    def log_names(self) -> tuple[str, ...]:
-        """Return the names of the extra per-tick signals (currents, supply, charge), in :meth:`log_values` order."""
-        if self._log_order is None:
-            # Name each entry once through log_columns (flat positions as values): then a tick is one
-            # concatenate and one gather, not forty scalar indexings.
-            arrays = self.plant.log_arrays()
-            sizes = np.cumsum([0] + [a.size for a in arrays.values()])
-            marks = {k: np.arange(sizes[j], sizes[j + 1]).reshape(a.shape)
-                     for j, (k, a) in enumerate(arrays.items())}
-            cols = log_columns(marks, self.arms)
-            self._log_order = (tuple(cols), np.array([int(v) for v in cols.values()]))
-        return self._log_order[0]
-
-    def log_values(self, out: np.ndarray) -> None:
-        """Write this tick's extra signals into ``out`` ``(len(log_names()),)``, in :meth:`log_names` order."""
-        self.log_names()
-        flat = np.concatenate([a.ravel() for a in self.plant.log_arrays().values()])
-        flat.take(self._log_order[1], out=out)
-
-    def log_signals(self) -> dict[str, float]:
-        """Return the extra per-tick signals of the multibody plant (currents, supply, charge) by name."""
-        values = np.empty(len(self.log_names()))
-        self.log_values(values)
-        return dict(zip(self.log_names(), values.tolist(), strict=True))
