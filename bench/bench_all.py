@@ -56,18 +56,27 @@ def _interleaved(fns: dict[str, object], repeats: int, results: dict | None = No
     return {k: statistics.median(v) for k, v in walls.items()}
 
 
-def _packages(with_baseline: bool) -> tuple[dict[str, str], list[str]]:
+def _packages(with_baseline: bool, rev: str = BASELINE_REV) -> tuple[dict[str, str], list[str]]:
     pkgs, notes = {"now": "twisttilt"}, []
     if with_baseline:
-        base, note = load_baseline()
+        base, note = load_baseline(rev)
         notes.append(note)
         if base is not None:
             pkgs["baseline"] = "twisttilt_base"
     return pkgs, notes
 
 
+# Modules that moved in the layout of issue 11: a baseline from before it has them under their old names.
+_OLD_NAMES = {"control.allocation": "allocation"}
+
+
 def _mod(pkg: str, name: str):
-    return importlib.import_module(f"{pkg}.{name}" if name else pkg)
+    try:
+        return importlib.import_module(f"{pkg}.{name}" if name else pkg)
+    except ModuleNotFoundError:
+        if name not in _OLD_NAMES:
+            raise
+        return importlib.import_module(f"{pkg}.{_OLD_NAMES[name]}")
 
 
 def design_single(pkgs: dict[str, str], repeats: int, sim_s: float) -> list[dict]:
@@ -132,7 +141,7 @@ def allocation_rates(pkgs: dict[str, str], repeats: int, n_batch: int = 1024) ->
         for label, U, calls in (("one vehicle per call", U1, 2000), (f"({n_batch},) batch per call", UB, 20)):
             fns = {}
             for tag, pkg in pkgs.items():
-                alloc, schemes = _mod(pkg, "allocation"), _mod(pkg, "control.schemes")
+                alloc, schemes = _mod(pkg, "control.allocation"), _mod(pkg, "control.schemes")
                 model = schemes.controller_params(_mod(pkg, "").load_vehicle(), scheme=scheme).allocation
                 fn = alloc.allocate_12 if scheme == "12-input" else alloc.allocate_6
                 prev = np.zeros((*U.shape[:-1], model.n_arms, 2))
@@ -257,6 +266,8 @@ def main() -> None:
     ap.add_argument("--mb-duration", type=float, default=2.0, help="simulated s of each multibody batch run")
     ap.add_argument("--threads", type=int, default=2, help="MuJoCo thread pool of the multibody batch")
     ap.add_argument("--no-baseline", action="store_true", help=f"skip the baseline (commit {BASELINE_REV})")
+    ap.add_argument("--baseline", default=BASELINE_REV, metavar="REV",
+                    help=f"the commit to time beside this code (default {BASELINE_REV}, before the design speed-up)")
     ap.add_argument("--no-multibody", action="store_true", help="skip the multibody rows")
     ap.add_argument("--no-rotorpy", action="store_true", help="skip RotorPy")
     ap.add_argument("--quick", action="store_true", help="1 repeat, 10 s single runs, 2 s batches (a smoke run)")
@@ -267,7 +278,7 @@ def main() -> None:
     mb_s = 0.5 if args.quick else args.mb_duration
     ns = (1, 64, 1024)
 
-    pkgs, notes = _packages(not args.no_baseline)
+    pkgs, notes = _packages(not args.no_baseline, args.baseline)
     t_start = time.perf_counter()
     rows = design_single(pkgs, repeats, single_s)
     batch_rows = design_batch(pkgs, repeats, batch_s, ns)
@@ -304,7 +315,7 @@ def main() -> None:
             "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "machine": {"node": platform.node(), "cpus": os.cpu_count(), "python": platform.python_version(),
                         "numpy": np.__version__},
-            "repeats": repeats, "baseline_rev": None if args.no_baseline else BASELINE_REV,
+            "repeats": repeats, "baseline_rev": None if args.no_baseline else args.baseline,
             "rows": rows, "notes": notes,
         })
 

@@ -10,14 +10,16 @@ import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
-# What each example must print (a run that completes but says nothing useful is a failure too).
+# What each example must print (a run that completes but says nothing useful is a failure too), and its
+# arguments besides the output folder.
 EXPECTED = {
     "fly_and_plot.py": "completed: True",
     "custom_scenario.py": "6-input: completed True",
     "custom_vehicle.py": "heavy-quad: total mass 6.188 kg",
     "batch.py": "64/64 completed",
-    "own_controller.py": "completed",
+    "own_controller.py": "design: completed=True",
 }
+ARGS = {"own_controller.py": ["design"]}
 
 
 def test_every_example_is_checked():
@@ -28,7 +30,8 @@ def test_every_example_is_checked():
 def test_example_runs(name: str, tmp_path: Path):
     if not (EXAMPLES / name).exists():
         pytest.fail(f"examples/{name} is missing")
-    done = subprocess.run([sys.executable, str(EXAMPLES / name), str(tmp_path)], capture_output=True, text=True,
+    args = ARGS.get(name, [str(tmp_path)])
+    done = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True, text=True,
                           timeout=600, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     assert EXPECTED[name] in done.stdout

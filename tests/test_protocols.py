@@ -135,8 +135,3 @@ def test_the_bench_log_is_named_by_the_schema(vehicle):
     assert schema.arms == (1,)
     assert list(schema.bench_columns()) == cols
     assert schema.joint_column(1, schema.joints(1)[0], ref=True) in cols
-
-
-def test_the_example_script_runs(capsys):
-    _example("own_controller").main("design")
-    assert "design: completed=True" in capsys.readouterr().out
