@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,8 +19,13 @@ demo: $(STAMP)
 	$(BIN)/twisttilt compare --scenario composite-40s --out runs/demo-compare
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff check src tests bench examples
 	$(BIN)/python -m pytest
+
+# The inner loop: every tier but the tests marked slow (about a third of the time).
+test-fast: $(STAMP)
+	$(BIN)/ruff check src tests bench examples
+	$(BIN)/python -m pytest -m 'not slow'
 
 bench: $(STAMP)
 	PYTHON=$(PYTHON) sh bench/setup_rotorpy.sh || echo "bench: RotorPy's environment could not be made; its rows are skipped"

@@ -123,6 +123,7 @@ def test_experiment_moves_slowly_and_fast_in_both_directions(vehicle):
 # ------------------------------------------------------------------------------------------------- the fit
 
 
+@pytest.mark.slow
 def test_fit_recovers_the_true_friction_at_noise_1(fits, truth, vehicle):
     res = fits[1.0]
     assert [p.name for p in res] == [f"motors.joint-gearmotor.{k}" for k in fr.FRICTION_KEYS]

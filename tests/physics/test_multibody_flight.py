@@ -26,6 +26,7 @@ def test_effects_switches_and_the_ideal_servo_bandwidth():
             Effects(ideal_servo_bandwidth_rad_s=bad)
 
 
+@pytest.mark.slow
 def test_ideal_multibody_follows_the_design_model(vehicle):
     """Ideal actuators, ideal sensors, no MyRIO offset, no platform: the first 10 s of composite-40s.
 
@@ -59,6 +60,7 @@ def _light_moving_parts(vehicle, k):
     return dc.replace(vehicle, arms=arms, body=dc.replace(vehicle.body, mass_kg=vehicle.body.mass_kg + moved))
 
 
+@pytest.mark.slow
 def test_ideal_multibody_converges_to_the_design_model_under_its_assumptions(vehicle):
     """Parity within 1 mm and 0.05°, once the multibody model makes the design model's two idealisations.
 
@@ -88,6 +90,7 @@ def test_ideal_multibody_converges_to_the_design_model_under_its_assumptions(veh
     assert 0.4 < p2 / p1 < 0.65 and 0.4 < a2 / a1 < 0.65, gaps
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["hover", "composite-40s"])
 def test_six_input_flies_with_every_effect_on(vehicle, scenario):
     r = fly(vehicle, load_scenario(scenario), RunConfig(fidelity="multibody", scheme="6-input", seed=1))
@@ -106,6 +109,7 @@ def test_six_input_flies_with_every_effect_on(vehicle, scenario):
     assert 1e-4 < np.abs(f["x_meas_m"] - f["x_m"]).mean() < 5e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["hover", "composite-40s"])
 def test_twelve_input_flies_with_every_effect_on(vehicle, scenario):
     """The 12-input scheme yaws through α: it flies only because the α loop (Table 5.2 read per degree, see
@@ -194,6 +198,7 @@ def test_alpha_step_deflects_beta_more_than_beta_step_deflects_alpha(bench_defle
     [("6-input", Effects()), ("12-input", dc.replace(Effects(), encoder_quantization=False))],
     ids=["6-input-every-effect", "12-input-no-quantization"],
 )
+@pytest.mark.slow
 def test_halving_the_physics_step_changes_composite_by_less_than_1mm_and_0p1deg(vehicle, scheme, effects):
     """Same seed, 1 ms vs 0.5 ms. The 6-input run has every effect on (0.25 mm, 0.017°).
 
@@ -212,6 +217,7 @@ def test_halving_the_physics_step_changes_composite_by_less_than_1mm_and_0p1deg(
     assert np.degrees(np.abs(f1[ATT].to_numpy() - f2[ATT].to_numpy()).max()) < 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scheme", ["6-input", "12-input"])
 def test_implicitfast_at_1ms_flies_composite_like_rk4_at_half_the_step(vehicle, scheme):
     """``RunConfig(integrator="implicitfast")`` (3.4× the batch throughput) against RK4 at 0.5 ms, the reference.

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "twisttilt"
+SRC = Path(__file__).resolve().parents[2] / "src" / "twisttilt"
 
 # Bottom to top: a module may import from its own layer and the ones before it, never from a later one.
 LAYERS: tuple[tuple[str, ...], ...] = (

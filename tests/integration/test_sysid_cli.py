@@ -27,6 +27,7 @@ def round_trip(tmp_path_factory):
     return bench, out, report, printed.getvalue()
 
 
+@pytest.mark.slow
 def test_synth_writes_truth_and_every_bench_file(round_trip):
     bench, *_ = round_trip
     names = {p.name for p in bench.iterdir()}

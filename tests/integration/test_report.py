@@ -274,6 +274,7 @@ def test_compare_writes_runs_and_a_report_whose_tables_are_the_runs_metrics(two_
     assert summary["metrics"] == outcome.metrics and summary["seeds"] == 2
 
 
+@pytest.mark.slow
 def test_multibody_seeds_give_a_spread_and_the_charge_section_is_plugged_in(tmp_path, short_toml):
     def charge(frames):
         rows = [f"| {s} | " + " | ".join(f"{f[f'prop_charge_As_{i}'].iloc[-1]:.2f}" for i in range(1, 5)) + " |"
@@ -314,6 +315,7 @@ def test_failed_runs_are_shown_first_and_their_cells_marked(tmp_path):
     assert "## ⚠ FAILED RUNS (2 of 2)" in md and md.index("FAILED RUNS") < md.index("## Figures")
 
 
+@pytest.mark.slow
 def test_experiments_writes_an_index_linking_every_report(tmp_path):
     scens = []
     for name, x in (("alpha", 0.05), ("beta", -0.05)):

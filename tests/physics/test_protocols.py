@@ -21,7 +21,7 @@ from twisttilt.sim.bench import fly_bench
 from twisttilt.sim.logschema import Column, LogSchema
 from twisttilt.sim.loop import RunConfig, fly, scheme_controller
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 MB_SHORT_S = 3.0  # multibody: long enough for lift-off and the first set-points
 
 

@@ -50,6 +50,7 @@ def test_the_cost_is_rms_position_cm_plus_rms_attitude_deg_and_failure_is_penali
     assert tracking_cost(row | {"completed": False}) == FAILURE_COST
 
 
+@pytest.mark.slow
 def test_a_study_starts_at_table_5_1_is_reproducible_and_does_not_depend_on_the_workers(vehicle, scen, tmp_path):
     kw = dict(controller="6-input", trials=5, scenario=scen, duration_s=None, seeds=2, fidelity="design",
               vehicle=vehicle, batch=2, root_seed=4)

@@ -79,6 +79,7 @@ def test_bad_vehicle_file_gives_one_line(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_diverging_run_exits_1_and_still_writes(tmp_path):
     scen = tmp_path / "shove.toml"
     scen.write_text(SHORT.replace("duration_s = 3.0", "duration_s = 5.0")
@@ -148,6 +149,7 @@ def test_bad_compare_options_give_one_line(tmp_path, args, expect):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_fly_takes_the_integrator_and_records_it(tmp_path):
     out = tmp_path / "run"
     assert main(["fly", "--scenario", "hover", "--integrator", "implicitfast", "--out", str(out)]) == 0

@@ -68,6 +68,7 @@ def test_the_first_runs_of_a_larger_sweep_are_the_smaller_sweep(vehicle, short):
     _same(sweep_table(task, 3), sweep_table(task, 5).iloc[:3])
 
 
+@pytest.mark.slow
 def test_two_worker_dask_cluster_gives_the_serial_table_bit_for_bit(vehicle, short):
     design = _task(vehicle, short(2.0))
     multibody = _task(vehicle, short(0.5), fidelity="multibody",

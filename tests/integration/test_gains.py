@@ -124,6 +124,7 @@ def test_gains_from_a_file_give_the_ramp_lag_their_second_order_loop_implies(veh
     assert lag["table"][0] < 0.8 * lag["file"][0]
 
 
+@pytest.mark.slow
 def test_fly_gains_is_recorded_and_a_file_for_the_other_scheme_exits_2(tmp_path, capsys):
     scen = tmp_path / "step.toml"
     scen.write_text(STEP.replace("duration_s = 8.0", "duration_s = 2.0"))
@@ -141,6 +142,7 @@ def test_fly_gains_is_recorded_and_a_file_for_the_other_scheme_exits_2(tmp_path,
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_compare_flies_each_scheme_at_its_own_gains_and_says_so(tmp_path, capsys):
     scen = tmp_path / "step.toml"
     scen.write_text(STEP.replace("duration_s = 8.0", "duration_s = 3.0"))

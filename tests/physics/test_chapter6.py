@@ -55,6 +55,7 @@ def test_every_flight_scenario_flies_the_design_model_with_both_schemes(vehicle,
         assert r.completed, (name, scheme, r.failure)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["yaw", "roll", "pitch", "rpy", "xy-disturbance", "pure-yaw"])
 @pytest.mark.parametrize("scheme", ["12-input", "6-input"])
 def test_chapter6_scenarios_fly_the_multibody_model_with_every_effect_on(vehicle, name, scheme):
