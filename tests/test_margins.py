@@ -214,3 +214,28 @@ def test_multibody_120s_hover_yaw_grows_at_the_predicted_rate(vehicle):
     measured = envelope_growth(log.time_s.values, log.yaw_rad.values, start_s=30.0, window_s=10.0).rate_1_s
     assert predicted > 0.02
     assert measured == pytest.approx(predicted, rel=0.25)
+
+
+def test_margins_command_prints_the_table_and_writes_json_and_figure(tmp_path, capsys):
+    import json
+
+    from twisttilt.app.cli import main
+
+    assert main(["margins", "--controller", "6-input", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "6-input   yaw" in printed and "12-input" not in printed.split("\n")[1]
+    doc = json.loads((tmp_path / "margins.json").read_text())
+    assert [a["axis"] for a in doc["axes"]] == list(AXES) and doc["latency_ticks"] == 2
+    yaw = doc["axes"][-1]
+    assert yaw["growth_rate_1_s"] < 0 and yaw["phase_margin_deg"] > 10
+    png = (tmp_path / "loops.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+def test_margins_command_rejects_a_bad_gain_file(tmp_path, capsys):
+    from twisttilt.app.cli import main
+
+    bad = tmp_path / "g.toml"
+    bad.write_text('schema = 1\ncontroller = "12-input"\n[position]\nkp = [1.0, 2.0]\n')
+    assert main(["margins", "--gains", str(bad)]) == 2
+    assert "g.toml" in capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""Command line: ``twisttilt fly``, ``compare``, ``experiments``, ``sweep``, ``tune``, ``sysid``, ``scenarios``.
+"""Command line: ``twisttilt fly``, ``compare``, ``experiments``, ``sweep``, ``tune``, ``margins``, ``sysid``,
+``scenarios``.
 
 Parsing and printing only. Building the parser imports no physics engine, plotting, study or table library
 (``twisttilt --help`` answers at once); each command imports what it needs when it runs.
@@ -157,6 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
 
+    mar = sub.add_parser("margins", help="loop analysis about hover: margins, crossover, closed-loop poles per axis")
+    mar.add_argument("--controller", default="both", choices=[*SCHEMES, "both"])
+    mar.add_argument("--gains", type=Path, default=None, metavar="FILE", help="gain file; default: Table 5.1")
+    mar.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
+    mar.add_argument("--out", type=Path, default=None, help="folder for margins.json and loops.png (default: print only)")
+
     sysid = sub.add_parser("sysid", help="system identification from bench data (section 4.2)")
     ssub = sysid.add_subparsers(dest="sysid_command", required=True, parser_class=_Parser)
     syn = ssub.add_parser("synth", help="write a synthetic bench set from a known true vehicle (truth.toml)")
@@ -219,6 +226,16 @@ def _run(args: argparse.Namespace, command: str) -> int:
 
         for name, description in list_scenarios():
             print(f"{name:<16} {description}")
+        return EXIT_OK
+    if args.command == "margins":
+        from twisttilt.app.commands import run_margins
+
+        mo = run_margins(controller=args.controller, gains=args.gains, out=args.out, vehicle=args.vehicle)
+        print(mo.table)
+        print("GM: gain margin (increase), PM: phase margin at the crossover wc; growth: real part of the dominant "
+              "closed-loop pole (> 0 grows), w_d its frequency, zeta_d its damping, zeta_min the least damped pole")
+        for p in mo.files:
+            print(f"wrote {p}")
         return EXIT_OK
     if args.command == "sysid":
         from twisttilt.app.commands import sysid_fit, sysid_fit_summary, sysid_synth

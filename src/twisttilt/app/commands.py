@@ -157,6 +157,49 @@ def summary_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
+@dataclass(frozen=True, slots=True)
+class MarginsOutcome:
+    """What ``twisttilt margins`` computed: the rows (:class:`twisttilt.control.margins.AxisMargins`), the printed
+    table and the files written (margins.json, loops.png; none without ``out``)."""
+
+    rows: tuple
+    table: str
+    files: tuple[Path, ...]
+
+
+def run_margins(*, controller: str = "both", gains: str | Path | None = None, out: Path | None = None,
+                vehicle: str = "twist-tilt-quad") -> MarginsOutcome:
+    """Linearise every axis of ``controller`` (12-input, 6-input or both) about hover with ``gains`` (a gain file;
+    Table 5.1 when None, for each scheme) on ``vehicle``'s actuators and sensor latency; with ``out`` write
+    ``margins.json`` and the Bode/Nyquist figure ``loops.png`` there."""
+    from twisttilt.control.margins import format_table, margins_table
+
+    if controller not in ("both", *(s.value for s in Scheme)):
+        raise InputError(f"--controller must be 12-input, 6-input or both, got {controller!r}")
+    schemes = tuple(Scheme) if controller == "both" else (Scheme(controller),)
+    v = load_vehicle(vehicle)
+    gain_file = load_gains(gains) if gains is not None else None
+    rows = margins_table(v, schemes=schemes, gains=gain_file.gains if gain_file else None)
+    table = format_table(rows)
+    files: tuple[Path, ...] = ()
+    if out is not None:
+        from twisttilt.analysis.loop_plots import save_loop_figure
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "vehicle": v.name, "gains": str(gains) if gains is not None else "dissertation Table 5.1",
+            "latency_ticks": rows[0].loop.latency_ticks, "control_dt_s": rows[0].loop.dt_s,
+            "axes": [r.as_dict() for r in rows],
+        }
+        json_path = out / "margins.json"
+        write_atomic(json_path, (json.dumps(json_safe(doc), indent=2) + "\n").encode())
+        src = "Table 5.1" if gains is None else Path(gains).name
+        png = save_loop_figure(rows, out / "loops.png", title=f"Loop analysis about hover ({v.name}, {src})")
+        files = (json_path, png)
+    return MarginsOutcome(rows=rows, table=table, files=files)
+
+
 def list_scenarios() -> list[tuple[str, str]]:
     """Return (name, description) of every built-in scenario."""
     return [(n, load_scenario(n).description) for n in builtin_scenarios()]
