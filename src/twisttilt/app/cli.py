@@ -162,7 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     mar.add_argument("--controller", default="both", choices=[*SCHEMES, "both"])
     mar.add_argument("--gains", type=Path, default=None, metavar="FILE", help="gain file; default: Table 5.1")
     mar.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
-    mar.add_argument("--out", type=Path, default=None, help="folder for margins.json and loops.png (default: print only)")
+    mar.add_argument("--out", type=Path, default=None,
+                     help="folder for margins.json and loops.png (default: print only)")
 
     sysid = sub.add_parser("sysid", help="system identification from bench data (section 4.2)")
     ssub = sysid.add_subparsers(dest="sysid_command", required=True, parser_class=_Parser)
