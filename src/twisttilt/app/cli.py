@@ -234,7 +234,8 @@ def _run(args: argparse.Namespace, command: str) -> int:
         mo = run_margins(controller=args.controller, gains=args.gains, out=args.out, vehicle=args.vehicle)
         print(mo.table)
         print("GM: gain margin (increase), PM: phase margin at the crossover wc; growth: real part of the dominant "
-              "closed-loop pole (> 0 grows), w_d its frequency, zeta_d its damping, zeta_min the least damped pole")
+              "closed-loop pole (> 0 grows), w_d its frequency, zeta_d its damping, zeta_min the least damped pole of "
+              "the high-level loop, zeta_in of the faster inner modes (joint loops, sampling)")
         for p in mo.files:
             print(f"wrote {p}")
         return EXIT_OK

@@ -421,10 +421,12 @@ class LoopMargins:
     - ``phase_margin_deg``: the smallest over the gain crossovers (inf: none), ``crossover_rad_s`` its crossover;
     - ``poles_s``: the closed-loop poles mapped to s = ln(z)/dt (1/s); the dominant one (largest real part) gives
       ``growth_rate_1_s`` (> 0: the mode grows as e^{σt}), ``dominant_frequency_rad_s`` and ``dominant_damping``;
-      ``min_damping`` is the smallest damping ratio. Dominant and minimum are taken over the ``significant``
-      poles only (:func:`_modes`: a mode whose weight in the closed loop's step response is at least
-      :data:`SIGNIFICANT_MODE` of the largest), which drops near pole–zero cancellations such as a joint loop's
-      slow integral mode and the inner modes of joints the axis barely uses.
+      ``min_damping`` is the smallest damping ratio of the high-level loop's modes (|s| within
+      :data:`OUTER_BAND` × the crossover or the dominant pole), ``inner_min_damping`` that of the faster ones (the
+      joint loops' own modes, Table 5.2's; ringing at the sampling rate; 1 when none). Both, and the dominant
+      pole, are taken over the ``significant`` poles only (:func:`_modes`: a mode whose weight in the closed
+      loop's step response is at least :data:`SIGNIFICANT_MODE` of the largest), which drops near pole–zero
+      cancellations such as a joint loop's slow integral mode and the inner modes of joints the axis barely uses.
     """
 
     gain_margin_db: float
@@ -436,6 +438,7 @@ class LoopMargins:
     dominant_frequency_rad_s: float
     dominant_damping: float
     min_damping: float
+    inner_min_damping: float
     poles_s: np.ndarray
     significant: np.ndarray
 
@@ -447,6 +450,10 @@ class LoopMargins:
 SIGNIFICANT_MODE = 1e-2
 """A closed-loop mode counts for the dominant pole and the minimum damping when its step-response weight
 ``|residue / (1 − z)|`` is at least this fraction of the largest (see :func:`_modes`)."""
+
+
+OUTER_BAND = 10.0
+"""Closed-loop modes faster than this many times the crossover (or the dominant pole) count as inner modes."""
 
 
 def _modes(sys: ct.StateSpace) -> tuple[np.ndarray, np.ndarray]:
@@ -507,12 +514,16 @@ def loop_margins(open_loop: ct.LTI) -> LoopMargins:
     zeta = np.where(mag > 0, -s.real / np.where(mag > 0, mag, 1.0), 1.0)
     significant = weight >= SIGNIFICANT_MODE * weight.max()
     d = int(np.argmax(np.where(significant, s.real, -np.inf)))
+    band = OUTER_BAND * max(crossover if math.isfinite(crossover) else 0.0, abs(s[d]))
+    outer = significant & (mag <= band)
+    inner = significant & ~outer
     return LoopMargins(
         gain_margin_db=gain_margin, gain_reduction_margin_db=reduction, phase_margin_deg=phase_margin,
         crossover_rad_s=crossover,
         phase_crossover_rad_s=phase_crossover, growth_rate_1_s=float(s[d].real),
         dominant_frequency_rad_s=float(abs(s[d].imag)), dominant_damping=float(zeta[d]),
-        min_damping=float(zeta[significant].min()), poles_s=s, significant=significant,
+        min_damping=float(zeta[outer].min()), inner_min_damping=float(zeta[inner].min()) if inner.any() else 1.0,
+        poles_s=s, significant=significant,
     )
 
 
@@ -538,7 +549,8 @@ class AxisMargins:
             "phase_margin_deg": num(m.phase_margin_deg), "crossover_rad_s": num(m.crossover_rad_s),
             "phase_crossover_rad_s": num(m.phase_crossover_rad_s), "growth_rate_1_s": num(m.growth_rate_1_s),
             "dominant_frequency_rad_s": num(m.dominant_frequency_rad_s), "dominant_damping": num(m.dominant_damping),
-            "min_damping": num(m.min_damping), "latency_ticks": self.loop.latency_ticks,
+            "min_damping": num(m.min_damping), "inner_min_damping": num(m.inner_min_damping),
+            "latency_ticks": self.loop.latency_ticks,
         }
 
 
@@ -560,11 +572,11 @@ def margins_table(
 def format_table(rows: tuple[AxisMargins, ...]) -> str:
     """Return the margins table as fixed-width text, one line per scheme and axis."""
     head = (f"{'scheme':<9} {'axis':<6} {'GM dB':>7} {'PM deg':>7} {'wc rad/s':>9} {'growth 1/s':>11} "
-            f"{'w_d rad/s':>9} {'zeta_d':>7} {'zeta_min':>8}")
+            f"{'w_d rad/s':>9} {'zeta_d':>7} {'zeta_min':>8} {'zeta_in':>7}")
     lines = [head]
     for r in rows:
         m = r.margins
         lines.append(f"{r.scheme!s:<9} {r.axis:<6} {m.gain_margin_db:>7.1f} {m.phase_margin_deg:>7.1f} "
                      f"{m.crossover_rad_s:>9.2f} {m.growth_rate_1_s:>+11.4f} {m.dominant_frequency_rad_s:>9.2f} "
-                     f"{m.dominant_damping:>7.3f} {m.min_damping:>8.3f}")
+                     f"{m.dominant_damping:>7.3f} {m.min_damping:>8.3f} {m.inner_min_damping:>7.3f}")
     return "\n".join(lines)
