@@ -239,3 +239,20 @@ def test_margins_command_rejects_a_bad_gain_file(tmp_path, capsys):
     bad.write_text('schema = 1\ncontroller = "12-input"\n[position]\nkp = [1.0, 2.0]\n')
     assert main(["margins", "--gains", str(bad)]) == 2
     assert "g.toml" in capsys.readouterr().err
+
+
+def test_proposed_stable_gain_file_meets_the_margin_criterion_on_every_axis(vehicle):
+    """control/data/stable.toml (a proposal, not the default): ≥ 30° phase margin and ζ ≥ 0.5 on every axis of both
+    schemes by the analysis, where Table 5.1 misses both on x, y and yaw."""
+    from pathlib import Path
+
+    import twisttilt.control as control_pkg
+    from twisttilt.control.gains import load_gains
+
+    gain_file = load_gains(Path(control_pkg.__file__).parent / "data" / "stable.toml")
+    rows = margins_table(vehicle, gains=gain_file.gains)
+    assert len(rows) == 12
+    for r in rows:
+        assert r.margins.phase_margin_deg >= 30 and r.margins.min_damping >= 0.5, (str(r.scheme), r.axis)
+    table_5_1 = {(str(r.scheme), r.axis): r.margins for r in margins_table(vehicle)}
+    assert table_5_1["12-input", "yaw"].phase_margin_deg < 0 and table_5_1["6-input", "x"].min_damping < 0.5
