@@ -19,6 +19,7 @@ from twisttilt.control.laws import (
     controller_model,
     position_law,
 )
+from twisttilt.control.qp_allocation import QPAllocationModel, allocate_12_qp, qp_allocation_model
 from twisttilt.models.signals import Command, Measurement
 from twisttilt.rotations import euler_rates2body_rates, euler_zyx2mat
 from twisttilt.vehicle.params import Vehicle
@@ -74,24 +75,36 @@ class ControllerParams:
     model: ControllerModel
     allocation: AllocationModel
     dt_s: float
+    allocator: str = "pinv"  # 12-input wrench mapper: "pinv" (eq. 5.11, the default) or "qp" (qp_allocation)
+    qp: QPAllocationModel | None = None  # the constrained allocator's model, needed by allocator="qp"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scheme", Scheme(self.scheme))
         if not self.dt_s > 0:
             raise ValueError(f"controller period must be > 0 s, got {self.dt_s}")
+        if self.allocator not in ("pinv", "qp"):
+            raise ValueError(f"allocator must be 'pinv' or 'qp', got {self.allocator!r}")
+        if self.allocator == "qp" and (self.scheme is not Scheme.TWELVE_INPUT or self.qp is None):
+            raise ValueError("allocator='qp' needs the 12-input scheme and a QPAllocationModel (controller_params)")
 
 
 def controller_params(
     vehicle: Vehicle, *, scheme: Scheme | str, dt_s: float = 0.01, gains: HighLevelGains | None = None,
-    offset_masses: bool = False,
+    offset_masses: bool = False, allocator: str = "pinv",
 ) -> ControllerParams:
-    """Return the constants of a scheme for ``vehicle`` (Table 5.1 gains unless given)."""
+    """Return the constants of a scheme for ``vehicle`` (Table 5.1 gains unless given).
+
+    ``allocator="qp"`` (12-input only) selects the joint-aware constrained allocator
+    (:func:`twisttilt.control.qp_allocation.allocate_12_qp`, joint rates from the gearmotors, period ``dt_s``).
+    """
     return ControllerParams(
         scheme=Scheme(scheme),
         gains=gains or HighLevelGains.table_5_1(),
         model=controller_model(vehicle, offset_masses=offset_masses),
         allocation=allocation_model(vehicle),
         dt_s=dt_s,
+        allocator=allocator,
+        qp=qp_allocation_model(vehicle, dt_s=dt_s) if allocator == "qp" else None,
     )
 
 
@@ -124,8 +137,11 @@ def controller_step(
         gains=g.attitude, model=params.model, dt_s=params.dt_s,
     )
     U = np.concatenate([u_F, u_tau], axis=-1)
-    allocate = allocate_12 if params.scheme is Scheme.TWELVE_INPUT else allocate_6
-    res = allocate(U, memory.joint_rad, model=params.allocation, thrust_vectors=False)
+    if params.qp is not None and params.allocator == "qp":
+        res = allocate_12_qp(U, memory.joint_rad, model=params.qp, thrust_vectors=False)
+    else:
+        allocate = allocate_12 if params.scheme is Scheme.TWELVE_INPUT else allocate_6
+        res = allocate(U, memory.joint_rad, model=params.allocation, thrust_vectors=False)
     cmd = Command(
         joint_rad=res.joint_rad, omega_rad_s=res.omega_rad_s, wrench_B=U, saturated=res.saturated,
         singular=res.singular,

@@ -185,6 +185,17 @@ def gearmotor_torque(volts, omega_out_rad_s, *, motor: GearMotor) -> np.ndarray:
                 motor.back_emf_damping_N_m_s_rad)
 
 
+def gearmotor_no_load_speed(*, motor: GearMotor, volts: float | None = None) -> float:
+    """Return the output-shaft no-load speed in rad/s of ``motor`` at ``volts`` (default its rail ``supply_V``).
+
+    Steady state of eq. 4.10–4.14 with no load torque and no friction: back-EMF balances the applied voltage,
+    ``ω_nl = V / (N k_e)`` (k_e = k_t in SI). It is the fastest a joint can follow a set-point: the rate limit
+    the constrained allocator puts on each joint (:mod:`twisttilt.control.qp_allocation`).
+    """
+    v = motor.supply_V if volts is None else float(volts)
+    return v / (motor.gear_ratio * motor.torque_constant_N_m_A)
+
+
 def stribeck_smoothing_velocity(*, motor: GearMotor, inertia_kg_m2: float, dt_s: float) -> float:
     """Return a sign-smoothing velocity scale ε in rad/s for :func:`stribeck_excess_torque` that cannot chatter.
 
@@ -381,7 +392,8 @@ def supply_step(
 __all__ = [
     "DEFAULT_SUPPLY_V", "PWM_RESOLUTION", "JointLoopGains", "JointLoopState", "SupplyState",
     "bldc_current", "bldc_steady_speed", "bldc_steady_voltage", "duty_to_volts", "encoder_angle",
-    "encoder_counts", "esc_duty_for_speed", "esc_supply_current", "gearmotor_torque", "joint_loop_step",
+    "encoder_counts", "esc_duty_for_speed", "esc_supply_current", "gearmotor_no_load_speed", "gearmotor_torque",
+    "joint_loop_step",
     "propeller_speed_derivative", "propeller_spin_inertia_kg_m2", "stribeck_excess_torque",
     "stribeck_smoothing_velocity", "supply_step", "volts_to_duty",
 ]

@@ -1,0 +1,433 @@
+"""Joint-aware constrained 12-input allocation: a small QP per vehicle, solved by daqp (issue 12 item 3).
+
+The pseudo-inverse allocator (:func:`twisttilt.control.allocation.allocate_12`, eq. 5.10–5.11) picks the
+minimum-norm ``q`` with ``W q = U`` and leaves the joints and propellers to cope. ``W`` is 6×12, so the
+wrench-exact solutions form a 6-D affine set ``q = W⁺U + N z`` (``N`` an orthonormal basis of the nullspace
+of ``W``), in the spirit of Su, Yu, Gerber, Ruan & Tsao (RA-L 2021). Among them this allocator chooses one
+that the actuators can reach within one control period ``dt`` from the previous joint angles.
+
+**The QP** (one per vehicle; ``x = q / s`` with ``s`` the mean ``ω²_max``, so numbers are O(1)). Let
+``e1, e2, e3`` be the body-frame columns of ``R_BA,i Rx(α_p) Ry(β_p)`` of arm i at its previous joint
+angles ``(α_p, β_p)``: ``e3`` is the previous thrust direction, ``e1 = ∂t/∂β`` and ``∂t/∂α = −cos β_p e2``.
+Write ``a_i = e3·q_i`` (thrust along the previous direction), ``b_i = e1·q_i`` and ``c_i = e2·q_i``.
+
+* cost: ``½ Σ_i |q_i|² + ½ λ Σ_i (b_i² + c_i²)`` (divided by s²). The first term is what W⁺ minimises,
+  ``Σ ω_i⁴`` (eq. 5.10's quadratic thrust cost; the brief's Σ|q_i| = Σω² is not quadratic and is not what
+  eq. 5.11 minimises); the second, ``λ = motion_weight``, penalises the thrust leaving its previous
+  direction, i.e. joint motion weighted by thrust (``b ≈ a δβ``, ``c ≈ −a cos β_p δα``).
+* ``W q = U`` (hard; solved in ``z`` with ``q = W⁺U + N z``, a 6-variable QP with no equality rows).
+* per arm, 5 linear rows — the reachable set linearised about the previous direction:
+  ``ω²_min ≤ a ≤ ω²_max / √(1 + tb² + tc²)`` (the lateral terms keep ``|q| ≤ ω²_max``: an inner bound),
+  ``tan δβ_lo ≤ b / a ≤ tan δβ_hi`` and ``cl ≤ c / a ≤ ch``, written as ``b − tan δβ_hi a ≤ 0`` etc. Here
+  ``[δβ_lo, δβ_hi] = [−Δβ, Δβ] ∩ [β_min − β_p, β_max − β_p]`` with ``Δ = joint rate × dt`` (capped at
+  ``MAX_STEP_RAD`` for the linearisation), likewise α, and ``[cl, ch]`` is the hull of
+  ``−sin δα cos(β_p + δβ)`` over the step box (exact for α-only motion; near gimbal lock, cos β_p → 0, it
+  shrinks to the second-order ``sin Δα sin Δβ``: the thrust cannot swing sideways through α there).
+  Propellers cannot reverse (``a ≥ ω²_min ≥ 0``).
+
+The box and cone are an approximation of the true reachable set (a curved patch of the sphere, scaled by
+``[ω_min, ω_max]``): first order in Δ, about 4° per 10 ms tick on the dissertation's vehicle
+(``7.4 V / (100 · 0.010 V·s/rad) = 7.4 rad/s``, :func:`twisttilt.models.actuators.gearmotor_no_load_speed`).
+After the IK the joint step is therefore clamped onto the exact box, so the commands never move faster than
+the rate limit; ``wrench_residual`` reports what that (small) clamp costs.
+
+**Infeasible wrench** (daqp exit flag ≠ 1 in the exact problem): a second QP in ``x`` minimises
+``½ Σ_k w_k (W_k q − U_k)² / s_k² + ½ ε (|x|² + λ Σ (b² + c²))`` (``s_k`` = one full thrust
+``C_p ω²_max``, ``ε = DEGRADED_EPS``) under the same limits, with the torque rows
+divided by the arm length L (N like the force rows) and weighted ``TORQUE_PRIORITY`` (1e4) over the force
+rows: **torque before force**, so attitude is kept and the force is given up first. ``given_up`` flags the
+axes whose residual exceeds ``GIVE_UP_TOL`` (relative to ``C_p ω²_max``).
+
+``saturated`` is true when a limit shapes the answer: a limit row with a nonzero multiplier, the degraded
+solve, a joint clamped by the IK or the rate box, or ω clipped. daqp is imported on the first call (the CLI
+does not import it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from twisttilt.control.allocation import AllocationModel, AllocationResult, allocation_model
+from twisttilt.kinematics import ik_xy, thrust_vectors_B_xy
+from twisttilt.models.actuators import gearmotor_no_load_speed
+from twisttilt.vehicle.params import Vehicle
+
+MAX_STEP_RAD = 0.5
+"""Largest joint step per period used in the linearised reach (rad); the rate clamp after the IK is exact."""
+TORQUE_PRIORITY = 1e4
+"""Degraded solve: weight of the (1/L-scaled) torque rows relative to the force rows."""
+DEGRADED_EPS = 1e-4
+"""Degraded solve: weight of the thrust and motion cost relative to the wrench residual (makes H definite)."""
+GIVE_UP_TOL = 1e-3
+"""An axis is given up when its residual exceeds this fraction of ``C_p ω²_max`` (N; torque rows times 1/L)."""
+LIMIT_NAMES: tuple[str, ...] = ("thrust", "beta_low", "beta_high", "alpha_low", "alpha_high")
+"""Columns of ``active_limits``: the ω row (min or max), then the β and α step edges (rate or joint limit)."""
+UNLOADED_FRACTION = 0.02
+"""An arm whose QP thrust is below this fraction of ω²_max is steered toward the pseudo-inverse direction."""
+_ROWS = 5  # constraint rows per arm
+_CLIP_TOL = 1e-9  # relative to ω²_max: a squared speed clipped by less is not reported as saturated
+_LAM_TOL = 1e-12  # multipliers below this (normalised units) do not shape the answer
+
+
+@dataclass(frozen=True, slots=True)
+class QPAllocationModel:
+    """The constant part of the constrained 12-input allocation (:func:`qp_allocation_model`)."""
+
+    base: AllocationModel  # W, W⁺, joint limits and ω_max of the pseudo-inverse allocator
+    dt_s: float  # control period over which the joints may move
+    joint_rate_rad_s: np.ndarray  # (n, 2) largest joint speed (α, β)
+    omega_min_rad_s: np.ndarray  # (n,) slowest allowed propeller speed (0: the ESC cannot reverse)
+    motion_weight: float  # λ of the cost
+    scale_rad2_s2: float  # s = mean ω²_max: x = q / s
+    N: np.ndarray  # (12, 6) orthonormal nullspace basis of W
+    N_arm: np.ndarray  # (n, 3, 6) the same, split by arm
+    wrench_row_scale: np.ndarray  # (6,) (1, 1, 1, 1/L, 1/L, 1/L) / (C_p ω²_max): U in units of one full thrust
+    W_scaled: np.ndarray  # (6, 12) W row-scaled by wrench_row_scale, per unit x: O(1) entries
+    row_weight: np.ndarray  # (6,) degraded-solve weights (force 1, torque TORQUE_PRIORITY)
+    give_up_tol: np.ndarray  # (6,) residual thresholds of ``given_up`` in the units of U (N, N·m)
+
+    def __post_init__(self) -> None:
+        n = self.base.n_arms
+        if not self.dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {self.dt_s}")
+        if self.joint_rate_rad_s.shape != (n, 2) or not np.all(self.joint_rate_rad_s > 0):
+            raise ValueError(f"joint_rate_rad_s must be (n, 2) = ({n}, 2) and > 0, got {self.joint_rate_rad_s}")
+        if self.omega_min_rad_s.shape != (n,) or np.any(self.omega_min_rad_s < 0) or np.any(
+            self.omega_min_rad_s >= self.base.omega_max_rad_s
+        ):
+            raise ValueError("omega_min_rad_s must be (n,), ≥ 0 and below the maximum speed")
+        if not self.motion_weight >= 0:
+            raise ValueError(f"motion_weight must be ≥ 0, got {self.motion_weight}")
+
+
+def joint_rate_limits(vehicle: Vehicle) -> np.ndarray:
+    """Return the ``(n, 2)`` joint rate limits in rad/s: each joint gearmotor's no-load speed at its rail.
+
+    Raises ValueError for a joint without a gearmotor (then pass ``joint_rate_rad_s`` explicitly).
+    """
+    rates = []
+    for arm in vehicle.arms:
+        row = []
+        for j in arm.joints:
+            if j.motor is None:
+                raise ValueError(f"joint {j.name} of arm {arm.name} has no gearmotor: give joint_rate_rad_s")
+            row.append(gearmotor_no_load_speed(motor=j.motor))
+        rates.append(row)
+    return np.array(rates, dtype=float)
+
+
+def qp_allocation_model(
+    vehicle: Vehicle, *, dt_s: float, joint_rate_rad_s: np.ndarray | None = None,
+    omega_min_rad_s: float | np.ndarray = 0.0, motion_weight: float = 1.0,
+) -> QPAllocationModel:
+    """Return the :class:`QPAllocationModel` of ``vehicle`` for the control period ``dt_s`` (s).
+
+    ``joint_rate_rad_s`` ``(n, 2)`` defaults to :func:`joint_rate_limits` (gearmotor no-load speeds);
+    ``omega_min_rad_s`` (scalar or ``(n,)``) is the slowest allowed propeller speed; ``motion_weight`` is λ.
+    """
+    base = allocation_model(vehicle)
+    n = base.n_arms
+    rate = joint_rate_limits(vehicle) if joint_rate_rad_s is None else np.asarray(joint_rate_rad_s, dtype=float)
+    rate = np.broadcast_to(rate, (n, 2)).copy()
+    w_min = np.broadcast_to(np.asarray(omega_min_rad_s, dtype=float), (n,)).copy()
+    s = float(np.mean(base.omega2_max_rad2_s2))
+    _, _, Vt = np.linalg.svd(base.W)
+    N = np.ascontiguousarray(Vt[6:].T)
+    cp_max = float(np.mean(base.arms.thrust_coefficient_N_s2)) * s
+    scale = np.array([1.0, 1.0, 1.0, 1.0 / base.arm_length_m, 1.0 / base.arm_length_m, 1.0 / base.arm_length_m])
+    scale /= cp_max
+    return QPAllocationModel(
+        base=base, dt_s=float(dt_s), joint_rate_rad_s=rate, omega_min_rad_s=w_min,
+        motion_weight=float(motion_weight), scale_rad2_s2=s, N=N, N_arm=np.ascontiguousarray(N.reshape(n, 3, 6)),
+        wrench_row_scale=scale, W_scaled=base.W * scale[:, None] * s,
+        row_weight=np.array([1.0, 1.0, 1.0, TORQUE_PRIORITY, TORQUE_PRIORITY, TORQUE_PRIORITY]),
+        give_up_tol=GIVE_UP_TOL / scale,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class QPProblem:
+    """The per-vehicle QP data of :func:`allocation_qp` (rows ``m`` = flattened batch), normalised units."""
+
+    x0: np.ndarray  # (m, 12) W⁺U / s: the pseudo-inverse answer
+    H_z: np.ndarray  # (m, 6, 6) cost in z (x = x0 + N z)
+    f_z: np.ndarray  # (m, 6)
+    G: np.ndarray  # (m, 5n, 12) limit rows in x
+    lower: np.ndarray  # (m, 5n) lower bounds of G x (−inf where one-sided)
+    upper: np.ndarray  # (m, 5n)
+    S: np.ndarray  # (m, 2n, 12) lateral components (b, c) of every arm, for the motion term
+    prev_rad: np.ndarray  # (m, n, 2) previous joints clipped into the limits
+    step_low_rad: np.ndarray  # (m, n, 2) exact joint step box (rate and limits), lower edge
+    step_high_rad: np.ndarray  # (m, n, 2)
+
+
+@numba.njit(cache=True)
+def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam):
+    """Build every row's QP (module docstring); one loop over the m vehicles, no state shared between rows."""
+    m, n = prev_in.shape[0], prev_in.shape[1]
+    nv = 3 * n
+    nr = 5 * n
+    big = 1e30
+    prev = np.empty((m, n, 2))
+    step_lo = np.empty((m, n, 2))
+    step_hi = np.empty((m, n, 2))
+    x0 = np.zeros((m, nv))
+    rows = np.empty((m, n, 5, 3))
+    E = np.empty((m, n, 3, 3))
+    lower = np.empty((m, nr))
+    upper = np.empty((m, nr))
+    A_z = np.zeros((m, nr, 6))
+    lo_z = np.empty((m, nr))
+    hi_z = np.empty((m, nr))
+    H_z = np.zeros((m, 6, 6))
+    f_z = np.zeros((m, 6))
+    two_pi = 2.0 * np.pi
+    loc = np.empty((3, 3))
+    for r in range(m):
+        for i in range(nv):
+            acc = 0.0
+            for j in range(6):
+                acc += W_pinv[i, j] * U[r, j]
+            x0[r, i] = acc / s
+        SN = np.zeros((2 * n, 6))
+        Sx0 = np.zeros(2 * n)
+        for a in range(n):
+            dl = np.empty(2)
+            dh = np.empty(2)
+            for k in range(2):
+                p = min(max(prev_in[r, a, k], lower_rad[a, k]), upper_rad[a, k])
+                prev[r, a, k] = p
+                d_lo = max(-step_rad[a, k], lower_rad[a, k] - p)
+                d_hi = min(step_rad[a, k], upper_rad[a, k] - p)
+                step_lo[r, a, k] = p + d_lo
+                step_hi[r, a, k] = p + d_hi
+                dl[k] = max(d_lo, -cap_rad)
+                dh[k] = min(d_hi, cap_rad)
+            al, be = prev[r, a, 0], prev[r, a, 1]
+            sa, ca, sb, cb = np.sin(al), np.cos(al), np.sin(be), np.cos(be)
+            loc[0, 0], loc[0, 1], loc[0, 2] = cb, sa * sb, -ca * sb  # e1 = ∂t/∂β (arm frame)
+            loc[1, 0], loc[1, 1], loc[1, 2] = 0.0, ca, sa  # e2
+            loc[2, 0], loc[2, 1], loc[2, 2] = sb, -sa * cb, ca * cb  # e3 = t
+            for k in range(3):
+                for i in range(3):
+                    acc = 0.0
+                    for j in range(3):
+                        acc += R_BA[a, i, j] * loc[k, j]
+                    E[r, a, k, i] = acc
+            tb_lo, tb_hi = np.tan(dl[1]), np.tan(dh[1])
+            b_lo, b_hi = be + dl[1], be + dh[1]
+            c_lo, c_hi = np.cos(b_lo), np.cos(b_hi)
+            cmax = 1.0 if np.floor(b_hi / two_pi) >= np.ceil(b_lo / two_pi) else max(c_lo, c_hi)
+            cmin = -1.0 if np.floor((b_hi - np.pi) / two_pi) >= np.ceil((b_lo - np.pi) / two_pi) else min(c_lo, c_hi)
+            s_lo, s_hi = -np.sin(dh[0]), -np.sin(dl[0])
+            p1, p2, p3, p4 = s_lo * cmin, s_lo * cmax, s_hi * cmin, s_hi * cmax
+            tc_lo = min(min(p1, p2), min(p3, p4))
+            tc_hi = max(max(p1, p2), max(p3, p4))
+            tb = max(abs(tb_lo), abs(tb_hi))
+            tc = max(abs(tc_lo), abs(tc_hi))
+            for i in range(3):
+                rows[r, a, 0, i] = E[r, a, 2, i]
+                rows[r, a, 1, i] = E[r, a, 0, i] - tb_hi * E[r, a, 2, i]
+                rows[r, a, 2, i] = E[r, a, 0, i] - tb_lo * E[r, a, 2, i]
+                rows[r, a, 3, i] = E[r, a, 1, i] - tc_hi * E[r, a, 2, i]
+                rows[r, a, 4, i] = E[r, a, 1, i] - tc_lo * E[r, a, 2, i]
+            b = 5 * a
+            lower[r, b] = a_min[a]
+            upper[r, b] = a_max_full[a] / np.sqrt(1.0 + tb * tb + tc * tc)
+            for k in range(1, 5):
+                lower[r, b + k] = -np.inf if k % 2 == 1 else 0.0
+                upper[r, b + k] = 0.0 if k % 2 == 1 else np.inf
+            for k in range(5):
+                g0 = 0.0
+                for i in range(3):
+                    g0 += rows[r, a, k, i] * x0[r, 3 * a + i]
+                    for j in range(6):
+                        A_z[r, b + k, j] += rows[r, a, k, i] * N[3 * a + i, j]
+                lo_z[r, b + k] = max(lower[r, b + k] - g0, -big)
+                hi_z[r, b + k] = min(upper[r, b + k] - g0, big)
+            for k in range(2):
+                acc = 0.0
+                for i in range(3):
+                    acc += E[r, a, k, i] * x0[r, 3 * a + i]
+                    for j in range(6):
+                        SN[2 * a + k, j] += E[r, a, k, i] * N[3 * a + i, j]
+                Sx0[2 * a + k] = acc
+        for j in range(6):
+            for k in range(6):
+                acc = 0.0
+                for i in range(2 * n):
+                    acc += SN[i, j] * SN[i, k]
+                H_z[r, j, k] = lam * acc + (1.0 if j == k else 0.0)
+            acc = 0.0
+            for i in range(2 * n):
+                acc += SN[i, j] * Sx0[i]
+            f_z[r, j] = lam * acc
+    return prev, step_lo, step_hi, x0, rows, E, lower, upper, A_z, lo_z, hi_z, H_z, f_z
+
+
+def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel) -> tuple:
+    base = model.base
+    n = base.n_arms
+    m = U2.shape[0]
+    prev = np.zeros((m, n, 2)) if prev_joint_rad is None else np.asarray(prev_joint_rad, float).reshape(m, n, 2)
+    s = model.scale_rad2_s2
+    return _qp_rows(
+        np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
+        model.joint_rate_rad_s * model.dt_s, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
+        base.omega2_max_rad2_s2 / s, model.omega_min_rad_s**2 / s, model.motion_weight,
+    )
+
+
+def _dense(rows: np.ndarray) -> np.ndarray:
+    """Return the ``(m, k n, 3n)`` block-diagonal matrix of per-arm rows ``(m, n, k, 3)``."""
+    m, n, k, _ = rows.shape
+    G = np.zeros((m, n, k, n, 3))
+    idx = np.arange(n)
+    G[:, idx, :, idx, :] = rows.transpose(1, 0, 2, 3)
+    return G.reshape(m, k * n, 3 * n)
+
+
+def allocation_qp(U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: QPAllocationModel) -> QPProblem:
+    """Return the :class:`QPProblem` of the wrenches ``U`` ``(..., 6)`` from ``prev_joint_rad`` ``(..., n, 2)``.
+
+    See the module docstring for the rows and the cost; every batch row is one vehicle's problem.
+    """
+    U2 = np.asarray(U, dtype=float).reshape(-1, 6)
+    prev, step_lo, step_hi, x0, rows, E, lower, upper, _, _, _, H_z, f_z = _build(U2, prev_joint_rad, model)
+    return QPProblem(x0=x0, H_z=H_z, f_z=f_z, G=_dense(rows), lower=lower, upper=upper, S=_dense(E[:, :, :2]),
+                     prev_rad=prev, step_low_rad=step_lo, step_high_rad=step_hi)
+
+
+@dataclass(frozen=True, slots=True)
+class QPAllocationResult(AllocationResult):
+    """:class:`AllocationResult` of the constrained allocator plus what the solver did (batch axes ``...``)."""
+
+    q_qp_B: np.ndarray  # (..., n, 3) thrust vectors the QP chose (before IK, rate clamp and ω clip), rad²/s²
+    wrench_residual: np.ndarray  # (..., 6) W q_achieved − U of the commanded joints and speeds, N and N·m
+    solve_time_s: np.ndarray  # (...,) daqp's setup + solve time (both solves when degraded), s
+    iterations: np.ndarray  # (...,) int: daqp iterations (both solves when degraded)
+    active_limits: np.ndarray  # (..., n, 5) bool: limit rows with a nonzero multiplier, columns LIMIT_NAMES
+    rate_clamped: np.ndarray  # (..., n) bool: the IK step left the exact joint step box and was clamped onto it
+    unloaded: np.ndarray  # (..., n) bool: the QP left the arm (nearly) without thrust; it turns toward W⁺U
+    degraded: np.ndarray  # (...,) bool: W q = U was infeasible within the limits (torque before force)
+    given_up: np.ndarray  # (..., 6) bool: wrench axes (Fx, Fy, Fz, τx, τy, τz) not produced by the QP
+
+
+_DAQP: list = []  # the daqp module once imported (an import statement costs ~14 µs a call even when cached)
+
+
+def _daqp():
+    if not _DAQP:
+        import daqp  # lazy: the light entry points (twisttilt.app.cli) must not import it
+
+        _DAQP.append(daqp)
+    return _DAQP[0]
+
+
+def allocate_12_qp(
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: QPAllocationModel, thrust_vectors: bool = True
+) -> QPAllocationResult:
+    """Return the constrained 12-input :class:`QPAllocationResult` for body wrenches ``U`` ``(..., 6)``.
+
+    ``U = (u_F [N], u_τ [N·m])`` in B; ``prev_joint_rad`` ``(..., n, 2)`` (None: zeros) are the joint angles
+    commanded one period ago. One daqp solve per vehicle (module docstring) gives ``q_qp``; then per arm:
+
+    * joint target: the IK (:func:`twisttilt.kinematics.ik_xy`, nearest ``prev_joint_rad``, within the joint
+      limits) of ``q_qp,i`` — or, for an *unloaded* arm (``|q_qp,i| < UNLOADED_FRACTION ω²_max``), of the
+      pseudo-inverse thrust ``(W⁺U)_i``: an arm the QP does not use turns toward where the unconstrained
+      allocation wants it (out of a joint limit or a gimbal lock, through near-zero thrust) instead of
+      holding still;
+    * the step from ``prev_joint_rad`` clamped onto the exact rate and limit box (``rate_clamped``);
+    * ``ω² = t · q_qp,i`` (the QP thrust projected on the commanded direction t, which is ``|q_qp,i|`` when
+      unclamped), clipped to ``[ω²_min, ω²_max]``.
+
+    ``q_B`` (``thrust_vectors=True``) are the thrusts of the commanded joints and speeds, rad²/s², and
+    ``wrench_residual = W q_B − U`` whatever ``thrust_vectors``; ``singular`` is False and
+    ``phi_rad``/``theta_rad`` 0 (as :func:`allocate_12`).
+    """
+    daqp = _daqp()
+    base = model.base
+    n = base.n_arms
+    U = np.asarray(U, dtype=float)
+    batch = U.shape[:-1]
+    U2 = U.reshape(-1, 6)
+    m = U2.shape[0]
+    prev, step_lo, step_hi, x0, rows, E, lower, upper, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model)
+    s = model.scale_rad2_s2
+    sense = np.zeros(_ROWS * n, dtype=np.int32)
+    x = np.empty((m, 3 * n))
+    lam_rows = np.zeros((m, _ROWS * n))
+    solve_time = np.zeros(m)
+    iters = np.zeros(m, dtype=np.int64)
+    degraded = np.zeros(m, dtype=bool)
+    N = model.N
+    for k in range(m):
+        z, _, flag, info = daqp.solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
+        solve_time[k] = info["setup_time"] + info["solve_time"]
+        iters[k] = info["iterations"]
+        if flag == 1:
+            x[k] = x0[k] + N @ z
+            lam_rows[k] = info["lam"]
+            continue
+        degraded[k] = True
+        G = _dense(rows[k : k + 1])[0]
+        S = _dense(E[k : k + 1, :, :2])[0]
+        x[k], lam_rows[k], t_k, it_k = _degraded(U2[k], G, S, lower[k], upper[k], model, daqp)
+        solve_time[k] += t_k
+        iters[k] += it_k
+    q_qp = (x * s).reshape(m, n, 3)
+    w2_max = base.omega2_max_rad2_s2
+    unloaded = np.einsum("mai,mai->ma", q_qp, q_qp) < (UNLOADED_FRACTION * w2_max) ** 2
+    q_target = np.where(unloaded[..., None], (x0 * s).reshape(m, n, 3), q_qp)
+    q_A = np.einsum("aij,maj->mai", base.R_AB, q_target)
+    joint, _, clamped = ik_xy(q_A, prev, base.limits)
+    joint_c = np.minimum(np.maximum(joint, step_lo), step_hi)
+    rate_clamped = np.any(joint_c != joint, axis=-1)
+    t_B = thrust_vectors_B_xy(joint_c, np.ones((m, n)), base.R_BA_block_T)
+    w2 = np.einsum("mai,mai->ma", t_B, q_qp)
+    w2_min = model.omega_min_rad_s**2
+    fast = w2 > w2_max * (1.0 + _CLIP_TOL)
+    slow = w2 < w2_min - _CLIP_TOL * w2_max
+    w2 = np.minimum(np.maximum(w2, w2_min), w2_max)
+    q_B = t_B * w2[..., None]
+    residual = np.einsum("ij,mj->mi", base.W, q_B.reshape(m, 3 * n)) - U2
+    given_up = degraded[:, None] & (np.abs(np.einsum("ij,mj->mi", base.W, x * s) - U2) > model.give_up_tol)
+    active = (np.abs(lam_rows) > _LAM_TOL).reshape(m, n, _ROWS)
+    saturated = degraded | np.any(active, axis=(-1, -2)) | np.any(clamped | rate_clamped | fast | slow, axis=-1)
+    zeros = np.zeros(batch)
+    return QPAllocationResult(
+        joint_rad=joint_c.reshape(*batch, n, 2),
+        omega_rad_s=np.sqrt(w2).reshape(*batch, n),
+        q_B=q_B.reshape(*batch, n, 3) if thrust_vectors else None,
+        saturated=saturated.reshape(batch),
+        singular=np.zeros(batch, dtype=bool),
+        phi_rad=zeros,
+        theta_rad=zeros.copy(),
+        q_qp_B=q_qp.reshape(*batch, n, 3),
+        wrench_residual=residual.reshape(*batch, 6),
+        solve_time_s=solve_time.reshape(batch),
+        iterations=iters.reshape(batch),
+        active_limits=active.reshape(*batch, n, _ROWS),
+        rate_clamped=rate_clamped.reshape(*batch, n),
+        unloaded=unloaded.reshape(*batch, n),
+        degraded=degraded.reshape(batch),
+        given_up=given_up.reshape(*batch, 6),
+    )
+
+
+def _degraded(U, G, S, lower, upper, model: QPAllocationModel, daqp) -> tuple:
+    """Solve the soft-wrench QP of one vehicle in x (torque before force); return (x, multipliers, time, iters)."""
+    Ws = model.W_scaled
+    b = U * model.wrench_row_scale
+    D = model.row_weight
+    H = Ws.T @ (D[:, None] * Ws) + DEGRADED_EPS * (np.eye(Ws.shape[1]) + model.motion_weight * S.T @ S)
+    f = -Ws.T @ (D * b)
+    big = 1e30
+    sense = np.zeros(G.shape[0], dtype=np.int32)
+    xk, _, flag, info = daqp.solve(H, f, G, np.minimum(upper, big), np.maximum(lower, -big), sense)
+    if flag != 1:  # the limit rows alone are always feasible (a = a_min, b = c = 0); keep a safe fallback
+        xk = np.zeros(Ws.shape[1])
+    return xk, info["lam"], info["setup_time"] + info["solve_time"], info["iterations"]

@@ -1,0 +1,209 @@
+"""The joint-aware constrained 12-input allocator (control/qp_allocation.py, issue 12 item 3).
+
+Cross-checks: the pseudo-inverse allocator (no limit active), scipy's SLSQP on the same QP (limits active),
+the gearmotor torque law (rate limit), the stated priority of the degraded solve, and the commanded joints
+of a slow pitch flip (continuity, through ±180° and gimbal lock).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from twisttilt.control import controller_params, controller_step, initial_memory
+from twisttilt.control.allocation import allocate_12
+from twisttilt.control.qp_allocation import (
+    GIVE_UP_TOL,
+    TORQUE_PRIORITY,
+    allocate_12_qp,
+    allocation_qp,
+    joint_rate_limits,
+    qp_allocation_model,
+)
+from twisttilt.control.schemes import Reference
+from twisttilt.models.actuators import gearmotor_no_load_speed, gearmotor_torque
+from twisttilt.models.signals import Measurement
+
+DT = 0.01
+
+
+@pytest.fixture(scope="module")
+def qm(vehicle):
+    return qp_allocation_model(vehicle, dt_s=DT)
+
+
+@pytest.fixture(scope="module")
+def mg(vehicle):
+    return vehicle.mass_kg * vehicle.gravity_m_s2
+
+
+def _near_hover(mg, rng, k):
+    return np.array([0.0, 0.0, mg, 0.0, 0.0, 0.0]) + rng.normal(size=(k, 6)) * [0.5, 0.5, 2.0, 0.05, 0.05, 0.05]
+
+
+def test_rate_limit_is_the_gearmotor_no_load_speed(vehicle):
+    rates = joint_rate_limits(vehicle)
+    motor = vehicle.arms[0].joints[0].motor
+    w = gearmotor_no_load_speed(motor=motor)
+    assert w == pytest.approx(motor.supply_V / (motor.gear_ratio * motor.torque_constant_N_m_A))
+    # At the no-load speed the gearmotor law (eq. 4.10–4.14) gives no torque at the rail voltage.
+    assert float(gearmotor_torque(motor.supply_V, w, motor=motor)) == pytest.approx(0.0, abs=1e-12)
+    assert rates.shape == (4, 2) and np.all(rates == w)
+
+
+def test_equals_pinv_in_steady_state_when_no_limit_is_active(vehicle, qm, mg):
+    rng = np.random.default_rng(1)
+    for U in _near_hover(mg, rng, 20):
+        ref = allocate_12(U, None, model=qm.base)
+        res = allocate_12_qp(U, ref.joint_rad, model=qm)  # the joints already where W⁺U puts them
+        assert not res.saturated and not res.active_limits.any() and not res.degraded
+        np.testing.assert_allclose(res.q_qp_B, ref.q_B, rtol=0, atol=1e-9 * qm.scale_rad2_s2)
+        np.testing.assert_allclose(res.joint_rad, ref.joint_rad, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(res.omega_rad_s, ref.omega_rad_s, rtol=1e-12)
+        np.testing.assert_allclose(res.wrench_residual, 0.0, atol=1e-9)
+
+
+def test_equals_pinv_without_motion_term_from_nearby_joints(vehicle, mg):
+    qm0 = qp_allocation_model(vehicle, dt_s=DT, motion_weight=0.0)
+    rng = np.random.default_rng(2)
+    for U in _near_hover(mg, rng, 20):
+        prev = allocate_12(U + rng.normal(size=6) * 0.1, None, model=qm0.base).joint_rad
+        res = allocate_12_qp(U, prev, model=qm0)
+        ref = allocate_12(U, prev, model=qm0.base)
+        assert not res.active_limits.any()
+        np.testing.assert_allclose(res.q_qp_B.reshape(-1), qm0.base.W_pinv @ U, atol=1e-9 * qm0.scale_rad2_s2)
+        np.testing.assert_allclose(res.joint_rad, ref.joint_rad, atol=1e-9)
+
+
+def test_limits_hold_and_wrench_is_exact_when_feasible_vs_slsqp(vehicle, qm, mg):
+    prev = np.zeros((4, 2))  # hover joints; a lateral force that needs more than one period of tilt
+    U = np.array([4.0, -2.0, mg, 0.3, -0.2, 0.1])
+    res = allocate_12_qp(U, prev, model=qm)
+    ref = allocate_12(U, prev, model=qm.base)
+    assert not res.degraded and res.saturated and res.active_limits.any()
+    # The pseudo-inverse answer moves joints farther than the gearmotors can in one period; the QP's does not.
+    step = qm.joint_rate_rad_s * DT
+    assert np.any(np.abs(ref.joint_rad - prev) > step + 1e-6)
+    assert np.all(np.abs(res.joint_rad - prev) <= step + 1e-15)
+    assert np.all(res.omega_rad_s <= qm.base.omega_max_rad_s)
+    # Exact wrench from the QP's thrusts; the commands (after the exact rate clamp) within the linearisation.
+    np.testing.assert_allclose(qm.base.W @ res.q_qp_B.reshape(-1), U, atol=1e-9 * mg)
+    assert np.max(np.abs(res.wrench_residual)) < 0.02 * mg
+    # Second solver: SLSQP on the same cost and rows, in x = q / s with the equality W x = U / s.
+    P = allocation_qp(U, prev, model=qm)
+    W = qm.base.W * qm.scale_rad2_s2
+    lam = qm.motion_weight
+    S, G, lo, hi = P.S[0], P.G[0], P.lower[0], P.upper[0]
+
+    def cost(x):
+        return 0.5 * x @ x + 0.5 * lam * np.sum((S @ x) ** 2)
+
+    finite_lo, finite_hi = np.isfinite(lo), np.isfinite(hi)
+    cons = [
+        {"type": "eq", "fun": lambda x: W @ x - U},
+        {"type": "ineq", "fun": lambda x: (G @ x - lo)[finite_lo]},
+        {"type": "ineq", "fun": lambda x: (hi - G @ x)[finite_hi]},
+    ]
+    sol = minimize(cost, P.x0[0], constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    assert sol.success
+    x_qp = res.q_qp_B.reshape(-1) / qm.scale_rad2_s2
+    assert np.all(G @ x_qp >= lo - 1e-9) and np.all(G @ x_qp <= hi + 1e-9)
+    assert cost(x_qp) == pytest.approx(sol.fun, rel=1e-7)
+    np.testing.assert_allclose(x_qp, sol.x, atol=1e-5)
+
+
+def test_degraded_solve_gives_up_force_before_torque(vehicle, qm, mg):
+    prev = np.zeros((4, 2))
+    U = np.array([20.0, 0.0, mg, 0.5, 0.3, 0.1])  # 20 N sideways cannot be reached in one period from hover
+    res = allocate_12_qp(U, prev, model=qm)
+    assert res.degraded and res.saturated
+    assert res.given_up[0]  # Fx given up ...
+    assert not res.given_up[3:].any()  # ... torque kept
+    r = qm.base.W @ res.q_qp_B.reshape(-1) - U
+    tol = GIVE_UP_TOL * np.mean(qm.base.arms.thrust_coefficient_N_s2) * qm.scale_rad2_s2
+    assert np.all(np.abs(r[3:]) / qm.base.arm_length_m < tol)
+    assert abs(r[0]) > 1.0
+    # The weighted problem's own optimum, by SLSQP: same residual split (torque ≈ 0, force given up).
+    P = allocation_qp(U, prev, model=qm)
+    Ws = qm.W_scaled
+    b = U * qm.wrench_row_scale
+    w = np.array([1, 1, 1, TORQUE_PRIORITY, TORQUE_PRIORITY, TORQUE_PRIORITY])
+    G, lo, hi = P.G[0], P.lower[0], P.upper[0]
+    fl, fh = np.isfinite(lo), np.isfinite(hi)
+
+    def cost(x):
+        e = Ws @ x - b
+        return 0.5 * np.sum(w * e * e) + 0.5e-4 * (x @ x + qm.motion_weight * np.sum((P.S[0] @ x) ** 2))
+
+    cons = [{"type": "ineq", "fun": lambda x: (G @ x - lo)[fl]}, {"type": "ineq", "fun": lambda x: (hi - G @ x)[fh]}]
+    sol = minimize(cost, P.x0[0] * 0.9, constraints=cons, method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000})
+    x_qp = res.q_qp_B.reshape(-1) / qm.scale_rad2_s2
+    assert cost(x_qp) <= sol.fun * (1 + 1e-6)
+    np.testing.assert_allclose(Ws @ x_qp - b, Ws @ sol.x - b, atol=1e-4)
+
+
+def test_zero_wrench_holds_the_joints(qm):
+    prev = np.array([[0.3, -0.2], [0.1, 0.0], [-1.0, 2.0], [0.0, 0.5]])
+    res = allocate_12_qp(np.zeros(6), prev, model=qm)
+    np.testing.assert_array_equal(res.joint_rad, prev)
+    np.testing.assert_array_equal(res.omega_rad_s, 0.0)
+    assert np.all(np.isfinite(res.wrench_residual))
+
+
+def _flip(U_seq, prev, alloc):
+    joints, res = [], []
+    for U in U_seq:
+        r = alloc(U, prev)
+        prev = r.joint_rad
+        joints.append(prev)
+        res.append(r)
+    return np.array(joints), res
+
+
+def test_slow_pitch_flip_keeps_joint_commands_continuous(vehicle, qm, mg):
+    """Force direction rotating once about y_B in 20 s (18°/s): through β = ±90° (arms 1, 3 in gimbal lock)
+    and the ±180° joint limits. No joint step larger than rate × dt, where the pseudo-inverse rewinds by 2π."""
+    K = 2000
+    th = np.linspace(0.0, 2 * np.pi, K)
+    U_seq = np.stack([-mg * np.sin(th), 0 * th, mg * np.cos(th), 0 * th, 0 * th, 0 * th], -1)
+    joints, res = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_12_qp(U, p, model=qm, thrust_vectors=False))
+    steps = np.abs(np.diff(np.concatenate([np.zeros((1, 4, 2)), joints]), axis=0))
+    assert steps.max() <= qm.joint_rate_rad_s.max() * DT + 1e-12
+    pinv, _ = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_12(U, p, model=qm.base))
+    assert np.abs(np.diff(pinv, axis=0)).max() > 3.0  # the pseudo-inverse path jumps by π or more
+    # Honest status: a tick that misses the wrench says so (saturated or degraded).
+    resid = np.array([np.abs(r.wrench_residual).max() for r in res])
+    flagged = np.array([bool(r.saturated) for r in res])
+    assert np.all(flagged[resid > 1e-6 * mg])
+    assert np.all(np.isfinite(joints)) and np.median(resid) < 1e-9 * mg
+
+
+def test_batch_equals_single_calls(qm, mg):
+    rng = np.random.default_rng(3)
+    U = np.concatenate([_near_hover(mg, rng, 5), [[20.0, 0, mg, 0.5, 0.3, 0.1], [0.0] * 6]])
+    prev = rng.uniform(-0.3, 0.3, size=(len(U), 4, 2))
+    batch = allocate_12_qp(U, prev, model=qm)
+    for k in range(len(U)):
+        one = allocate_12_qp(U[k], prev[k], model=qm)
+        for name in ("joint_rad", "omega_rad_s", "q_B", "q_qp_B", "wrench_residual", "saturated", "active_limits",
+                     "degraded", "given_up", "iterations", "unloaded", "rate_clamped"):
+            np.testing.assert_array_equal(getattr(batch, name)[k], getattr(one, name), err_msg=name)
+
+
+def test_controller_option(vehicle, mg):
+    assert controller_params(vehicle, scheme="12-input").allocator == "pinv"  # the default is unchanged
+    params = controller_params(vehicle, scheme="12-input", allocator="qp")
+    with pytest.raises(ValueError, match="12-input"):
+        controller_params(vehicle, scheme="6-input", allocator="qp")
+    with pytest.raises(ValueError, match="allocator"):
+        controller_params(vehicle, scheme="12-input", allocator="lsq")
+    z = np.zeros(3)
+    meas = Measurement(p_WB_m=z, v_WB_m_s=z, R_WB=np.eye(3), w_WB_B_rad_s=z)
+    ref = Reference(p_W_m=z, v_W_m_s=z, rpy_rad=z, rpy_rate_rad_s=z)
+    cmd, mem = controller_step(meas, ref, initial_memory(params), params=params)
+    base = controller_params(vehicle, scheme="12-input")
+    cmd0, _ = controller_step(meas, ref, initial_memory(base), params=base)
+    np.testing.assert_allclose(cmd.joint_rad, cmd0.joint_rad, atol=1e-9)  # hover: no limit, same answer
+    np.testing.assert_allclose(cmd.omega_rad_s, cmd0.omega_rad_s, rtol=1e-9)
+    assert mem.joint_rad.shape == (4, 2)
