@@ -51,7 +51,7 @@ import numba
 import numpy as np
 
 from twisttilt.control.allocation import AllocationModel, AllocationResult, allocation_model
-from twisttilt.kinematics import ik_xy, thrust_vectors_B_xy
+from twisttilt.kinematics import ik_xy
 from twisttilt.models.actuators import gearmotor_no_load_speed
 from twisttilt.vehicle.params import Vehicle
 
@@ -69,6 +69,7 @@ UNLOADED_FRACTION = 0.02
 """An arm whose QP thrust is below this fraction of ω²_max is steered toward the pseudo-inverse direction."""
 _ROWS = 5  # constraint rows per arm
 _CLIP_TOL = 1e-9  # relative to ω²_max: a squared speed clipped by less is not reported as saturated
+_BIG = 1e30  # daqp's infinity
 _LAM_TOL = 1e-12  # multipliers below this (normalised units) do not shape the answer
 
 
@@ -88,6 +89,7 @@ class QPAllocationModel:
     W_scaled: np.ndarray  # (6, 12) W row-scaled by wrench_row_scale, per unit x: O(1) entries
     row_weight: np.ndarray  # (6,) degraded-solve weights (force 1, torque TORQUE_PRIORITY)
     give_up_tol: np.ndarray  # (6,) residual thresholds of ``given_up`` in the units of U (N, N·m)
+    sense: np.ndarray  # (5n,) int32 zeros: every limit row is a plain inequality for daqp
 
     def __post_init__(self) -> None:
         n = self.base.n_arms
@@ -144,7 +146,7 @@ def qp_allocation_model(
         motion_weight=float(motion_weight), scale_rad2_s2=s, N=N, N_arm=np.ascontiguousarray(N.reshape(n, 3, 6)),
         wrench_row_scale=scale, W_scaled=base.W * scale[:, None] * s,
         row_weight=np.array([1.0, 1.0, 1.0, TORQUE_PRIORITY, TORQUE_PRIORITY, TORQUE_PRIORITY]),
-        give_up_tol=GIVE_UP_TOL / scale,
+        give_up_tol=GIVE_UP_TOL / scale, sense=np.zeros(_ROWS * n, dtype=np.int32),
     )
 
 
@@ -165,12 +167,13 @@ class QPProblem:
 
 
 @numba.njit(cache=True)
-def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam):
-    """Build every row's QP (module docstring); one loop over the m vehicles, no state shared between rows."""
+def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam,
+             Ws, row_scale, row_weight, eps):
+    """Build every row's QP (module docstring) and its degraded form; one loop over the m vehicles, rows apart."""
     m, n = prev_in.shape[0], prev_in.shape[1]
     nv = 3 * n
     nr = 5 * n
-    big = 1e30
+    big = _BIG
     prev = np.empty((m, n, 2))
     step_lo = np.empty((m, n, 2))
     step_hi = np.empty((m, n, 2))
@@ -184,6 +187,9 @@ def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, 
     hi_z = np.empty((m, nr))
     H_z = np.zeros((m, 6, 6))
     f_z = np.zeros((m, 6))
+    G = np.zeros((m, nr, nv))
+    H_d = np.zeros((m, nv, nv))
+    f_d = np.zeros((m, nv))
     two_pi = 2.0 * np.pi
     loc = np.empty((3, 3))
     for r in range(m):
@@ -243,6 +249,7 @@ def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, 
             for k in range(5):
                 g0 = 0.0
                 for i in range(3):
+                    G[r, b + k, 3 * a + i] = rows[r, a, k, i]
                     g0 += rows[r, a, k, i] * x0[r, 3 * a + i]
                     for j in range(6):
                         A_z[r, b + k, j] += rows[r, a, k, i] * N[3 * a + i, j]
@@ -265,7 +272,25 @@ def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, 
             for i in range(2 * n):
                 acc += SN[i, j] * Sx0[i]
             f_z[r, j] = lam * acc
-    return prev, step_lo, step_hi, x0, rows, E, lower, upper, A_z, lo_z, hi_z, H_z, f_z
+        # Degraded QP in x: Wsᵀ D Ws + ε (I + λ SᵀS), −Wsᵀ D b (S: the per-arm (e1, e2) rows, block diagonal).
+        for i in range(nv):
+            for j in range(nv):
+                acc = 0.0
+                for k in range(6):
+                    acc += Ws[k, i] * row_weight[k] * Ws[k, j]
+                H_d[r, i, j] = acc + (eps if i == j else 0.0)
+            acc = 0.0
+            for k in range(6):
+                acc += Ws[k, i] * row_weight[k] * U[r, k] * row_scale[k]
+            f_d[r, i] = -acc
+        for a in range(n):
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for k in range(2):
+                        acc += E[r, a, k, i] * E[r, a, k, j]
+                    H_d[r, 3 * a + i, 3 * a + j] += eps * lam * acc
+    return prev, step_lo, step_hi, x0, rows, E, lower, upper, A_z, lo_z, hi_z, H_z, f_z, G, H_d, f_d
 
 
 def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel) -> tuple:
@@ -278,6 +303,7 @@ def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocatio
         np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
         model.joint_rate_rad_s * model.dt_s, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
         base.omega2_max_rad2_s2 / s, model.omega_min_rad_s**2 / s, model.motion_weight,
+        model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS,
     )
 
 
@@ -296,8 +322,8 @@ def allocation_qp(U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: QP
     See the module docstring for the rows and the cost; every batch row is one vehicle's problem.
     """
     U2 = np.asarray(U, dtype=float).reshape(-1, 6)
-    prev, step_lo, step_hi, x0, rows, E, lower, upper, _, _, _, H_z, f_z = _build(U2, prev_joint_rad, model)
-    return QPProblem(x0=x0, H_z=H_z, f_z=f_z, G=_dense(rows), lower=lower, upper=upper, S=_dense(E[:, :, :2]),
+    prev, step_lo, step_hi, x0, _, E, lower, upper, _, _, _, H_z, f_z, G, _, _ = _build(U2, prev_joint_rad, model)
+    return QPProblem(x0=x0, H_z=H_z, f_z=f_z, G=G, lower=lower, upper=upper, S=_dense(E[:, :, :2]),
                      prev_rad=prev, step_low_rad=step_lo, step_high_rad=step_hi)
 
 
@@ -355,52 +381,43 @@ def allocate_12_qp(
     batch = U.shape[:-1]
     U2 = U.reshape(-1, 6)
     m = U2.shape[0]
-    prev, step_lo, step_hi, x0, rows, E, lower, upper, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model)
-    s = model.scale_rad2_s2
-    sense = np.zeros(_ROWS * n, dtype=np.int32)
-    x = np.empty((m, 3 * n))
+    prev, step_lo, step_hi, x0, _, _, lower, upper, A_z, lo_z, hi_z, H_z, f_z, G, H_d, f_d = _build(
+        U2, prev_joint_rad, model)
+    sense = model.sense
+    z = np.zeros((m, 6))
+    x_d = np.zeros((m, 3 * n))
     lam_rows = np.zeros((m, _ROWS * n))
     solve_time = np.zeros(m)
     iters = np.zeros(m, dtype=np.int64)
     degraded = np.zeros(m, dtype=bool)
-    N = model.N
+    solve = daqp.solve
     for k in range(m):
-        z, _, flag, info = daqp.solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
+        zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
         solve_time[k] = info["setup_time"] + info["solve_time"]
         iters[k] = info["iterations"]
         if flag == 1:
-            x[k] = x0[k] + N @ z
+            z[k] = zk
             lam_rows[k] = info["lam"]
             continue
+        # W q = U is infeasible within the limits: the soft-wrench QP (torque before force).
         degraded[k] = True
-        G = _dense(rows[k : k + 1])[0]
-        S = _dense(E[k : k + 1, :, :2])[0]
-        x[k], lam_rows[k], t_k, it_k = _degraded(U2[k], G, S, lower[k], upper[k], model, daqp)
-        solve_time[k] += t_k
-        iters[k] += it_k
-    q_qp = (x * s).reshape(m, n, 3)
-    w2_max = base.omega2_max_rad2_s2
-    unloaded = np.einsum("mai,mai->ma", q_qp, q_qp) < (UNLOADED_FRACTION * w2_max) ** 2
-    q_target = np.where(unloaded[..., None], (x0 * s).reshape(m, n, 3), q_qp)
-    q_A = np.einsum("aij,maj->mai", base.R_AB, q_target)
+        xk, _, flag, info = solve(H_d[k], f_d[k], G[k], np.minimum(upper[k], _BIG), np.maximum(lower[k], -_BIG),
+                                  sense)
+        solve_time[k] += info["setup_time"] + info["solve_time"]
+        iters[k] += info["iterations"]
+        if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
+            x_d[k] = xk
+            lam_rows[k] = info["lam"]
+    q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, model.N, model.scale_rad2_s2, base.R_AB,
+                                   UNLOADED_FRACTION * base.omega2_max_rad2_s2)
     joint, _, clamped = ik_xy(q_A, prev, base.limits)
-    joint_c = np.minimum(np.maximum(joint, step_lo), step_hi)
-    rate_clamped = np.any(joint_c != joint, axis=-1)
-    t_B = thrust_vectors_B_xy(joint_c, np.ones((m, n)), base.R_BA_block_T)
-    w2 = np.einsum("mai,mai->ma", t_B, q_qp)
-    w2_min = model.omega_min_rad_s**2
-    fast = w2 > w2_max * (1.0 + _CLIP_TOL)
-    slow = w2 < w2_min - _CLIP_TOL * w2_max
-    w2 = np.minimum(np.maximum(w2, w2_min), w2_max)
-    q_B = t_B * w2[..., None]
-    residual = np.einsum("ij,mj->mi", base.W, q_B.reshape(m, 3 * n)) - U2
-    given_up = degraded[:, None] & (np.abs(np.einsum("ij,mj->mi", base.W, x * s) - U2) > model.give_up_tol)
-    active = (np.abs(lam_rows) > _LAM_TOL).reshape(m, n, _ROWS)
-    saturated = degraded | np.any(active, axis=(-1, -2)) | np.any(clamped | rate_clamped | fast | slow, axis=-1)
+    joint_c, omega, q_B, residual, given_up, rate_clamped, saturated = _finish(
+        joint, clamped, step_lo, step_hi, q_qp, base.arms.R_BA, model.omega_min_rad_s**2, base.omega2_max_rad2_s2,
+        base.W, U2, degraded, model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
     zeros = np.zeros(batch)
     return QPAllocationResult(
         joint_rad=joint_c.reshape(*batch, n, 2),
-        omega_rad_s=np.sqrt(w2).reshape(*batch, n),
+        omega_rad_s=omega.reshape(*batch, n),
         q_B=q_B.reshape(*batch, n, 3) if thrust_vectors else None,
         saturated=saturated.reshape(batch),
         singular=np.zeros(batch, dtype=bool),
@@ -410,7 +427,7 @@ def allocate_12_qp(
         wrench_residual=residual.reshape(*batch, 6),
         solve_time_s=solve_time.reshape(batch),
         iterations=iters.reshape(batch),
-        active_limits=active.reshape(*batch, n, _ROWS),
+        active_limits=(np.abs(lam_rows) > _LAM_TOL).reshape(*batch, n, _ROWS),
         rate_clamped=rate_clamped.reshape(*batch, n),
         unloaded=unloaded.reshape(*batch, n),
         degraded=degraded.reshape(batch),
@@ -418,16 +435,84 @@ def allocate_12_qp(
     )
 
 
-def _degraded(U, G, S, lower, upper, model: QPAllocationModel, daqp) -> tuple:
-    """Solve the soft-wrench QP of one vehicle in x (torque before force); return (x, multipliers, time, iters)."""
-    Ws = model.W_scaled
-    b = U * model.wrench_row_scale
-    D = model.row_weight
-    H = Ws.T @ (D[:, None] * Ws) + DEGRADED_EPS * (np.eye(Ws.shape[1]) + model.motion_weight * S.T @ S)
-    f = -Ws.T @ (D * b)
-    big = 1e30
-    sense = np.zeros(G.shape[0], dtype=np.int32)
-    xk, _, flag, info = daqp.solve(H, f, G, np.minimum(upper, big), np.maximum(lower, -big), sense)
-    if flag != 1:  # the limit rows alone are always feasible (a = a_min, b = c = 0); keep a safe fallback
-        xk = np.zeros(Ws.shape[1])
-    return xk, info["lam"], info["setup_time"] + info["solve_time"], info["iterations"]
+@numba.njit(cache=True)
+def _targets(x0, z, x_d, degraded, N, s, R_AB, unloaded_w2):
+    """Return (q_qp (m, n, 3) in B, IK targets q_A (m, n, 3) in the arm frames, unloaded (m, n)), rad²/s²."""
+    m, nv = x0.shape
+    n = nv // 3
+    q_qp = np.empty((m, n, 3))
+    q_A = np.empty((m, n, 3))
+    unloaded = np.zeros((m, n), dtype=np.bool_)
+    for r in range(m):
+        for i in range(nv):
+            if degraded[r]:
+                v = x_d[r, i]
+            else:
+                v = x0[r, i]
+                for j in range(6):
+                    v += N[i, j] * z[r, j]
+            q_qp[r, i // 3, i % 3] = v * s
+        for a in range(n):
+            q2 = q_qp[r, a, 0] ** 2 + q_qp[r, a, 1] ** 2 + q_qp[r, a, 2] ** 2
+            unloaded[r, a] = q2 < unloaded_w2[a] * unloaded_w2[a]
+            for i in range(3):
+                acc = 0.0
+                for j in range(3):
+                    tgt = x0[r, 3 * a + j] * s if unloaded[r, a] else q_qp[r, a, j]
+                    acc += R_AB[a, i, j] * tgt
+                q_A[r, a, i] = acc
+    return q_qp, q_A, unloaded
+
+
+@numba.njit(cache=True)
+def _finish(joint, clamped, step_lo, step_hi, q_qp, R_BA, w2_min, w2_max, W, U, degraded, give_up_tol, lam_rows,
+            lam_tol, clip_tol):
+    """Rate clamp, thrust directions, ω² = t·q_qp clipped, achieved thrusts, residuals and flags (docstring)."""
+    m, n = joint.shape[0], joint.shape[1]
+    joint_c = np.empty((m, n, 2))
+    omega = np.empty((m, n))
+    q_B = np.empty((m, n, 3))
+    residual = np.empty((m, 6))
+    given_up = np.zeros((m, 6), dtype=np.bool_)
+    rate_clamped = np.zeros((m, n), dtype=np.bool_)
+    saturated = np.zeros(m, dtype=np.bool_)
+    t_A = np.empty(3)
+    for r in range(m):
+        sat = degraded[r]
+        for k in range(lam_rows.shape[1]):
+            if abs(lam_rows[r, k]) > lam_tol:
+                sat = True
+        for a in range(n):
+            for k in range(2):
+                v = min(max(joint[r, a, k], step_lo[r, a, k]), step_hi[r, a, k])
+                if v != joint[r, a, k]:
+                    rate_clamped[r, a] = True
+                joint_c[r, a, k] = v
+            sa, ca = np.sin(joint_c[r, a, 0]), np.cos(joint_c[r, a, 0])
+            sb, cb = np.sin(joint_c[r, a, 1]), np.cos(joint_c[r, a, 1])
+            t_A[0], t_A[1], t_A[2] = sb, -sa * cb, ca * cb
+            w2 = 0.0
+            for i in range(3):
+                acc = 0.0
+                for j in range(3):
+                    acc += R_BA[a, i, j] * t_A[j]
+                q_B[r, a, i] = acc
+                w2 += acc * q_qp[r, a, i]
+            if w2 > w2_max[a] * (1.0 + clip_tol) or w2 < w2_min[a] - clip_tol * w2_max[a]:
+                sat = True
+            w2 = min(max(w2, w2_min[a]), w2_max[a])
+            omega[r, a] = np.sqrt(w2)
+            for i in range(3):
+                q_B[r, a, i] *= w2
+            if clamped[r, a] or rate_clamped[r, a]:
+                sat = True
+        for k in range(6):
+            acc = 0.0
+            acc_qp = 0.0
+            for i in range(3 * n):
+                acc += W[k, i] * q_B[r, i // 3, i % 3]
+                acc_qp += W[k, i] * q_qp[r, i // 3, i % 3]
+            residual[r, k] = acc - U[r, k]
+            given_up[r, k] = degraded[r] and abs(acc_qp - U[r, k]) > give_up_tol[k]
+        saturated[r] = sat
+    return joint_c, omega, q_B, residual, given_up, rate_clamped, saturated
