@@ -45,6 +45,8 @@ does not import it).
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numba
@@ -166,30 +168,71 @@ class QPProblem:
     step_high_rad: np.ndarray  # (m, n, 2)
 
 
+@functools.lru_cache(maxsize=32)
+def _layout(m: int, n: int) -> tuple[int, tuple[tuple[int, int, tuple[int, ...]], ...]]:
+    """Return (size, ((start, stop, shape) of every field)) of the :func:`_qp_rows` buffer, in its order."""
+    nv, nr = 3 * n, 5 * n
+    shapes = ((n, 2), (n, 2), (n, 2), (nv,), (n, 5, 3), (n, 3, 3), (nr,), (nr,), (nr, 6), (nr,), (nr,), (6, 6),
+              (6,), (nr, nv), (nv, nv), (nv,))
+    out, o = [], 0
+    for sh in shapes:
+        size = m * math.prod(sh)
+        out.append((o, o + size, (m, *sh)))
+        o += size
+    return o, tuple(out)
+
+
+def _fields(buf: np.ndarray, m: int, n: int) -> list[np.ndarray]:
+    """Return the arrays :func:`_qp_rows` wrote into ``buf`` as views, field after field (C order).
+
+    One buffer, not 16 returned arrays: boxing a returned array costs about a microsecond at batch shape ().
+    """
+    return [buf[a:b].reshape(sh) for a, b, sh in _layout(m, n)[1]]
+
+
 @numba.njit(cache=True)
-def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam,
+def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam,
              Ws, row_scale, row_weight, eps):
-    """Build every row's QP (module docstring) and its degraded form; one loop over the m vehicles, rows apart."""
+    """Build every row's QP (module docstring) and its degraded form into ``buf`` (zeroed, :func:`_layout`).
+
+    One loop over the m vehicles; a row reads only its own inputs.
+    """
     m, n = prev_in.shape[0], prev_in.shape[1]
     nv = 3 * n
-    nr = 5 * n
     big = _BIG
-    prev = np.empty((m, n, 2))
-    step_lo = np.empty((m, n, 2))
-    step_hi = np.empty((m, n, 2))
-    x0 = np.zeros((m, nv))
-    rows = np.empty((m, n, 5, 3))
-    E = np.empty((m, n, 3, 3))
-    lower = np.empty((m, nr))
-    upper = np.empty((m, nr))
-    A_z = np.zeros((m, nr, 6))
-    lo_z = np.empty((m, nr))
-    hi_z = np.empty((m, nr))
-    H_z = np.zeros((m, 6, 6))
-    f_z = np.zeros((m, 6))
-    G = np.zeros((m, nr, nv))
-    H_d = np.zeros((m, nv, nv))
-    f_d = np.zeros((m, nv))
+    nr = 5 * n
+    o = 0
+    prev = buf[o : o + m * n * 2].reshape((m, n, 2))
+    o += m * n * 2
+    step_lo = buf[o : o + m * n * 2].reshape((m, n, 2))
+    o += m * n * 2
+    step_hi = buf[o : o + m * n * 2].reshape((m, n, 2))
+    o += m * n * 2
+    x0 = buf[o : o + m * nv].reshape((m, nv))
+    o += m * nv
+    rows = buf[o : o + m * n * 15].reshape((m, n, 5, 3))
+    o += m * n * 15
+    E = buf[o : o + m * n * 9].reshape((m, n, 3, 3))
+    o += m * n * 9
+    lower = buf[o : o + m * nr].reshape((m, nr))
+    o += m * nr
+    upper = buf[o : o + m * nr].reshape((m, nr))
+    o += m * nr
+    A_z = buf[o : o + m * nr * 6].reshape((m, nr, 6))
+    o += m * nr * 6
+    lo_z = buf[o : o + m * nr].reshape((m, nr))
+    o += m * nr
+    hi_z = buf[o : o + m * nr].reshape((m, nr))
+    o += m * nr
+    H_z = buf[o : o + m * 36].reshape((m, 6, 6))
+    o += m * 36
+    f_z = buf[o : o + m * 6].reshape((m, 6))
+    o += m * 6
+    G = buf[o : o + m * nr * nv].reshape((m, nr, nv))
+    o += m * nr * nv
+    H_d = buf[o : o + m * nv * nv].reshape((m, nv, nv))
+    o += m * nv * nv
+    f_d = buf[o : o + m * nv].reshape((m, nv))
     two_pi = 2.0 * np.pi
     loc = np.empty((3, 3))
     for r in range(m):
@@ -290,7 +333,6 @@ def _qp_rows(U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, 
                     for k in range(2):
                         acc += E[r, a, k, i] * E[r, a, k, j]
                     H_d[r, 3 * a + i, 3 * a + j] += eps * lam * acc
-    return prev, step_lo, step_hi, x0, rows, E, lower, upper, A_z, lo_z, hi_z, H_z, f_z, G, H_d, f_d
 
 
 def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel) -> tuple:
@@ -299,12 +341,14 @@ def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocatio
     m = U2.shape[0]
     prev = np.zeros((m, n, 2)) if prev_joint_rad is None else np.asarray(prev_joint_rad, float).reshape(m, n, 2)
     s = model.scale_rad2_s2
-    return _qp_rows(
-        np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
+    buf = np.zeros(_layout(m, n)[0])
+    _qp_rows(
+        buf, np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
         model.joint_rate_rad_s * model.dt_s, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
         base.omega2_max_rad2_s2 / s, model.omega_min_rad_s**2 / s, model.motion_weight,
         model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS,
     )
+    return _fields(buf, m, n)
 
 
 def _dense(rows: np.ndarray) -> np.ndarray:
