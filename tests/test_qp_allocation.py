@@ -177,17 +177,26 @@ def test_slow_pitch_flip_keeps_joint_commands_continuous(vehicle, qm, mg):
     flagged = np.array([bool(r.saturated) for r in res])
     assert np.all(flagged[resid > 1e-6 * mg])
     assert np.all(np.isfinite(joints)) and np.median(resid) < 1e-9 * mg
+    # Past 180° every arm is pinned on a ±180° limit: arms are unloaded in turn to rewind, the others carry.
+    # Two arms at full speed give 2 C_p ω²_max = 0.90 mg, so the deficit is about 0.1 mg while a pair rewinds.
+    assert any(r.rewinding.any() for r in res)
+    two_arms = 2 * qm.base.arms.thrust_coefficient_N_s2[0] * qm.base.omega2_max_rad2_s2[0]
+    assert 0.85 * mg < two_arms < mg
+    assert np.mean(resid > 0.11 * mg) < 0.03 and np.mean(resid > 0.2 * mg) < 0.01
+    assert np.all(resid[th > np.radians(200)] < 1e-6 * mg)  # exact again once the arms have rewound
 
 
 def test_batch_equals_single_calls(qm, mg):
     rng = np.random.default_rng(3)
-    U = np.concatenate([_near_hover(mg, rng, 5), [[20.0, 0, mg, 0.5, 0.3, 0.1], [0.0] * 6]])
+    flip = [[mg * 0.05, 0, -mg, 0, 0, 0]]  # from joints pinned at ±180°: degraded, arms rewind
+    U = np.concatenate([_near_hover(mg, rng, 5), [[20.0, 0, mg, 0.5, 0.3, 0.1], [0.0] * 6], flip])
     prev = rng.uniform(-0.3, 0.3, size=(len(U), 4, 2))
+    prev[-1] = [[0, -np.pi], [-np.pi, 0], [0, np.pi], [np.pi, 0]]
     batch = allocate_12_qp(U, prev, model=qm)
     for k in range(len(U)):
         one = allocate_12_qp(U[k], prev[k], model=qm)
         for name in ("joint_rad", "omega_rad_s", "q_B", "q_qp_B", "wrench_residual", "saturated", "active_limits",
-                     "degraded", "given_up", "iterations", "unloaded", "rate_clamped"):
+                     "degraded", "given_up", "iterations", "unloaded", "rate_clamped", "rewinding"):
             np.testing.assert_array_equal(getattr(batch, name)[k], getattr(one, name), err_msg=name)
 
 

@@ -46,6 +46,7 @@ does not import it).
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -67,6 +68,8 @@ GIVE_UP_TOL = 1e-3
 """An axis is given up when its residual exceeds this fraction of ``C_p ω²_max`` (N; torque rows times 1/L)."""
 LIMIT_NAMES: tuple[str, ...] = ("thrust", "beta_low", "beta_high", "alpha_low", "alpha_high")
 """Columns of ``active_limits``: the ω row (min or max), then the β and α step edges (rate or joint limit)."""
+REWIND_RAD = 0.5
+"""Degraded solve: an arm whose pseudo-inverse joints are farther than this (rad, either joint) may be unloaded."""
 UNLOADED_FRACTION = 0.02
 """An arm whose QP thrust is below this fraction of ω²_max is steered toward the pseudo-inverse direction."""
 _ROWS = 5  # constraint rows per arm
@@ -382,6 +385,7 @@ class QPAllocationResult(AllocationResult):
     active_limits: np.ndarray  # (..., n, 5) bool: limit rows with a nonzero multiplier, columns LIMIT_NAMES
     rate_clamped: np.ndarray  # (..., n) bool: the IK step left the exact joint step box and was clamped onto it
     unloaded: np.ndarray  # (..., n) bool: the QP left the arm (nearly) without thrust; it turns toward W⁺U
+    rewinding: np.ndarray  # (..., n) bool: degraded solve, the arm was unloaded to rewind (``REWIND_RAD``)
     degraded: np.ndarray  # (...,) bool: W q = U was infeasible within the limits (torque before force)
     given_up: np.ndarray  # (..., 6) bool: wrench axes (Fx, Fy, Fz, τx, τy, τz) not produced by the QP
 
@@ -452,7 +456,11 @@ def allocate_12_qp(
         if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
             x_d[k] = xk
             lam_rows[k] = info["lam"]
-    q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, model.N, model.scale_rad2_s2, base.R_AB,
+    rewinding = np.zeros((m, n), dtype=bool)
+    if degraded.any():
+        _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding,
+                model, solve)
+    q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB,
                                    UNLOADED_FRACTION * base.omega2_max_rad2_s2)
     joint, _, clamped = ik_xy(q_A, prev, base.limits)
     joint_c, omega, q_B, residual, given_up, rate_clamped, saturated = _finish(
@@ -474,13 +482,52 @@ def allocate_12_qp(
         active_limits=(np.abs(lam_rows) > _LAM_TOL).reshape(*batch, n, _ROWS),
         rate_clamped=rate_clamped.reshape(*batch, n),
         unloaded=unloaded.reshape(*batch, n),
+        rewinding=rewinding.reshape(*batch, n),
         degraded=degraded.reshape(batch),
         given_up=given_up.reshape(*batch, 6),
     )
 
 
+def _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
+            solve) -> None:
+    """Degraded rows: unload one or two arms whose pseudo-inverse joints are far away (``REWIND_RAD``), in place.
+
+    With every arm pinned on a joint limit (a flip past ±180°) no arm can follow the wrench. Unloading some lets
+    them rewind toward where W⁺U wants them (the unloaded steering of :func:`allocate_12_qp`) while the others
+    keep what they can, instead of all holding until the wrench has turned away from them. Every single far
+    arm and every pair of far arms is tried (a pair keeps the torque balanced on a symmetric vehicle) and the
+    group with the lowest degraded cost wins; an arm mid-rewind points nowhere useful, so keeping it unloaded
+    stays the cheapest choice and the group does not hop between ticks (no memory needed).
+    """
+    base = model.base
+    n = base.n_arms
+    rows = np.flatnonzero(degraded)
+    q0_A = np.einsum("aij,maj->mai", base.R_AB, x0[rows].reshape(-1, n, 3) * model.scale_rad2_s2)
+    target, _, _ = ik_xy(q0_A, prev[rows], base.limits)
+    far = np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD  # (rows, n)
+    for j, k in enumerate(rows):
+        arms = np.flatnonzero(far[j])
+        if arms.size == 0:
+            continue
+        lo = np.maximum(lower[k], -_BIG)
+        best = None
+        for size in (1, 2):
+            for group in itertools.combinations(arms.tolist(), size):
+                up = np.minimum(upper[k], _BIG)
+                for a in group:
+                    up[_ROWS * a] = lower[k, _ROWS * a]  # thrust along the previous direction at its minimum
+                xk, fval, flag, info = solve(H_d[k], f_d[k], G[k], up, lo, model.sense)
+                solve_time[k] += info["setup_time"] + info["solve_time"]
+                iters[k] += info["iterations"]
+                if flag == 1 and (best is None or fval < best[0]):
+                    best = (fval, xk, info["lam"], group)
+        if best is not None:
+            x_d[k], lam_rows[k] = best[1], best[2]
+            rewinding[k, list(best[3])] = True
+
+
 @numba.njit(cache=True)
-def _targets(x0, z, x_d, degraded, N, s, R_AB, unloaded_w2):
+def _targets(x0, z, x_d, degraded, rewinding, N, s, R_AB, unloaded_w2):
     """Return (q_qp (m, n, 3) in B, IK targets q_A (m, n, 3) in the arm frames, unloaded (m, n)), rad²/s²."""
     m, nv = x0.shape
     n = nv // 3
@@ -498,7 +545,7 @@ def _targets(x0, z, x_d, degraded, N, s, R_AB, unloaded_w2):
             q_qp[r, i // 3, i % 3] = v * s
         for a in range(n):
             q2 = q_qp[r, a, 0] ** 2 + q_qp[r, a, 1] ** 2 + q_qp[r, a, 2] ** 2
-            unloaded[r, a] = q2 < unloaded_w2[a] * unloaded_w2[a]
+            unloaded[r, a] = rewinding[r, a] or q2 < unloaded_w2[a] * unloaded_w2[a]
             for i in range(3):
                 acc = 0.0
                 for j in range(3):
