@@ -12,9 +12,10 @@ angles ``(α_p, β_p)``: ``e3`` is the previous thrust direction, ``e1 = ∂t/�
 Write ``a_i = e3·q_i`` (thrust along the previous direction), ``b_i = e1·q_i`` and ``c_i = e2·q_i``.
 
 * cost: ``½ Σ_i |q_i|² + ½ λ Σ_i (b_i² + c_i²)`` (divided by s²). The first term is what W⁺ minimises,
-  ``Σ ω_i⁴`` (eq. 5.10's quadratic thrust cost; the brief's Σ|q_i| = Σω² is not quadratic and is not what
-  eq. 5.11 minimises); the second, ``λ = motion_weight``, penalises the thrust leaving its previous
-  direction, i.e. joint motion weighted by thrust (``b ≈ a δβ``, ``c ≈ −a cos β_p δα``).
+  ``Σ ω_i⁴`` (eq. 5.10–5.11's quadratic thrust cost; ``Σ|q_i| = Σ ω_i²`` would make it a second-order cone
+  program, and the QP would no longer reduce to W⁺U when no limit is active); the second,
+  ``λ = motion_weight``, penalises the thrust leaving its previous direction, i.e. joint motion weighted by
+  thrust (``b ≈ a δβ``, ``c ≈ −a cos β_p δα``).
 * ``W q = U`` (hard; solved in ``z`` with ``q = W⁺U + N z``, a 6-variable QP with no equality rows).
 * per arm, 5 linear rows — the reachable set linearised about the previous direction:
   ``ω²_min ≤ a ≤ ω²_max / √(1 + tb² + tc²)`` (the lateral terms keep ``|q| ≤ ω²_max``: an inner bound),
@@ -36,7 +37,14 @@ the rate limit; ``wrench_residual`` reports what that (small) clamp costs.
 ``C_p ω²_max``, ``ε = DEGRADED_EPS``) under the same limits, with the torque rows
 divided by the arm length L (N like the force rows) and weighted ``TORQUE_PRIORITY`` (1e4) over the force
 rows: **torque before force**, so attitude is kept and the force is given up first. ``given_up`` flags the
-axes whose residual exceeds ``GIVE_UP_TOL`` (relative to ``C_p ω²_max``).
+axes whose residual exceeds ``GIVE_UP_TOL`` (relative to ``C_p ω²_max``). In a degraded tick, arms whose
+pseudo-inverse joints are more than ``REWIND_RAD`` away (pinned on a joint limit, e.g. past ±180° in a
+flip) may be unloaded so they can rewind (:func:`_rewind`, ``rewinding``).
+
+**After the QP**, per arm: the IK target is ``q_qp,i`` or, for an arm left (nearly) without thrust, the
+pseudo-inverse ``(W⁺U)_i`` (``unloaded``: near-zero thrust and rewinding arms turn toward where the
+unconstrained allocation wants them instead of holding); the step is clamped onto the exact rate box; and
+``ω² = t · q_qp,i`` along the commanded direction t.
 
 ``saturated`` is true when a limit shapes the answer: a limit row with a nonzero multiplier, the degraded
 solve, a joint clamped by the IK or the rate box, or ω clipped. daqp is imported on the first call (the CLI
@@ -66,8 +74,10 @@ DEGRADED_EPS = 1e-4
 """Degraded solve: weight of the thrust and motion cost relative to the wrench residual (makes H definite)."""
 GIVE_UP_TOL = 1e-3
 """An axis is given up when its residual exceeds this fraction of ``C_p ω²_max`` (N; torque rows times 1/L)."""
-LIMIT_NAMES: tuple[str, ...] = ("thrust", "beta_low", "beta_high", "alpha_low", "alpha_high")
-"""Columns of ``active_limits``: the ω row (min or max), then the β and α step edges (rate or joint limit)."""
+LIMIT_NAMES: tuple[str, ...] = ("thrust", "beta_high", "beta_low", "alpha_side_high", "alpha_side_low")
+"""Columns of ``active_limits``, the rows of each arm in order: the ω row (min or max), the upper and lower β
+step edges (rate or joint limit), the upper and lower bounds of c / a (α's sideways reach; c grows with −δα
+where cos β > 0)."""
 REWIND_RAD = 0.5
 """Degraded solve: an arm whose pseudo-inverse joints are farther than this (rad, either joint) may be unloaded."""
 UNLOADED_FRACTION = 0.02
