@@ -7,6 +7,9 @@ of a slow pitch flip (continuity, through ±180° and gimbal lock).
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -216,3 +219,10 @@ def test_controller_option(vehicle, mg):
     np.testing.assert_allclose(cmd.joint_rad, cmd0.joint_rad, atol=1e-9)  # hover: no limit, same answer
     np.testing.assert_allclose(cmd.omega_rad_s, cmd0.omega_rad_s, rtol=1e-9)
     assert mem.joint_rad.shape == (4, 2)
+
+
+def test_daqp_is_imported_on_first_use_only():
+    probe = ("import sys, twisttilt.app.cli, twisttilt.control, twisttilt.control.qp_allocation; "
+             "print('daqp' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
