@@ -108,7 +108,7 @@ def test_limits_hold_and_wrench_is_exact_when_feasible_vs_slsqp(vehicle, qm, mg)
         {"type": "ineq", "fun": lambda x: (G @ x - lo)[finite_lo]},
         {"type": "ineq", "fun": lambda x: (hi - G @ x)[finite_hi]},
     ]
-    sol = minimize(cost, P.x0[0], constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    sol = minimize(cost, P.x0[0], constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 5000})
     assert sol.success
     x_qp = res.q_qp_B.reshape(-1) / qm.scale_rad2_s2
     assert np.all(G @ x_qp >= lo - 1e-9) and np.all(G @ x_qp <= hi + 1e-9)
@@ -175,10 +175,13 @@ def test_slow_pitch_flip_keeps_joint_commands_continuous(vehicle, qm, mg):
     assert steps.max() <= qm.joint_rate_rad_s.max() * DT + 1e-12
     pinv, _ = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_12(U, p, model=qm.base))
     assert np.abs(np.diff(pinv, axis=0)).max() > 3.0  # the pseudo-inverse path jumps by π or more
-    # Honest status: a tick that misses the wrench says so (saturated or degraded).
+    # Honest status: a tick that misses the wrench says so (saturated or degraded), or drew α toward mid-range
+    # at gimbal lock (homing), which costs little: the direction moves by |cos β| Δα at most.
     resid = np.array([np.abs(r.wrench_residual).max() for r in res])
     flagged = np.array([bool(r.saturated) for r in res])
-    assert np.all(flagged[resid > 1e-6 * mg])
+    homing = np.array([bool(r.homing.any()) for r in res])
+    assert np.all((flagged | homing)[resid > 1e-6 * mg])
+    assert homing.any() and np.all(resid[homing & ~flagged] < 0.02 * mg)
     assert np.all(np.isfinite(joints)) and np.median(resid) < 1e-9 * mg
     # Past 180° every arm is pinned on a ±180° limit: arms are unloaded in turn to rewind, the others carry.
     # Two arms at full speed give 2 C_p ω²_max = 0.90 mg, so the deficit is about 0.1 mg while a pair rewinds.
@@ -186,7 +189,8 @@ def test_slow_pitch_flip_keeps_joint_commands_continuous(vehicle, qm, mg):
     two_arms = 2 * qm.base.arms.thrust_coefficient_N_s2[0] * qm.base.omega2_max_rad2_s2[0]
     assert 0.85 * mg < two_arms < mg
     assert np.mean(resid > 0.11 * mg) < 0.03 and np.mean(resid > 0.2 * mg) < 0.01
-    assert np.all(resid[th > np.radians(200)] < 1e-6 * mg)  # exact again once the arms have rewound
+    late = th > np.radians(200)  # once the arms have rewound: exact again, but for α homing at gimbal lock
+    assert np.all(resid[late & ~homing] < 1e-6 * mg) and np.all(resid[late] < 0.02 * mg)
 
 
 def test_batch_equals_single_calls(qm, mg):
@@ -199,7 +203,7 @@ def test_batch_equals_single_calls(qm, mg):
     for k in range(len(U)):
         one = allocate_12_qp(U[k], prev[k], model=qm)
         for name in ("joint_rad", "omega_rad_s", "q_B", "q_qp_B", "wrench_residual", "saturated", "active_limits",
-                     "degraded", "given_up", "iterations", "unloaded", "rate_clamped", "rewinding"):
+                     "degraded", "given_up", "iterations", "unloaded", "rate_clamped", "rewinding", "homing"):
             np.testing.assert_array_equal(getattr(batch, name)[k], getattr(one, name), err_msg=name)
 
 

@@ -78,6 +78,10 @@ LIMIT_NAMES: tuple[str, ...] = ("thrust", "beta_high", "beta_low", "alpha_side_h
 """Columns of ``active_limits``, the rows of each arm in order: the ω row (min or max), the upper and lower β
 step edges (rate or joint limit), the upper and lower bounds of c / a (α's sideways reach; c grows with −δα
 where cos β > 0)."""
+MOTION_WEIGHT = 0.1
+"""Default λ: on the multibody model a 90° pitch hold tracked best at 0.1 of 0, 0.1, 0.3 and 1 (3 noise seeds)."""
+LOCK_HOMING_COS = math.sin(math.radians(10.0))
+"""Within this |cos β| of gimbal lock (10°) a loaded arm's α is drawn toward the middle of its range."""
 REWIND_RAD = 0.5
 """Degraded solve: an arm whose pseudo-inverse joints are farther than this (rad, either joint) may be unloaded."""
 UNLOADED_FRACTION = 0.02
@@ -105,6 +109,7 @@ class QPAllocationModel:
     row_weight: np.ndarray  # (6,) degraded-solve weights (force 1, torque TORQUE_PRIORITY)
     give_up_tol: np.ndarray  # (6,) residual thresholds of ``given_up`` in the units of U (N, N·m)
     sense: np.ndarray  # (5n,) int32 zeros: every limit row is a plain inequality for daqp
+    lock_homing_cos: float  # |cos β| below which a loaded arm's α drifts to mid-range (0: off)
 
     def __post_init__(self) -> None:
         n = self.base.n_arms
@@ -138,7 +143,8 @@ def joint_rate_limits(vehicle: Vehicle) -> np.ndarray:
 
 def qp_allocation_model(
     vehicle: Vehicle, *, dt_s: float, joint_rate_rad_s: np.ndarray | None = None,
-    omega_min_rad_s: float | np.ndarray = 0.0, motion_weight: float = 1.0,
+    omega_min_rad_s: float | np.ndarray = 0.0, motion_weight: float = MOTION_WEIGHT,
+    lock_homing_cos: float = LOCK_HOMING_COS,
 ) -> QPAllocationModel:
     """Return the :class:`QPAllocationModel` of ``vehicle`` for the control period ``dt_s`` (s).
 
@@ -162,6 +168,7 @@ def qp_allocation_model(
         wrench_row_scale=scale, W_scaled=base.W * scale[:, None] * s,
         row_weight=np.array([1.0, 1.0, 1.0, TORQUE_PRIORITY, TORQUE_PRIORITY, TORQUE_PRIORITY]),
         give_up_tol=GIVE_UP_TOL / scale, sense=np.zeros(_ROWS * n, dtype=np.int32),
+        lock_homing_cos=float(lock_homing_cos),
     )
 
 
@@ -396,6 +403,7 @@ class QPAllocationResult(AllocationResult):
     rate_clamped: np.ndarray  # (..., n) bool: the IK step left the exact joint step box and was clamped onto it
     unloaded: np.ndarray  # (..., n) bool: the QP left the arm (nearly) without thrust; it turns toward W⁺U
     rewinding: np.ndarray  # (..., n) bool: degraded solve, the arm was unloaded to rewind (``REWIND_RAD``)
+    homing: np.ndarray  # (..., n) bool: near gimbal lock, α was drawn toward mid-range (``LOCK_HOMING_COS``)
     degraded: np.ndarray  # (...,) bool: W q = U was infeasible within the limits (torque before force)
     given_up: np.ndarray  # (..., 6) bool: wrench axes (Fx, Fy, Fz, τx, τy, τz) not produced by the QP
 
@@ -473,6 +481,7 @@ def allocate_12_qp(
     q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB,
                                    UNLOADED_FRACTION * base.omega2_max_rad2_s2)
     joint, _, clamped = ik_xy(q_A, prev, base.limits)
+    homing = _home_alpha_near_lock(joint, unloaded, model) if model.lock_homing_cos > 0 else np.zeros((m, n), bool)
     joint_c, omega, q_B, residual, given_up, rate_clamped, saturated = _finish(
         joint, clamped, step_lo, step_hi, q_qp, base.arms.R_BA, model.omega_min_rad_s**2, base.omega2_max_rad2_s2,
         base.W, U2, degraded, model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
@@ -493,9 +502,28 @@ def allocate_12_qp(
         rate_clamped=rate_clamped.reshape(*batch, n),
         unloaded=unloaded.reshape(*batch, n),
         rewinding=rewinding.reshape(*batch, n),
+        homing=homing.reshape(*batch, n),
         degraded=degraded.reshape(batch),
         given_up=given_up.reshape(*batch, 6),
     )
+
+
+def _home_alpha_near_lock(joint: np.ndarray, unloaded: np.ndarray, model: QPAllocationModel) -> np.ndarray:
+    """Move α of loaded arms near gimbal lock toward the middle of its range, in place (rate-limited).
+
+    At β = ±90° the thrust does not depend on α, and just off it a small sideways demand swings α far (it
+    drifted to its ±180° limit in a 90° pitch hold, leaving the arm on a limit corner when the vehicle came
+    back level). Within ``lock_homing_cos`` of the lock (|cos β|), α steps toward the range's middle by up to
+    ``(1 − |cos β| / lock_homing_cos) Δα`` a period: the thrust direction moves by at most |cos β| times that,
+    which the next period's QP absorbs (and ``wrench_residual`` reports). Returns the ``(m, n)`` arms moved.
+    """
+    base = model.base
+    home = 0.5 * (base.limits.lower_rad[:, 0] + base.limits.upper_rad[:, 0])
+    step = model.joint_rate_rad_s[:, 0] * model.dt_s
+    gain = np.maximum(1.0 - np.abs(np.cos(joint[..., 1])) / model.lock_homing_cos, 0.0) * ~unloaded
+    delta = np.clip(home - joint[..., 0], -gain * step, gain * step)
+    joint[..., 0] += delta
+    return delta != 0
 
 
 def _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
