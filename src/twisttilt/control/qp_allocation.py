@@ -14,8 +14,8 @@ Write ``a_i = e3·q_i`` (thrust along the previous direction), ``b_i = e1·q_i``
 * cost: ``½ Σ_i |q_i|² + ½ λ Σ_i (b_i² + c_i²)`` (divided by s²). The first term is what W⁺ minimises,
   ``Σ ω_i⁴`` (eq. 5.10–5.11's quadratic thrust cost; ``Σ|q_i| = Σ ω_i²`` would make it a second-order cone
   program, and the QP would no longer reduce to W⁺U when no limit is active); the second,
-  ``λ = motion_weight``, penalises the thrust leaving its previous direction, i.e. joint motion weighted by
-  thrust (``b ≈ a δβ``, ``c ≈ −a cos β_p δα``).
+  ``λ = motion_weight`` (default ``MOTION_WEIGHT`` = 0.1), penalises the thrust leaving its previous
+  direction, i.e. joint motion weighted by thrust (``b ≈ a δβ``, ``c ≈ −a cos β_p δα``).
 * ``W q = U`` (hard; solved in ``z`` with ``q = W⁺U + N z``, a 6-variable QP with no equality rows).
 * per arm, 5 linear rows — the reachable set linearised about the previous direction:
   ``ω²_min ≤ a ≤ ω²_max / √(1 + tb² + tc²)`` (the lateral terms keep ``|q| ≤ ω²_max``: an inner bound),
@@ -43,7 +43,8 @@ flip) may be unloaded so they can rewind (:func:`_rewind`, ``rewinding``).
 
 **After the QP**, per arm: the IK target is ``q_qp,i`` or, for an arm left (nearly) without thrust, the
 pseudo-inverse ``(W⁺U)_i`` (``unloaded``: near-zero thrust and rewinding arms turn toward where the
-unconstrained allocation wants them instead of holding); the step is clamped onto the exact rate box; and
+unconstrained allocation wants them instead of holding); near gimbal lock a loaded arm's α is drawn toward
+mid-range (``homing``, :func:`_home_alpha_near_lock`); the step is clamped onto the exact rate box; and
 ``ω² = t · q_qp,i`` along the commanded direction t.
 
 ``saturated`` is true when a limit shapes the answer: a limit row with a nonzero multiplier, the degraded
