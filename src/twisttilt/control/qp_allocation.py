@@ -519,12 +519,24 @@ def _home_alpha_near_lock(joint: np.ndarray, unloaded: np.ndarray, model: QPAllo
     which the next period's QP absorbs (and ``wrench_residual`` reports). Returns the ``(m, n)`` arms moved.
     """
     base = model.base
-    home = 0.5 * (base.limits.lower_rad[:, 0] + base.limits.upper_rad[:, 0])
-    step = model.joint_rate_rad_s[:, 0] * model.dt_s
-    gain = np.maximum(1.0 - np.abs(np.cos(joint[..., 1])) / model.lock_homing_cos, 0.0) * ~unloaded
-    delta = np.clip(home - joint[..., 0], -gain * step, gain * step)
-    joint[..., 0] += delta
-    return delta != 0
+    return _home_kernel(joint, unloaded, 0.5 * (base.limits.lower_rad[:, 0] + base.limits.upper_rad[:, 0]),
+                        model.joint_rate_rad_s[:, 0] * model.dt_s, model.lock_homing_cos)
+
+
+@numba.njit(cache=True)
+def _home_kernel(joint, unloaded, home, step, lock_cos):
+    m, n = joint.shape[0], joint.shape[1]
+    moved = np.zeros((m, n), dtype=np.bool_)
+    for r in range(m):
+        for a in range(n):
+            if unloaded[r, a]:
+                continue
+            lim = max(1.0 - abs(np.cos(joint[r, a, 1])) / lock_cos, 0.0) * step[a]
+            d = min(max(home[a] - joint[r, a, 0], -lim), lim)
+            if d != 0.0:
+                joint[r, a, 0] += d
+                moved[r, a] = True
+    return moved
 
 
 def _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
