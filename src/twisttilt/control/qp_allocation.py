@@ -57,7 +57,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -111,6 +111,13 @@ class QPAllocationModel:
     give_up_tol: np.ndarray  # (6,) residual thresholds of ``given_up`` in the units of U (N, N·m)
     sense: np.ndarray  # (5n,) int32 zeros: every limit row is a plain inequality for daqp
     lock_homing_cos: float  # |cos β| below which a loaded arm's α drifts to mid-range (0: off)
+    # Derived in __post_init__ (per-call constants of the kernels):
+    step_rad: np.ndarray = field(init=False)  # (n, 2) joint rate × dt
+    a_max_x: np.ndarray = field(init=False)  # (n,) ω²_max / s
+    a_min_x: np.ndarray = field(init=False)  # (n,) ω²_min / s
+    omega2_min_rad2_s2: np.ndarray = field(init=False)  # (n,)
+    unloaded_w2: np.ndarray = field(init=False)  # (n,) UNLOADED_FRACTION ω²_max
+    home_alpha_rad: np.ndarray = field(init=False)  # (n,) middle of α's range
 
     def __post_init__(self) -> None:
         n = self.base.n_arms
@@ -124,6 +131,17 @@ class QPAllocationModel:
             raise ValueError("omega_min_rad_s must be (n,), ≥ 0 and below the maximum speed")
         if not self.motion_weight >= 0:
             raise ValueError(f"motion_weight must be ≥ 0, got {self.motion_weight}")
+        lim = self.base.limits
+        derived = {
+            "step_rad": self.joint_rate_rad_s * self.dt_s,
+            "a_max_x": self.base.omega2_max_rad2_s2 / self.scale_rad2_s2,
+            "a_min_x": self.omega_min_rad_s**2 / self.scale_rad2_s2,
+            "omega2_min_rad2_s2": self.omega_min_rad_s**2,
+            "unloaded_w2": UNLOADED_FRACTION * self.base.omega2_max_rad2_s2,
+            "home_alpha_rad": 0.5 * (lim.lower_rad[:, 0] + lim.upper_rad[:, 0]),
+        }
+        for name, value in derived.items():
+            object.__setattr__(self, name, np.ascontiguousarray(value))
 
 
 def joint_rate_limits(vehicle: Vehicle) -> np.ndarray:
@@ -365,8 +383,8 @@ def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocatio
     buf = np.zeros(_layout(m, n)[0])
     _qp_rows(
         buf, np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
-        model.joint_rate_rad_s * model.dt_s, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
-        base.omega2_max_rad2_s2 / s, model.omega_min_rad_s**2 / s, model.motion_weight,
+        model.step_rad, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
+        model.a_max_x, model.a_min_x, model.motion_weight,
         model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS,
     )
     return _fields(buf, m, n)
@@ -480,11 +498,11 @@ def allocate_12_qp(
         _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding,
                 model, solve)
     q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB,
-                                   UNLOADED_FRACTION * base.omega2_max_rad2_s2)
+                                   model.unloaded_w2)
     joint, _, clamped = ik_xy(q_A, prev, base.limits)
     homing = _home_alpha_near_lock(joint, unloaded, model) if model.lock_homing_cos > 0 else np.zeros((m, n), bool)
     joint_c, omega, q_B, residual, given_up, rate_clamped, saturated = _finish(
-        joint, clamped, step_lo, step_hi, q_qp, base.arms.R_BA, model.omega_min_rad_s**2, base.omega2_max_rad2_s2,
+        joint, clamped, step_lo, step_hi, q_qp, base.arms.R_BA, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2,
         base.W, U2, degraded, model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
     zeros = np.zeros(batch)
     return QPAllocationResult(
@@ -518,9 +536,7 @@ def _home_alpha_near_lock(joint: np.ndarray, unloaded: np.ndarray, model: QPAllo
     ``(1 − |cos β| / lock_homing_cos) Δα`` a period: the thrust direction moves by at most |cos β| times that,
     which the next period's QP absorbs (and ``wrench_residual`` reports). Returns the ``(m, n)`` arms moved.
     """
-    base = model.base
-    return _home_kernel(joint, unloaded, 0.5 * (base.limits.lower_rad[:, 0] + base.limits.upper_rad[:, 0]),
-                        model.joint_rate_rad_s[:, 0] * model.dt_s, model.lock_homing_cos)
+    return _home_kernel(joint, unloaded, model.home_alpha_rad, model.step_rad, model.lock_homing_cos)
 
 
 @numba.njit(cache=True)
@@ -531,7 +547,7 @@ def _home_kernel(joint, unloaded, home, step, lock_cos):
         for a in range(n):
             if unloaded[r, a]:
                 continue
-            lim = max(1.0 - abs(np.cos(joint[r, a, 1])) / lock_cos, 0.0) * step[a]
+            lim = max(1.0 - abs(np.cos(joint[r, a, 1])) / lock_cos, 0.0) * step[a, 0]
             d = min(max(home[a] - joint[r, a, 0], -lim), lim)
             if d != 0.0:
                 joint[r, a, 0] += d
