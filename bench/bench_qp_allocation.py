@@ -83,6 +83,17 @@ def main() -> None:
             walls.append(time.perf_counter() - t0)
         best[name] = float(np.median(walls))
 
+    # The same batch size with hover rows only (no degraded solve, no rewinding): the solver-bound floor.
+    hover_idx = rng.integers(len(U_seq) // 2, len(U_seq) - 1, size=n)
+    U_h, prev_h = U_seq[hover_idx], np.stack([np.zeros((4, 2))] + [r.joint_rad for r in res])[hover_idx]
+    qp(U_h, prev_h)
+    walls = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        qp(U_h, prev_h)
+        walls.append(time.perf_counter() - t0)
+    best["qp hover"] = float(np.median(walls))
+
     us = 1e6
     print(f"workload: {args.calls} calls (slow pitch flip + noisy hover); saturated {sat:.1%}, degraded {deg:.1%}")
     print("| allocator | median µs/call | p99 µs/call | batch n | µs/row | allocations/s |")
@@ -91,6 +102,7 @@ def main() -> None:
         key = "qp" if name.startswith("qp") else "pinv"
         print(f"| {name} | {np.median(t) * us:.1f} | {np.percentile(t, 99) * us:.1f} | {n} | "
               f"{best[key] / n * us:.2f} | {n / best[key]:,.0f} |")
+    print(f"| qp (daqp), hover rows only | | | {n} | {best['qp hover'] / n * us:.2f} | {n / best['qp hover']:,.0f} |")
     print(f"daqp's own setup + solve time: median {np.median(solver) * us:.2f} µs, p99 "
           f"{np.percentile(solver, 99) * us:.2f} µs; iterations median {np.median(iters):.0f}, max {iters.max()}")
     print("aims: ≤ 50 µs per call, ≥ 100,000 allocations/s batched")

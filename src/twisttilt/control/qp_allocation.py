@@ -208,31 +208,36 @@ class QPProblem:
 
 
 @functools.lru_cache(maxsize=32)
-def _layout(m: int, n: int) -> tuple[int, tuple[tuple[int, int, tuple[int, ...]], ...]]:
-    """Return (size, ((start, stop, shape) of every field)) of the :func:`_qp_rows` buffer, in its order."""
+def _layout(m: int, n: int, degraded: bool) -> tuple[int, tuple[tuple[int, int, tuple[int, ...]], ...]]:
+    """Return (size, ((start, stop, shape) of every field)) of the :func:`_qp_rows` buffer, in its order.
+
+    Without ``degraded`` the last three fields (the degraded QP: G, H_d, f_d) have no rows.
+    """
     nv, nr = 3 * n, 5 * n
     shapes = ((n, 2), (n, 2), (n, 2), (nv,), (n, 5, 3), (n, 3, 3), (nr,), (nr,), (nr, 6), (nr,), (nr,), (6, 6),
               (6,), (nr, nv), (nv, nv), (nv,))
     out, o = [], 0
-    for sh in shapes:
-        size = m * math.prod(sh)
-        out.append((o, o + size, (m, *sh)))
+    for k, sh in enumerate(shapes):
+        rows = m if degraded or k < 13 else 0
+        size = rows * math.prod(sh)
+        out.append((o, o + size, (rows, *sh)))
         o += size
     return o, tuple(out)
 
 
-def _fields(buf: np.ndarray, m: int, n: int) -> list[np.ndarray]:
+def _fields(buf: np.ndarray, m: int, n: int, degraded: bool) -> list[np.ndarray]:
     """Return the arrays :func:`_qp_rows` wrote into ``buf`` as views, field after field (C order).
 
     One buffer, not 16 returned arrays: boxing a returned array costs about a microsecond at batch shape ().
     """
-    return [buf[a:b].reshape(sh) for a, b, sh in _layout(m, n)[1]]
+    return [buf[a:b].reshape(sh) for a, b, sh in _layout(m, n, degraded)[1]]
 
 
 @numba.njit(cache=True)
 def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam,
-             Ws, row_scale, row_weight, eps):
-    """Build every row's QP (module docstring) and its degraded form into ``buf`` (zeroed, :func:`_layout`).
+             Ws, row_scale, row_weight, eps, degraded):
+    """Build every row's QP (module docstring), and its degraded form if ``degraded``, into ``buf`` (zeroed,
+    :func:`_layout`).
 
     One loop over the m vehicles; a row reads only its own inputs.
     """
@@ -267,11 +272,12 @@ def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_p
     o += m * 36
     f_z = buf[o : o + m * 6].reshape((m, 6))
     o += m * 6
-    G = buf[o : o + m * nr * nv].reshape((m, nr, nv))
-    o += m * nr * nv
-    H_d = buf[o : o + m * nv * nv].reshape((m, nv, nv))
-    o += m * nv * nv
-    f_d = buf[o : o + m * nv].reshape((m, nv))
+    md = m if degraded else 0
+    G = buf[o : o + md * nr * nv].reshape((md, nr, nv))
+    o += md * nr * nv
+    H_d = buf[o : o + md * nv * nv].reshape((md, nv, nv))
+    o += md * nv * nv
+    f_d = buf[o : o + md * nv].reshape((md, nv))
     two_pi = 2.0 * np.pi
     loc = np.empty((3, 3))
     for r in range(m):
@@ -331,7 +337,8 @@ def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_p
             for k in range(5):
                 g0 = 0.0
                 for i in range(3):
-                    G[r, b + k, 3 * a + i] = rows[r, a, k, i]
+                    if degraded:
+                        G[r, b + k, 3 * a + i] = rows[r, a, k, i]
                     g0 += rows[r, a, k, i] * x0[r, 3 * a + i]
                     for j in range(6):
                         A_z[r, b + k, j] += rows[r, a, k, i] * N[3 * a + i, j]
@@ -354,6 +361,8 @@ def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_p
             for i in range(2 * n):
                 acc += SN[i, j] * Sx0[i]
             f_z[r, j] = lam * acc
+        if not degraded:
+            continue
         # Degraded QP in x: Wsᵀ D Ws + ε (I + λ SᵀS), −Wsᵀ D b (S: the per-arm (e1, e2) rows, block diagonal).
         for i in range(nv):
             for j in range(nv):
@@ -374,20 +383,20 @@ def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_p
                     H_d[r, 3 * a + i, 3 * a + j] += eps * lam * acc
 
 
-def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel) -> tuple:
+def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel, degraded: bool) -> list:
     base = model.base
     n = base.n_arms
     m = U2.shape[0]
     prev = np.zeros((m, n, 2)) if prev_joint_rad is None else np.asarray(prev_joint_rad, float).reshape(m, n, 2)
     s = model.scale_rad2_s2
-    buf = np.zeros(_layout(m, n)[0])
+    buf = np.zeros(_layout(m, n, degraded)[0])
     _qp_rows(
         buf, np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
         model.step_rad, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
         model.a_max_x, model.a_min_x, model.motion_weight,
-        model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS,
+        model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS, degraded,
     )
-    return _fields(buf, m, n)
+    return _fields(buf, m, n, degraded)
 
 
 def _dense(rows: np.ndarray) -> np.ndarray:
@@ -405,7 +414,8 @@ def allocation_qp(U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: QP
     See the module docstring for the rows and the cost; every batch row is one vehicle's problem.
     """
     U2 = np.asarray(U, dtype=float).reshape(-1, 6)
-    prev, step_lo, step_hi, x0, _, E, lower, upper, _, _, _, H_z, f_z, G, _, _ = _build(U2, prev_joint_rad, model)
+    prev, step_lo, step_hi, x0, _, E, lower, upper, _, _, _, H_z, f_z, G, _, _ = _build(U2, prev_joint_rad, model,
+                                                                                        True)
     return QPProblem(x0=x0, H_z=H_z, f_z=f_z, G=G, lower=lower, upper=upper, S=_dense(E[:, :, :2]),
                      prev_rad=prev, step_low_rad=step_lo, step_high_rad=step_hi)
 
@@ -466,8 +476,8 @@ def allocate_12_qp(
     batch = U.shape[:-1]
     U2 = U.reshape(-1, 6)
     m = U2.shape[0]
-    prev, step_lo, step_hi, x0, _, _, lower, upper, A_z, lo_z, hi_z, H_z, f_z, G, H_d, f_d = _build(
-        U2, prev_joint_rad, model)
+    prev, step_lo, step_hi, x0, _, _, _, _, A_z, lo_z, hi_z, H_z, f_z, _, _, _ = _build(U2, prev_joint_rad, model,
+                                                                                        False)
     sense = model.sense
     z = np.zeros((m, 6))
     x_d = np.zeros((m, 3 * n))
@@ -483,20 +493,22 @@ def allocate_12_qp(
         if flag == 1:
             z[k] = zk
             lam_rows[k] = info["lam"]
-            continue
-        # W q = U is infeasible within the limits: the soft-wrench QP (torque before force).
-        degraded[k] = True
-        xk, _, flag, info = solve(H_d[k], f_d[k], G[k], np.minimum(upper[k], _BIG), np.maximum(lower[k], -_BIG),
-                                  sense)
-        solve_time[k] += info["setup_time"] + info["solve_time"]
-        iters[k] += info["iterations"]
-        if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
-            x_d[k] = xk
-            lam_rows[k] = info["lam"]
+        else:
+            degraded[k] = True
     rewinding = np.zeros((m, n), dtype=bool)
     if degraded.any():
-        _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding,
-                model, solve)
+        # W q = U is infeasible within the limits: the soft-wrench QP (torque before force), built for these rows.
+        idx = np.flatnonzero(degraded)
+        _, _, _, _, _, _, lower, upper, _, _, _, _, _, G, H_d, f_d = _build(U2[idx], prev[idx], model, True)
+        for j, k in enumerate(idx):
+            xk, _, flag, info = solve(H_d[j], f_d[j], G[j], np.minimum(upper[j], _BIG),
+                                      np.maximum(lower[j], -_BIG), sense)
+            solve_time[k] += info["setup_time"] + info["solve_time"]
+            iters[k] += info["iterations"]
+            if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
+                x_d[k] = xk
+                lam_rows[k] = info["lam"]
+        _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model, solve)
     q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB,
                                    model.unloaded_w2)
     joint, _, clamped = ik_xy(q_A, prev, base.limits)
@@ -555,7 +567,7 @@ def _home_kernel(joint, unloaded, home, step, lock_cos):
     return moved
 
 
-def _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
+def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
             solve) -> None:
     """Degraded rows: unload one or two arms whose pseudo-inverse joints are far away (``REWIND_RAD``), in place.
 
@@ -564,11 +576,11 @@ def _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_
     keep what they can, instead of all holding until the wrench has turned away from them. Every single far
     arm and every pair of far arms is tried (a pair keeps the torque balanced on a symmetric vehicle) and the
     group with the lowest degraded cost wins; an arm mid-rewind points nowhere useful, so keeping it unloaded
-    stays the cheapest choice and the group does not hop between ticks (no memory needed).
+    stays the cheapest choice and the group does not hop between ticks (no memory needed). ``rows`` are the
+    degraded rows of the batch; ``H_d, f_d, G, lower, upper`` hold their degraded QPs in that order.
     """
     base = model.base
     n = base.n_arms
-    rows = np.flatnonzero(degraded)
     q0_A = np.einsum("aij,maj->mai", base.R_AB, x0[rows].reshape(-1, n, 3) * model.scale_rad2_s2)
     target, _, _ = ik_xy(q0_A, prev[rows], base.limits)
     far = np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD  # (rows, n)
@@ -576,14 +588,14 @@ def _rewind(degraded, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_
         arms = np.flatnonzero(far[j])
         if arms.size == 0:
             continue
-        lo = np.maximum(lower[k], -_BIG)
+        lo = np.maximum(lower[j], -_BIG)
         best = None
         for size in (1, 2):
             for group in itertools.combinations(arms.tolist(), size):
-                up = np.minimum(upper[k], _BIG)
+                up = np.minimum(upper[j], _BIG)
                 for a in group:
-                    up[_ROWS * a] = lower[k, _ROWS * a]  # thrust along the previous direction at its minimum
-                xk, fval, flag, info = solve(H_d[k], f_d[k], G[k], up, lo, model.sense)
+                    up[_ROWS * a] = lower[j, _ROWS * a]  # thrust along the previous direction at its minimum
+                xk, fval, flag, info = solve(H_d[j], f_d[j], G[j], up, lo, model.sense)
                 solve_time[k] += info["setup_time"] + info["solve_time"]
                 iters[k] += info["iterations"]
                 if flag == 1 and (best is None or fval < best[0]):
