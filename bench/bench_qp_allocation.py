@@ -4,8 +4,9 @@ Run: `.venv/bin/python bench/bench_qp_allocation.py [--calls N] [--batch N]`. Wo
 pitch flip (force direction once round y_B) and of hover with noise, each allocated from the joints the previous
 call commanded, so the joint-rate and joint-limit rows are active on part of the calls. Prints, for one vehicle,
 the median and p99 wall time of a call (and daqp's own setup + solve time), and for a batch of ``--batch``
-vehicles the time per row and allocations per second. Aims (issue 12): ≤ 50 µs a call, ≥ 100,000 a second
-batched. The 2-core development machine is shared: read the figures as ratios.
+vehicles the time per row and allocations per second (the workload's rows, and steady hover rows). Aims
+(issue 12): ≤ 50 µs a call, ≥ 100,000 a second batched. The 2-core development machine is shared: read the
+figures as ratios.
 """
 
 from __future__ import annotations
@@ -83,16 +84,17 @@ def main() -> None:
             walls.append(time.perf_counter() - t0)
         best[name] = float(np.median(walls))
 
-    # The same batch size with hover rows only (no degraded solve, no rewinding): the solver-bound floor.
-    hover_idx = rng.integers(len(U_seq) // 2, len(U_seq) - 1, size=n)
-    U_h, prev_h = U_seq[hover_idx], np.stack([np.zeros((4, 2))] + [r.joint_rad for r in res])[hover_idx]
+    # The same batch size in steady state: hover wrenches from the joints W⁺U gives them (no limit active, one
+    # daqp iteration): the solver-bound floor.
+    U_h = U_seq[rng.integers(len(U_seq) // 2, len(U_seq) - 1, size=n)]
+    prev_h = pinv(U_h, np.zeros((n, 4, 2))).joint_rad
     qp(U_h, prev_h)
     walls = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         qp(U_h, prev_h)
         walls.append(time.perf_counter() - t0)
-    best["qp hover"] = float(np.median(walls))
+    best["qp steady"] = float(np.median(walls))
 
     us = 1e6
     print(f"workload: {args.calls} calls (slow pitch flip + noisy hover); saturated {sat:.1%}, degraded {deg:.1%}")
@@ -102,7 +104,7 @@ def main() -> None:
         key = "qp" if name.startswith("qp") else "pinv"
         print(f"| {name} | {np.median(t) * us:.1f} | {np.percentile(t, 99) * us:.1f} | {n} | "
               f"{best[key] / n * us:.2f} | {n / best[key]:,.0f} |")
-    print(f"| qp (daqp), hover rows only | | | {n} | {best['qp hover'] / n * us:.2f} | {n / best['qp hover']:,.0f} |")
+    print(f"| qp (daqp), steady hover | | | {n} | {best['qp steady'] / n * us:.2f} | {n / best['qp steady']:,.0f} |")
     print(f"daqp's own setup + solve time: median {np.median(solver) * us:.2f} µs, p99 "
           f"{np.percentile(solver, 99) * us:.2f} µs; iterations median {np.median(iters):.0f}, max {iters.max()}")
     print("aims: ≤ 50 µs per call, ≥ 100,000 allocations/s batched")
