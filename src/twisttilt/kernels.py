@@ -737,3 +737,22 @@ def ik_branches(P, angles, r, lower, upper, cand_lower, cand_upper, full_range, 
             omega[i, a] = np.sqrt(0.0 if zero else r[i, a])
             clamped[i, a] = clamp and not zero
     return joint, omega, clamped
+
+
+# ---------------------------------------------------------------------------------------------- run loop
+
+
+@numba.njit(cache=True)
+def inside_bounds(p_WB_m, R_WB, max_distance_m, cos_max_tilt):
+    """Return True when every vehicle ``(n, 3)`` m, ``(n, 3, 3)`` is within ``max_distance_m`` of the origin along
+    each axis and tilted less than the angle whose cosine is ``cos_max_tilt`` (R_zz above it); NaN gives False.
+
+    The run loop's common case in one call (two NumPy reductions cost ~6 µs a tick at n = 1).
+    """
+    for i in range(p_WB_m.shape[0]):
+        for c in range(3):
+            if not abs(p_WB_m[i, c]) < max_distance_m:
+                return False
+        if not R_WB[i, 2, 2] > cos_max_tilt:
+            return False
+    return True

@@ -17,6 +17,7 @@ from twisttilt.clock import Rates
 from twisttilt.control.laws import HighLevelGains
 from twisttilt.control.protocol import Controller
 from twisttilt.control.schemes import Reference, Scheme, SchemeController, reference_attitude
+from twisttilt.kernels import inside_bounds
 from twisttilt.models import DEFAULT_PHYSICS_HZ, Fidelity
 from twisttilt.models.design.plant import RigidBodyPlant
 from twisttilt.models.effects import Effects
@@ -233,7 +234,10 @@ def fly_plant(
     rows = np.zeros(n, dtype=np.int64)
     alive = np.ones(n, dtype=bool)
     all_alive = True
+    rows_all = 0
     force = np.zeros((n, 3))
+    scale_col = scale[:, None]
+    all_inside = np.ones(n, dtype=bool)  # read only
     cos_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
         meas = plant.observe() if measure else plant.true_state()
@@ -247,7 +251,7 @@ def fly_plant(
         plant.actuate(cmd)
         truth = plant.true_state()
         p, R = truth.p_WB_m, truth.R_WB
-        np.multiply(scale[:, None], ref.force_W_N[k], out=force)
+        np.multiply(scale_col, ref.force_W_N[k], out=force)
         if all_alive:  # the common case: plain row copies instead of masked scatters
             p_log[k] = p
             if not full_log:
@@ -274,13 +278,15 @@ def fly_plant(
                 else:
                     extras[name][k, alive] = value[alive]
         if all_alive:
-            rows[:] = k + 1
+            rows_all = k + 1  # every vehicle logged this row; written into rows once they part ways
         else:
             rows[alive] = k + 1
-        # NaN fails both comparisons, so a non-finite state is caught here too.
-        ok = (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
+        # The common case in one compiled call: every vehicle inside both bounds (NaN fails both comparisons, so
+        # a non-finite state goes to the per-vehicle check too).
+        inside = inside_bounds(p, R, MAX_DISTANCE_M, cos_tilt)
+        ok = all_inside if inside else (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
         diverged = False
-        if not (all_alive and ok.all()):  # the common case in one reduction: every vehicle alive and inside
+        if not (all_alive and inside):
             for i in np.flatnonzero(alive & ~ok):
                 failure[i] = divergence(Measurement(p[i], truth.v_WB_m_s[i], R[i], truth.w_WB_B_rad_s[i]),
                                         ref.t_s[k])
@@ -292,12 +298,16 @@ def fly_plant(
                 if reported[i] is not None:
                     failure[i] = reported[i]
         if plant_failed or diverged:
+            if all_alive:
+                rows[:] = rows_all
             alive &= np.array([f is None for f in failure])
             all_alive = bool(alive.all())
             plant.freeze(alive)
         if k == K - 1 or not (all_alive or alive.any()):
             break
         plant.advance(rates.physics_per_control, force)
+    if all_alive:
+        rows[:] = rows_all
     if full_log:
         # Derived from the logged actuator states once, not per tick (the same bits: see applied_wrench_B),
         # over the rows any vehicle logged (NaN after a vehicle's failure, as the rows it derives from).
