@@ -22,6 +22,16 @@ EXPECTED = {
 ARGS = {"own_controller.py": ["design"]}
 
 
+@pytest.mark.slow
+def test_own_controller_flies_composite_40s_on_the_multibody_model():
+    """The user's controller through fly() on the multibody model, every effect on, the whole scenario."""
+    done = subprocess.run([sys.executable, str(EXAMPLES / "own_controller.py"), "multibody"], capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "multibody: completed=True" in done.stdout
+    assert ", 4001 rows," in done.stdout  # all 40 s at 100 Hz
+
+
 def test_every_example_is_checked():
     assert sorted(p.name for p in EXAMPLES.glob("*.py")) == sorted(EXPECTED)
 
