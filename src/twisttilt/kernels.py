@@ -756,3 +756,31 @@ def inside_bounds(p_WB_m, R_WB, max_distance_m, cos_max_tilt):
         if not R_WB[i, 2, 2] > cos_max_tilt:
             return False
     return True
+
+
+# ---------------------------------------------------------------------------------------------- high-level laws
+
+
+@numba.njit(cache=True)
+def integrate_clamped(integral, error, dt_s, limit):
+    """Return ``clip(integral + error · dt_s, −limit, limit)`` ``(..., 3)`` elementwise, ``limit`` ``(3,)``: the
+    laws' clamping anti-windup integrator (eq. 5.1–5.2), as NumPy's minimum/maximum give it, to the bit.
+    Both arrays must be C-contiguous (the laws' are)."""
+    out = np.empty(integral.shape)
+    fi, fe, fo = integral.reshape(-1), error.reshape(-1), out.reshape(-1)
+    for i in range(fi.shape[0]):
+        lim = limit[i % 3]
+        fo[i] = _clip(fi[i] + fe[i] * dt_s, -lim, lim)
+    return out
+
+
+@numba.njit(cache=True)
+def half_vee_antisym(M):
+    """Return ½ vee(M − Mᵀ) ``(..., 3)`` of C-contiguous ``(..., 3, 3)`` matrices (the attitude error, eq. 5.5)."""
+    m = M.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 3))
+    for i in range(m.shape[0]):
+        out[i, 0] = 0.5 * (m[i, 2, 1] - m[i, 1, 2])
+        out[i, 1] = 0.5 * (m[i, 0, 2] - m[i, 2, 0])
+        out[i, 2] = 0.5 * (m[i, 1, 0] - m[i, 0, 1])
+    return out.reshape(M.shape[:-1])

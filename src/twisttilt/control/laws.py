@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from twisttilt.files import read_toml
+from twisttilt.kernels import half_vee_antisym, integrate_clamped
 from twisttilt.rotations import cross, skew
 from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
 
@@ -104,9 +105,13 @@ def controller_model(vehicle: Vehicle, *, offset_masses: bool = False) -> Contro
 
 
 def _integrate(integral: np.ndarray, error: np.ndarray, dt_s: float, gains: PID3) -> np.ndarray:
-    lim = gains.integral_state_limit
-    # np.minimum/np.maximum: the same as np.clip, without its Python-level wrapper (≈ 5 µs a call at 100 Hz).
-    return np.minimum(np.maximum(integral + error * dt_s, -lim), lim)
+    """Return the clamped integrator ``(..., 3)``: each integral term worth at most its ``integral_limit``."""
+    # Compiled: four NumPy calls on (n, 3) arrays cost ~4 µs a tick (docs/performance.md).
+    integral, error = np.asarray(integral, dtype=float), np.asarray(error, dtype=float)
+    if integral.shape != error.shape:
+        integral, error = np.broadcast_arrays(integral, error)
+    return integrate_clamped(np.ascontiguousarray(integral), np.ascontiguousarray(error), float(dt_s),
+                             gains.integral_state_limit)
 
 
 def position_law(
@@ -126,13 +131,9 @@ def position_law(
     return u_F_B, integral
 
 
-_VEE_PLUS = (np.array([2, 0, 1]), np.array([1, 2, 0]))
-_VEE_MINUS = (np.array([1, 2, 0]), np.array([2, 0, 1]))
-
-
 def _half_vee_antisym(M: np.ndarray) -> np.ndarray:
-    """Return ½ vee(M − Mᵀ) ``(..., 3)``."""
-    return 0.5 * (M[..., _VEE_PLUS[0], _VEE_PLUS[1]] - M[..., _VEE_MINUS[0], _VEE_MINUS[1]])
+    """Return ½ vee(M − Mᵀ) ``(..., 3)`` (compiled: fancy indexing costs ~4 µs a tick, docs/performance.md)."""
+    return half_vee_antisym(np.ascontiguousarray(M, dtype=float))
 
 
 def attitude_error(R_WB: np.ndarray, R_ref_WB: np.ndarray) -> np.ndarray:
