@@ -175,7 +175,7 @@ def multibody_batch(ns: tuple[int, ...], sim_s: float, threads: int) -> tuple[li
 
     rows = []
     # RK4 is the validated default; implicitfast is RunConfig's throughput option (within 0.2 mm and 0.021° of
-    # RK4 at 0.5 ms on composite-40s, tests/test_multibody_flight.py).
+    # RK4 at 0.5 ms on composite-40s, tests/physics/test_multibody_flight.py).
     for integrator in ("RK4", "implicitfast"):
         for n in ns:
             m = bench_multibody_batch.measure(n, sim_s, threads=threads, integrator=integrator)

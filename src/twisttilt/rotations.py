@@ -42,7 +42,7 @@ def sin_cos(angle_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     ``sin a = 2τ/(1 + τ²)``, ``cos a = 2/(1 + τ²) − 1`` with ``τ = tan(a/2)``: numpy's float64 tan is
     vectorised (≈ 2 ns an element here) while sin and cos are scalar loops (≈ 13 ns), and the batch kinematics
-    need both. Within 4.5e-16 (absolute) of np.sin and np.cos for any angle (tests/test_batch.py);
+    need both. Within 4.5e-16 (absolute) of np.sin and np.cos for any angle (tests/physics/test_batch.py);
     a = ±π gives tan ≈ ±1.6e16, no overflow.
     """
     t = np.tan(0.5 * np.asarray(angle_rad, dtype=float))

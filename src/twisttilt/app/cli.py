@@ -32,7 +32,7 @@ EXIT_CODES = {
 """The command line's exit codes and what each means (shown in ``twisttilt --help``)."""
 
 SCHEMES = ("12-input", "6-input")
-"""The values of :class:`twisttilt.control.schemes.Scheme` (tests/test_cli.py checks that they agree): named
+"""The values of :class:`twisttilt.control.schemes.Scheme` (tests/integration/test_cli.py checks that they agree): named
 here because importing the control package loads numba (through the kinematics kernels), which ``--help``
 must not wait for."""
 

@@ -77,7 +77,7 @@ def parallel_thrust_matrix(
 
     Eq. 5.15 as printed has ``C_τ cθ`` in row 4, column 1 (``C_p D sφ sθ − C_τ cθ``); the derivation, and the
     symmetry with columns 2–4 (``± C_τ cφ``), give ``C_p D sφ sθ − C_τ cφ``: a typo in the dissertation.
-    Every other entry agrees with eq. 5.15 for the dissertation's vehicle (tests/test_allocation.py).
+    Every other entry agrees with eq. 5.15 for the dissertation's vehicle (tests/unit/test_allocation.py).
     """
     arms = _arrays(vehicle)
     phi = np.asarray(phi_rad, dtype=float)
@@ -196,7 +196,7 @@ def allocate_12(
     batch = U.shape[:-1]
     n = model.n_arms
     # einsum, not BLAS: a GEMM's FMA kernels round a batch row differently from a single vector, and the
-    # allocators are bit-identical for one vehicle and for a batch (tests/test_allocation.py).
+    # allocators are bit-identical for one vehicle and for a batch (tests/unit/test_allocation.py).
     q_A = np.einsum("...j,jk->...k", U, model.W_pinv_A_T).reshape(*batch, n, 3)
     joint, omega, clamped = ik_xy(q_A, _prev(prev_joint_rad, batch, n), model.limits)
     fast = omega > model.omega_max_rad_s

@@ -16,8 +16,8 @@ class Fidelity(StrEnum):
 
 
 # Ideal actuators hold the wrench constant between control ticks, so RK4 at the control rate is exact to
-# ~3e-11 m against 1 kHz on composite-40s (tests/test_sim.py checks the step-halving bound).
-# The multibody model runs RK4 at 1 ms (tests/test_multibody_physics.py compares it with 0.1 ms).
+# ~3e-11 m against 1 kHz on composite-40s (tests/physics/test_sim.py checks the step-halving bound).
+# The multibody model runs RK4 at 1 ms (tests/physics/test_multibody_physics.py compares it with 0.1 ms).
 DEFAULT_PHYSICS_HZ = {Fidelity.DESIGN: 100, Fidelity.MULTIBODY: 1000}
 
 INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")

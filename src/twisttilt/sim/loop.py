@@ -50,7 +50,7 @@ class RunConfig:
     gains: HighLevelGains | None = field(default=None, compare=False)
     sensor_noise_scale: float = 1.0  # multibody: factor on every pose-sensor noise std (robustness sweeps)
     # multibody: MuJoCo's integrator. RK4 (the validated default) or implicitfast, which is 3.1–3.4× the batch
-    # throughput and within 0.2 mm and 0.021° of RK4 at 2 kHz on composite-40s (tests/test_multibody_flight.py).
+    # throughput and within 0.2 mm and 0.021° of RK4 at 2 kHz on composite-40s (tests/physics/test_multibody_flight.py).
     integrator: str = "RK4"
 
     def __post_init__(self) -> None:

@@ -225,7 +225,7 @@ def simulate_joint(
     period's mean voltage, gravity through its value at the period's start), so the speed relaxes
     exponentially to (u ∓ F_c)/D. If it would cross zero inside the period the joint stops there and sticks
     while |u| ≤ F_c — the ideal Coulomb law, which MuJoCo's soft ``frictionloss`` approximates (its creep
-    under a sub-breakaway load is ~1e-3 s × the load's acceleration; tests/test_sysid_friction.py compares).
+    under a sub-breakaway load is ~1e-3 s × the load's acceleration; tests/physics/test_sysid_friction.py compares).
     """
     V = np.asarray(volts_V, dtype=float)
     J = np.asarray(inertia_kg_m2, dtype=float)

@@ -36,7 +36,7 @@ Per radian, the α loop (back-EMF N k_e ≈ 1 V·s/rad against k_p = 6.5 V/rad) 
 frequency (2.1 rad/s, ζ ≈ 0.02), and the 12-input scheme, which yaws through α, cannot hover the multibody
 model — the hardware flew it (section 6.4). Per degree the loops are stiff, an α step rises on the 7.4 V
 rail (the "rise time slope" of section 4.3.3) with slight overshoot, and both schemes fly.
-(tests/test_multibody_flight.py, tests/test_actuators.py)"""
+(tests/physics/test_multibody_flight.py, tests/unit/test_actuators.py)"""
 
 
 class VehicleFileError(VehicleError):

@@ -150,7 +150,7 @@ class MultibodyOptions:
     """Feature switches of the multibody model (ablations and test set-ups)."""
 
     timestep_s: float = 0.001
-    integrator: str = "RK4"  # measured in tests/test_multibody_physics.py: RK4 at 1 ms; see RunConfig.integrator
+    integrator: str = "RK4"  # RK4 at 1 ms (tests/physics/test_multibody_physics.py); see RunConfig.integrator
     gravity: bool = True
     offset_masses: bool = True  # MyRIO off centre; False puts its mass at the body origin
     friction: bool = True  # joint damping b_out and Coulomb frictionloss (gearmotors and BLDC no-load loss)
@@ -274,7 +274,7 @@ def inductance_dyntype(options: MultibodyOptions, tau_s: float) -> mujoco.mjtDyn
     ``filterexact`` is exact under Euler and the implicit integrators. Under RK4 MuJoCo applies the exact
     update to the Runge-Kutta average of the stage derivatives, which is not consistent: at h/τ = 1.8 (1 ms,
     0.55 ms) the lag becomes about three times longer and the error shrinks only at first order (measured in
-    tests/test_multibody_physics.py). RK4 integrates the plain ``filter`` at fourth order and stably for
+    tests/physics/test_multibody_physics.py). RK4 integrates the plain ``filter`` at fourth order and stably for
     h/τ < 2.78, so RK4 gets ``filter`` while h ≤ 2.5 τ and ``filterexact`` (stable, lag below one step) beyond.
     """
     if options.integrator == "RK4" and options.timestep_s <= RK4_FILTER_MAX_STEP_PER_TAU * tau_s:
