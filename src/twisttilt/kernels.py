@@ -784,3 +784,28 @@ def half_vee_antisym(M):
         out[i, 1] = 0.5 * (m[i, 0, 2] - m[i, 2, 0])
         out[i, 2] = 0.5 * (m[i, 1, 0] - m[i, 0, 1])
     return out.reshape(M.shape[:-1])
+
+
+@numba.njit(cache=True)
+def pid_torque(h, tau_g, kp, e_R, ki, integral, kd, e_w):
+    """Return ``h − τ_g − k_R e_R − k_i ∫e_R − k_Ω e_Ω`` ``(..., 3)`` (eq. 5.2), gains ``(3,)``, in NumPy's order of
+    operations; the arrays C-contiguous and of one shape."""
+    out = np.empty(e_R.shape)
+    fh, fg, fr, fi, fw, fo = (h.reshape(-1), tau_g.reshape(-1), e_R.reshape(-1), integral.reshape(-1),
+                              e_w.reshape(-1), out.reshape(-1))
+    for i in range(fr.shape[0]):
+        c = i % 3
+        fo[i] = fh[i] - fg[i] - kp[c] * fr[i] - ki[c] * fi[i] - kd[c] * fw[i]
+    return out
+
+
+@numba.njit(cache=True)
+def cross3(a, b):
+    """Return a × b ``(..., 3)`` of C-contiguous arrays of one shape (rotations.cross's operations, compiled)."""
+    out = np.empty(a.shape)
+    fa, fb, fo = a.reshape(-1, 3), b.reshape(-1, 3), out.reshape(-1, 3)
+    for i in range(fa.shape[0]):
+        fo[i, 0] = fa[i, 1] * fb[i, 2] - fa[i, 2] * fb[i, 1]
+        fo[i, 1] = fa[i, 2] * fb[i, 0] - fa[i, 0] * fb[i, 2]
+        fo[i, 2] = fa[i, 0] * fb[i, 1] - fa[i, 1] * fb[i, 0]
+    return out

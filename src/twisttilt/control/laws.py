@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from twisttilt.files import read_toml
-from twisttilt.kernels import half_vee_antisym, integrate_clamped
-from twisttilt.rotations import cross, skew
+from twisttilt.kernels import cross3, half_vee_antisym, integrate_clamped, pid_torque
+from twisttilt.rotations import skew
 from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
 
 
@@ -104,14 +104,20 @@ def controller_model(vehicle: Vehicle, *, offset_masses: bool = False) -> Contro
     )
 
 
+def _same_shape(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Return ``arrays`` as C-contiguous float arrays of their common broadcast shape (the compiled laws' input);
+    the laws' own intermediate results already are, and pass through as they are."""
+    shape = arrays[0].shape if isinstance(arrays[0], np.ndarray) else None
+    if all(isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64 and a.flags.c_contiguous
+           for a in arrays):
+        return arrays
+    return tuple(np.ascontiguousarray(a) for a in np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in arrays)))
+
+
 def _integrate(integral: np.ndarray, error: np.ndarray, dt_s: float, gains: PID3) -> np.ndarray:
     """Return the clamped integrator ``(..., 3)``: each integral term worth at most its ``integral_limit``."""
     # Compiled: four NumPy calls on (n, 3) arrays cost ~4 µs a tick (docs/performance.md).
-    integral, error = np.asarray(integral, dtype=float), np.asarray(error, dtype=float)
-    if integral.shape != error.shape:
-        integral, error = np.broadcast_arrays(integral, error)
-    return integrate_clamped(np.ascontiguousarray(integral), np.ascontiguousarray(error), float(dt_s),
-                             gains.integral_state_limit)
+    return integrate_clamped(*_same_shape(integral, error), float(dt_s), gains.integral_state_limit)
 
 
 def position_law(
@@ -158,8 +164,9 @@ def attitude_law(
     integral = _integrate(integral_rad_s, e_R, dt_s, gains)
     # einsum, not matmul: a (n, 3) @ (3, 3) product picks its BLAS kernel, and last bit, by n; einsum gives each
     # vehicle of a batch the bits of its single run.
-    h = cross(w_WB_B_rad_s, np.einsum("...j,ij->...i", w_WB_B_rad_s, model.inertia_B_kg_m2))
+    h = cross3(*_same_shape(w_WB_B_rad_s, np.einsum("...j,ij->...i", w_WB_B_rad_s, model.inertia_B_kg_m2)))
     # Gravity in B is Rᵀ(0, 0, −g), i.e. −g times the last row of R; τ_g = m c × g_B.
     tau_g = (-model.gravity_m_s2 * model.mass_kg) * np.einsum("...j,jk->...k", R_WB[..., 2, :], model.com_skew_T)
-    u_tau = h - tau_g - gains.kp * e_R - gains.ki * integral - gains.kd * e_w
+    h, tau_g, e_R, integral, e_w = _same_shape(h, tau_g, e_R, integral, e_w)
+    u_tau = pid_torque(h, tau_g, gains.kp, e_R, gains.ki, integral, gains.kd, e_w)  # h − τ_g − K_R e_R − … (eq. 5.2)
     return u_tau, integral
