@@ -55,8 +55,7 @@ MODULES = sorted(SRC.rglob("*.py"))
 
 
 def test_every_module_has_a_layer():
-    missing = [_module_name(p) for p in MODULES if (_layer(_module_name(p)) is None and p.name != "__init__.py")
-               or (p.name == "__init__.py" and p.parent != SRC and _layer(_module_name(p)) is None)]
+    missing = [name for name in map(_module_name, MODULES) if name != "twisttilt" and _layer(name) is None]
     assert missing == []
 
 

@@ -99,3 +99,25 @@ def test_laws_batch_equal_loop(model):
     for i in range(4):
         ti, _ = attitude_law(R[i], v[i], Rd[i], vr[i], integ[i], gains=G.attitude, model=model, dt_s=0.01)
         np.testing.assert_allclose(tb[i], ti, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("shape", [(), (1,), (7,), (2, 3)])
+def test_the_compiled_law_pieces_are_their_numpy_expressions_bit_for_bit(shape):
+    """kernels.integrate_clamped, half_vee_antisym, cross3 and pid_torque against the NumPy they replaced."""
+    from twisttilt.kernels import cross3, half_vee_antisym, integrate_clamped, pid_torque
+
+    rng = np.random.default_rng(3)
+    v = [rng.normal(size=(*shape, 3)) * 10.0 ** rng.integers(-3, 3, size=(*shape, 3)) for _ in range(5)]
+    v[0].flat[0] = -0.0
+    M = rng.normal(size=(*shape, 3, 3))
+    lim = np.array([0.5, np.inf, 0.0])
+    kp, ki, kd = rng.uniform(0, 10, 3), rng.uniform(0, 1, 3), rng.uniform(0, 5, 3)
+    a, b = v[0], v[1]
+    want_cross = a[..., [1, 2, 0]] * b[..., [2, 0, 1]] - a[..., [2, 0, 1]] * b[..., [1, 2, 0]]
+    assert np.array_equal(cross3(a, b), want_cross)
+    want_int = np.minimum(np.maximum(v[0] + v[1] * 0.01, -lim), lim)
+    assert np.array_equal(integrate_clamped(v[0], v[1], 0.01, lim), want_int)
+    want_vee = 0.5 * (M[..., [2, 0, 1], [1, 2, 0]] - M[..., [1, 2, 0], [2, 0, 1]])
+    assert np.array_equal(half_vee_antisym(M), want_vee)
+    want_tau = v[0] - v[1] - kp * v[2] - ki * v[3] - kd * v[4]
+    assert np.array_equal(pid_torque(v[0], v[1], kp, v[2], ki, v[3], kd, v[4]), want_tau)

@@ -238,7 +238,6 @@ def fly_plant(
     force = np.zeros((n, 3))
     scale_col = scale[:, None]
     all_inside = np.ones(n, dtype=bool)  # read only
-    cos_tilt = np.cos(MAX_TILT_RAD)
     for k in range(K):
         meas = plant.observe() if measure else plant.true_state()
         # One reference row per vehicle, contiguous, as the laws would have computed R and Ω from (n, 3) angles
@@ -283,8 +282,8 @@ def fly_plant(
             rows[alive] = k + 1
         # The common case in one compiled call: every vehicle inside both bounds (NaN fails both comparisons, so
         # a non-finite state goes to the per-vehicle check too).
-        inside = inside_bounds(p, R, MAX_DISTANCE_M, cos_tilt)
-        ok = all_inside if inside else (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > cos_tilt)
+        inside = inside_bounds(p, R, MAX_DISTANCE_M, COS_MAX_TILT)
+        ok = all_inside if inside else (np.abs(p).max(axis=-1) < MAX_DISTANCE_M) & (R[:, 2, 2] > COS_MAX_TILT)
         diverged = False
         if not (all_alive and inside):
             for i in np.flatnonzero(alive & ~ok):
