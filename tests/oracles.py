@@ -337,3 +337,32 @@ def ik_xy(
     joint = np.where(zero[..., None], P, joint)
     omega = np.sqrt(np.where(zero, 0.0, r))
     return joint, omega, np.greater(clamped, zero)  # clamped and not zero
+
+
+# ------------------------------------------------------------------------- the high-level laws (control/laws.py)
+
+
+def position_law(p, v, R, p_ref, v_ref, integral, *, gains, model, dt_s):
+    """Eq. 5.1, 5.3–5.4 in NumPy: (u_F in B ``(..., 3)``, the clamped integrator ``(..., 3)``)."""
+    e_p = p - p_ref
+    e_v = v - v_ref
+    integral = _clip(integral + e_p * dt_s, -gains.integral_state_limit, gains.integral_state_limit)
+    a_W = -gains.kp * e_p - gains.ki * integral - gains.kd * e_v
+    a_W[..., 2] += model.gravity_m_s2
+    return model.mass_kg * np.einsum("...ji,...j->...i", R, a_W), integral
+
+
+def attitude_law(R, w, R_ref, w_ref_B, integral, *, gains, model, dt_s, rate_filtered=None):
+    """Eq. 5.2, 5.5–5.6 in NumPy: (u_τ ``(..., 3)``, the clamped integrator, the low-passed rate error)."""
+    M = np.swapaxes(R_ref, -1, -2) @ R
+    e_R = 0.5 * (M[..., [2, 0, 1], [1, 2, 0]] - M[..., [1, 2, 0], [2, 0, 1]])
+    w_ref_W = (R_ref @ w_ref_B[..., None])[..., 0]
+    e_w = w - np.einsum("...j,...ji->...i", w_ref_W, R)
+    integral = _clip(integral + e_R * dt_s, -gains.integral_state_limit, gains.integral_state_limit)
+    Iw = np.einsum("...j,ij->...i", w, model.inertia_B_kg_m2)
+    h = w[..., [1, 2, 0]] * Iw[..., [2, 0, 1]] - w[..., [2, 0, 1]] * Iw[..., [1, 2, 0]]
+    tau_g = (-model.gravity_m_s2 * model.mass_kg) * np.einsum("...j,jk->...k", R[..., 2, :], model.com_skew_T)
+    if gains.filters_rate:
+        a = gains.rate_filter_weight(dt_s)
+        e_w = e_w * (1.0 - a) if rate_filtered is None else a * rate_filtered + (1.0 - a) * e_w
+    return h - tau_g - gains.kp * e_R - gains.ki * integral - gains.kd * e_w, integral, e_w

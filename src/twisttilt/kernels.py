@@ -808,19 +808,6 @@ def inside_tracking(p_WB_m, R_WB, p_ref_W_m, R_ref_WB, cos_bound, position2_boun
 
 
 @numba.njit(cache=True)
-def integrate_clamped(integral, error, dt_s, limit):
-    """Return ``clip(integral + error · dt_s, −limit, limit)`` ``(..., 3)`` elementwise, ``limit`` ``(3,)``: the
-    laws' clamping anti-windup integrator (eq. 5.1–5.2), as NumPy's minimum/maximum give it, to the bit.
-    Both arrays must be C-contiguous (the laws' are)."""
-    out = np.empty(integral.shape)
-    fi, fe, fo = integral.reshape(-1), error.reshape(-1), out.reshape(-1)
-    for i in range(fi.shape[0]):
-        lim = limit[i % 3]
-        fo[i] = _clip(fi[i] + fe[i] * dt_s, -lim, lim)
-    return out
-
-
-@numba.njit(cache=True)
 def half_vee_antisym(M):
     """Return ½ vee(M − Mᵀ) ``(..., 3)`` of C-contiguous ``(..., 3, 3)`` matrices (the attitude error, eq. 5.5)."""
     m = M.reshape(-1, 3, 3)
@@ -833,28 +820,79 @@ def half_vee_antisym(M):
 
 
 @numba.njit(cache=True)
-def pid_torque(h, tau_g, kp, e_R, ki, integral, kd, e_w):
-    """Return ``h − τ_g − k_R e_R − k_i ∫e_R − k_Ω e_Ω`` ``(..., 3)`` (eq. 5.2), gains ``(3,)``, in NumPy's order of
-    operations; the arrays C-contiguous and of one shape."""
-    out = np.empty(e_R.shape)
-    fh, fg, fr, fi, fw, fo = (h.reshape(-1), tau_g.reshape(-1), e_R.reshape(-1), integral.reshape(-1),
-                              e_w.reshape(-1), out.reshape(-1))
-    for i in range(fr.shape[0]):
-        c = i % 3
-        fo[i] = fh[i] - fg[i] - kp[c] * fr[i] - ki[c] * fi[i] - kd[c] * fw[i]
-    return out
+def position_law_rows(p, v, R, p_ref, v_ref, integral, kp, ki, kd, state_limit, mass_kg, gravity_m_s2, dt_s):
+    """Return (u_F ``(m, 3)`` N in B, new integrator ``(m, 3)`` m·s) of the position law (eq. 5.1, 5.3–5.4) for
+    C-contiguous rows ``(m, 3)`` / ``(m, 3, 3)``; gains ``(3,)``. The operations of the NumPy formulation in its
+    order: ``e_p = p − p_d``, the clamped integrator, ``a = −K_p e_p − K_i ∫e − K_v e_v + g ẑ``, u_F = m Rᵀa (the
+    sum over j of ``R[j, i] a[j]`` in index order, as ``np.einsum`` adds it)."""
+    m = p.shape[0]
+    u = np.empty((m, 3))
+    out_int = np.empty((m, 3))
+    a = np.empty(3)
+    for k in range(m):
+        for c in range(3):
+            e_p = p[k, c] - p_ref[k, c]
+            e_v = v[k, c] - v_ref[k, c]
+            lim = state_limit[c]
+            it = _clip(integral[k, c] + e_p * dt_s, -lim, lim)
+            out_int[k, c] = it
+            a[c] = -kp[c] * e_p - ki[c] * it - kd[c] * e_v
+        a[2] += gravity_m_s2
+        for i in range(3):
+            s = R[k, 0, i] * a[0]
+            s += R[k, 1, i] * a[1]
+            s += R[k, 2, i] * a[2]
+            u[k, i] = mass_kg * s
+    return u, out_int
 
 
 @numba.njit(cache=True)
-def cross3(a, b):
-    """Return a × b ``(..., 3)`` of C-contiguous arrays of one shape (rotations.cross's operations, compiled)."""
-    out = np.empty(a.shape)
-    fa, fb, fo = a.reshape(-1, 3), b.reshape(-1, 3), out.reshape(-1, 3)
-    for i in range(fa.shape[0]):
-        fo[i, 0] = fa[i, 1] * fb[i, 2] - fa[i, 2] * fb[i, 1]
-        fo[i, 1] = fa[i, 2] * fb[i, 0] - fa[i, 0] * fb[i, 2]
-        fo[i, 2] = fa[i, 0] * fb[i, 1] - fa[i, 1] * fb[i, 0]
-    return out
+def attitude_law_rows(M, R, w, w_ref_W, integral, kp, ki, kd, state_limit, filter_weight, filtered, filter_mode,
+                      inertia, com_skew_T, weight_N, dt_s):
+    """Return (u_τ ``(m, 3)`` N·m in B, new integrator ``(m, 3)`` rad·s, filtered rate error ``(m, 3)`` rad/s) of
+    the attitude law (eq. 5.2, 5.5–5.6) for C-contiguous rows: ``M = R_dᵀR`` ``(m, 3, 3)`` and ``R_d Ω_d``
+    ``(m, 3)`` (the matrix products, which NumPy hands to BLAS, stay the caller's), R ``(m, 3, 3)``, Ω ``(m, 3)``.
+
+    e_R = ½ vee(M − Mᵀ); e_Ω = Ω − Rᵀ(R_d Ω_d); the clamped integrator; h = Ω × IΩ; τ_g = −(g m) (R[2, :] @
+    [c]×ᵀ) with ``weight_N`` = −g m; the rate low-pass (``filter_mode`` 0: none, 1: no previous value,
+    ``ē = e (1 − a)``, 2: ``ē = a ē₋₁ + (1 − a) e``); u_τ = h − τ_g − K_R e_R − K_i ∫e_R − K_Ω ē. Each the
+    operations of the NumPy formulation in its order (sums in index order).
+    """
+    m = R.shape[0]
+    u = np.empty((m, 3))
+    out_int = np.empty((m, 3))
+    out_w = np.empty((m, 3))
+    e_R = np.empty(3)
+    Iw = np.empty(3)
+    for k in range(m):
+        e_R[0] = 0.5 * (M[k, 2, 1] - M[k, 1, 2])
+        e_R[1] = 0.5 * (M[k, 0, 2] - M[k, 2, 0])
+        e_R[2] = 0.5 * (M[k, 1, 0] - M[k, 0, 1])
+        for i in range(3):
+            s = w_ref_W[k, 0] * R[k, 0, i]
+            s += w_ref_W[k, 1] * R[k, 1, i]
+            s += w_ref_W[k, 2] * R[k, 2, i]
+            e_w = w[k, i] - s
+            if filter_mode == 1:
+                e_w = e_w * (1.0 - filter_weight[i])
+            elif filter_mode == 2:
+                e_w = filter_weight[i] * filtered[k, i] + (1.0 - filter_weight[i]) * e_w
+            out_w[k, i] = e_w
+            lim = state_limit[i]
+            out_int[k, i] = _clip(integral[k, i] + e_R[i] * dt_s, -lim, lim)
+            s = w[k, 0] * inertia[i, 0]
+            s += w[k, 1] * inertia[i, 1]
+            s += w[k, 2] * inertia[i, 2]
+            Iw[i] = s
+        for i in range(3):
+            j, l = (i + 1) % 3, (i + 2) % 3
+            h = w[k, j] * Iw[l] - w[k, l] * Iw[j]
+            s = R[k, 2, 0] * com_skew_T[0, i]
+            s += R[k, 2, 1] * com_skew_T[1, i]
+            s += R[k, 2, 2] * com_skew_T[2, i]
+            tau_g = weight_N * s
+            u[k, i] = h - tau_g - kp[i] * e_R[i] - ki[i] * out_int[k, i] - kd[i] * out_w[k, i]
+    return u, out_int, out_w
 
 
 # ---------------------------------------------------------------------------------------------- 6-input allocation

@@ -102,25 +102,45 @@ def test_laws_batch_equal_loop(model):
 
 
 @pytest.mark.parametrize("shape", [(), (1,), (7,), (2, 3)])
-def test_the_compiled_law_pieces_are_their_numpy_expressions_bit_for_bit(shape):
-    """kernels.integrate_clamped, half_vee_antisym, cross3 and pid_torque against the NumPy they replaced."""
-    from twisttilt.kernels import cross3, half_vee_antisym, integrate_clamped, pid_torque
+@pytest.mark.parametrize("filtered", ["none", "first", "previous"])
+def test_the_compiled_laws_are_their_numpy_formulation_bit_for_bit(shape, filtered):
+    """position_law and attitude_law (one compiled call each) against the NumPy formulation in tests/oracles.py:
+    random poses, integrals on their clamps, a centre-of-mass offset, each rate-filter case, batch shapes."""
+    from scipy.spatial.transform import Rotation
 
-    rng = np.random.default_rng(3)
-    v = [rng.normal(size=(*shape, 3)) * 10.0 ** rng.integers(-3, 3, size=(*shape, 3)) for _ in range(5)]
-    v[0].flat[0] = -0.0
-    M = rng.normal(size=(*shape, 3, 3))
-    lim = np.array([0.5, np.inf, 0.0])
-    kp, ki, kd = rng.uniform(0, 10, 3), rng.uniform(0, 1, 3), rng.uniform(0, 5, 3)
-    a, b = v[0], v[1]
-    want_cross = a[..., [1, 2, 0]] * b[..., [2, 0, 1]] - a[..., [2, 0, 1]] * b[..., [1, 2, 0]]
-    assert np.array_equal(cross3(a, b), want_cross)
-    want_int = np.minimum(np.maximum(v[0] + v[1] * 0.01, -lim), lim)
-    assert np.array_equal(integrate_clamped(v[0], v[1], 0.01, lim), want_int)
-    want_vee = 0.5 * (M[..., [2, 0, 1], [1, 2, 0]] - M[..., [1, 2, 0], [2, 0, 1]])
-    assert np.array_equal(half_vee_antisym(M), want_vee)
-    want_tau = v[0] - v[1] - kp * v[2] - ki * v[3] - kd * v[4]
-    assert np.array_equal(pid_torque(v[0], v[1], kp, v[2], ki, v[3], kd, v[4]), want_tau)
+    import oracles
+    from twisttilt.control.laws import PID3, ControllerModel, attitude_law, position_law
+
+    rng = np.random.default_rng(7)
+    m = int(np.prod(shape))
+    R = Rotation.random(m, random_state=1).as_matrix().reshape(*shape, 3, 3)
+    Rd = Rotation.random(m, random_state=2).as_matrix().reshape(*shape, 3, 3)
+    v = [rng.normal(size=(*shape, 3)) * 10.0 ** rng.integers(-3, 2, size=(*shape, 3)) for _ in range(6)]
+    gains = PID3(kp=rng.uniform(0, 10, 3), ki=np.array([0.5, 0.0, 2.0]), kd=rng.uniform(0, 5, 3),
+                 integral_limit=np.array([0.01, np.inf, 1.0]),
+                 rate_filter_s=np.zeros(3) if filtered == "none" else np.array([0.0, 0.01, 0.025]))
+    model = ControllerModel(mass_kg=2.7, inertia_B_kg_m2=np.diag([0.03, 0.031, 0.05]) + 0.001,
+                            com_B_m=np.array([0.01, -0.02, 0.005]), gravity_m_s2=9.81)
+    got = position_law(v[0], v[1], R, v[2], v[3], v[4], gains=gains, model=model, dt_s=0.01)
+    want = oracles.position_law(v[0], v[1], R, v[2], v[3], v[4], gains=gains, model=model, dt_s=0.01)
+    for g, w in zip(got, want, strict=True):
+        assert g.shape == (*shape, 3)
+        np.testing.assert_array_equal(g, w)
+    prev = None if filtered != "previous" else v[5]
+    got = attitude_law(R, v[0], Rd, v[1], v[4], gains=gains, model=model, dt_s=0.01, rate_filtered_rad_s=prev)
+    want = oracles.attitude_law(R, v[0], Rd, v[1], v[4], gains=gains, model=model, dt_s=0.01, rate_filtered=prev)
+    for g, w in zip(got, want, strict=True):
+        assert g.shape == (*shape, 3)
+        np.testing.assert_array_equal(g, w)
+    # One reference for a batch broadcasts as its repeated rows do.
+    if m > 1:
+        one = attitude_law(R, v[0], Rd.reshape(-1, 3, 3)[0], v[1].reshape(-1, 3)[0], v[4], gains=gains, model=model,
+                           dt_s=0.01)
+        rep = attitude_law(R, v[0], np.broadcast_to(Rd.reshape(-1, 3, 3)[0], R.shape).copy(),
+                           np.broadcast_to(v[1].reshape(-1, 3)[0], v[0].shape).copy(), v[4], gains=gains,
+                           model=model, dt_s=0.01)
+        for a, b in zip(one, rep, strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 # ------------------------------------------------------------------------- presets and the rate filter (issue 13)

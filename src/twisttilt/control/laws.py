@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from twisttilt.files import read_toml
-from twisttilt.kernels import cross3, half_vee_antisym, integrate_clamped, pid_torque
+from twisttilt.kernels import attitude_law_rows, half_vee_antisym, position_law_rows
 from twisttilt.rotations import skew
 from twisttilt.vehicle.params import Vehicle, lumped_mass_properties
 
@@ -140,7 +140,11 @@ class ControllerModel:
     com_skew_T: np.ndarray = field(init=False, repr=False, compare=False)  # [c]×ᵀ: g @ com_skew_T = c × g
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "com_skew_T", skew(np.asarray(self.com_B_m, float)).T)
+        object.__setattr__(self, "inertia_B_kg_m2", np.ascontiguousarray(self.inertia_B_kg_m2, dtype=float))
+        object.__setattr__(self, "com_skew_T", np.ascontiguousarray(skew(np.asarray(self.com_B_m, float)).T))
+
+
+_NO_ROWS = np.zeros((0, 3))  # the filtered rate error's rows when the law has none
 
 
 def controller_model(vehicle: Vehicle, *, offset_masses: bool = False) -> ControllerModel:
@@ -153,20 +157,18 @@ def controller_model(vehicle: Vehicle, *, offset_masses: bool = False) -> Contro
     )
 
 
-def _same_shape(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Return ``arrays`` as C-contiguous float arrays of their common broadcast shape (the compiled laws' input);
-    the laws' own intermediate results already are, and pass through as they are."""
-    shape = arrays[0].shape if isinstance(arrays[0], np.ndarray) else None
-    if all(isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64 and a.flags.c_contiguous
-           for a in arrays):
-        return arrays
-    return tuple(np.ascontiguousarray(a) for a in np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in arrays)))
+def _rows(batch: tuple[int, ...], a: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
+    """Return ``a`` broadcast to ``(*batch, *tail)`` as C-contiguous float rows ``(m, *tail)`` (a view when it is
+    one already)."""
+    a = np.asarray(a, dtype=float)
+    if a.shape[: a.ndim - len(tail)] != batch:
+        a = np.broadcast_to(a, (*batch, *tail))
+    return np.ascontiguousarray(a.reshape(-1, *tail))
 
 
-def _integrate(integral: np.ndarray, error: np.ndarray, dt_s: float, gains: PID3) -> np.ndarray:
-    """Return the clamped integrator ``(..., 3)``: each integral term worth at most its ``integral_limit``."""
-    # Compiled: four NumPy calls on (n, 3) arrays cost ~4 µs a tick (docs/performance.md).
-    return integrate_clamped(*_same_shape(integral, error), float(dt_s), gains.integral_state_limit)
+def _batch_shape(*shapes: tuple[int, ...]) -> tuple[int, ...]:
+    first = shapes[0]
+    return first if all(s == first for s in shapes) else np.broadcast_shapes(*shapes)
 
 
 def position_law(
@@ -175,25 +177,24 @@ def position_law(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return (u_F in B ``(..., 3)`` N, new integrator ``(..., 3)`` m·s) of eq. 5.1 with an integral term.
 
-    u_F = m Rᵀ (g ẑ − K_p e_p − K_i ∫e_p − K_v e_v), e_p = p − p_d, e_v = ṗ − ṗ_d (eq. 5.3–5.4).
+    u_F = m Rᵀ (g ẑ − K_p e_p − K_i ∫e_p − K_v e_v), e_p = p − p_d, e_v = ṗ − ṗ_d (eq. 5.3–5.4); the integrator
+    ∫e_p advances by e_p dt and is clamped to ±``gains.integral_state_limit`` (anti-windup).
     """
-    e_p = p_WB_m - p_ref_W_m
-    e_v = v_WB_m_s - v_ref_W_m_s
-    integral = _integrate(integral_m_s, e_p, dt_s, gains)
-    a_W = -gains.kp * e_p - gains.ki * integral - gains.kd * e_v
-    a_W[..., 2] += model.gravity_m_s2
-    u_F_B = model.mass_kg * np.einsum("...ji,...j->...i", R_WB, a_W)
-    return u_F_B, integral
-
-
-def _half_vee_antisym(M: np.ndarray) -> np.ndarray:
-    """Return ½ vee(M − Mᵀ) ``(..., 3)`` (compiled: fancy indexing costs ~4 µs a tick, docs/performance.md)."""
-    return half_vee_antisym(np.ascontiguousarray(M, dtype=float))
+    # One compiled call (kernels.position_law_rows): the law's ~12 NumPy calls on (n, 3) arrays cost ~25 µs a
+    # tick at n = 1 (docs/performance.md).
+    vecs = (p_WB_m, v_WB_m_s, p_ref_W_m, v_ref_W_m_s, integral_m_s)
+    batch = _batch_shape(*(np.shape(a)[:-1] for a in vecs), np.shape(R_WB)[:-2])
+    p, v, p_ref, v_ref, integral = (_rows(batch, a, (3,)) for a in vecs)
+    u_F, integral = position_law_rows(p, v, _rows(batch, R_WB, (3, 3)), p_ref, v_ref, integral, gains.kp, gains.ki,
+                                      gains.kd, gains.integral_state_limit, float(model.mass_kg),
+                                      float(model.gravity_m_s2), float(dt_s))
+    return u_F.reshape(*batch, 3), integral.reshape(*batch, 3)
 
 
 def attitude_error(R_WB: np.ndarray, R_ref_WB: np.ndarray) -> np.ndarray:
     """Return e_R ``(..., 3)`` = ½ vee(R_dᵀR − RᵀR_d) (eq. 5.5 with Lee's ½; ≈ rotation vector, rad)."""
-    return _half_vee_antisym(np.swapaxes(R_ref_WB, -1, -2) @ R_WB)
+    M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB
+    return half_vee_antisym(np.ascontiguousarray(M, dtype=float))
 
 
 def attitude_law(
@@ -205,24 +206,27 @@ def attitude_law(
     rad/s) of eq. 5.2.
 
     u_τ = h − τ_g − K_R e_R − K_i ∫e_R − K_Ω ē_Ω with h = Ω × IΩ and τ_g the gravity moment about B of the
-    controller's model (zero when it puts the centre of mass at B). ē_Ω is e_Ω low-passed per axis
-    (``ē_k = a ē_{k−1} + (1 − a) e_k``, ``a`` of :meth:`PID3.rate_filter_weight`; ``rate_filtered_rad_s`` is
-    ē_{k−1}, zeros when None); without a filter (every ``rate_filter_s`` 0) ē_Ω is e_Ω itself.
+    controller's model (zero when it puts the centre of mass at B); e_R = ½ vee(R_dᵀR − RᵀR_d) (eq. 5.5),
+    e_Ω = Ω − RᵀR_d Ω_d (eq. 5.6). ē_Ω is e_Ω low-passed per axis (``ē_k = a ē_{k−1} + (1 − a) e_k``, ``a`` of
+    :meth:`PID3.rate_filter_weight`; ``rate_filtered_rad_s`` is ē_{k−1}, zeros when None); without a filter (every
+    ``rate_filter_s`` 0) ē_Ω is e_Ω itself.
     """
     M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB  # R_dᵀ R; its transpose RᵀR_d maps Ω_d into the current body frame
-    e_R = _half_vee_antisym(M)
     # RᵀR_d Ω_d = Rᵀ (R_d Ω_d): with one reference row for a batch, R_d Ω_d is computed once.
     w_ref_W = (R_ref_WB @ w_ref_B_rad_s[..., None])[..., 0]
-    e_w = w_WB_B_rad_s - np.einsum("...j,...ji->...i", w_ref_W, R_WB)
-    integral = _integrate(integral_rad_s, e_R, dt_s, gains)
-    # einsum, not matmul: a (n, 3) @ (3, 3) product picks its BLAS kernel, and last bit, by n; einsum gives each
-    # vehicle of a batch the bits of its single run.
-    h = cross3(*_same_shape(w_WB_B_rad_s, np.einsum("...j,ij->...i", w_WB_B_rad_s, model.inertia_B_kg_m2)))
-    # Gravity in B is Rᵀ(0, 0, −g), i.e. −g times the last row of R; τ_g = m c × g_B.
-    tau_g = (-model.gravity_m_s2 * model.mass_kg) * np.einsum("...j,jk->...k", R_WB[..., 2, :], model.com_skew_T)
-    if gains.filters_rate:
-        a = gains.rate_filter_weight(dt_s)
-        e_w = e_w * (1.0 - a) if rate_filtered_rad_s is None else a * rate_filtered_rad_s + (1.0 - a) * e_w
-    h, tau_g, e_R, integral, e_w = _same_shape(h, tau_g, e_R, integral, e_w)
-    u_tau = pid_torque(h, tau_g, gains.kp, e_R, gains.ki, integral, gains.kd, e_w)  # h − τ_g − K_R e_R − … (eq. 5.2)
-    return u_tau, integral, e_w
+    # The matrix products above are NumPy's (BLAS rounds with FMAs); the rest is one compiled call
+    # (kernels.attitude_law_rows): ~20 NumPy calls on (n, 3) arrays cost ~30 µs a tick at n = 1.
+    batch = _batch_shape(np.shape(M)[:-2], np.shape(R_WB)[:-2], np.shape(w_WB_B_rad_s)[:-1],
+                         np.shape(w_ref_W)[:-1], np.shape(integral_rad_s)[:-1])
+    if not gains.filters_rate:
+        mode, weight, filtered = 0, gains.rate_filter_s, _NO_ROWS
+    elif rate_filtered_rad_s is None:
+        mode, weight, filtered = 1, gains.rate_filter_weight(dt_s), _NO_ROWS
+    else:
+        mode, weight, filtered = 2, gains.rate_filter_weight(dt_s), _rows(batch, rate_filtered_rad_s, (3,))
+    u_tau, integral, e_w = attitude_law_rows(
+        _rows(batch, M, (3, 3)), _rows(batch, R_WB, (3, 3)), _rows(batch, w_WB_B_rad_s, (3,)),
+        _rows(batch, w_ref_W, (3,)), _rows(batch, integral_rad_s, (3,)), gains.kp, gains.ki, gains.kd,
+        gains.integral_state_limit, weight, filtered, mode, model.inertia_B_kg_m2, model.com_skew_T,
+        -model.gravity_m_s2 * model.mass_kg, float(dt_s))
+    return u_tau.reshape(*batch, 3), integral.reshape(*batch, 3), e_w.reshape(*batch, 3)
