@@ -902,6 +902,17 @@ def attitude_law_rows(M, R, w, w_ref_W, integral, kp, ki, kd, state_limit, filte
 
 
 @numba.njit(cache=True)
+def count_within(x, center, half_width):
+    """Return how many of ``x`` ``(m,)`` satisfy ``|x − center| < half_width`` (NaN: not within), as NumPy's
+    ``np.abs(x - center) < half_width`` decides each; one call instead of four NumPy calls and a reduction."""
+    k = 0
+    for i in range(x.shape[0]):
+        if abs(x[i] - center) < half_width:
+            k += 1
+    return k
+
+
+@numba.njit(cache=True)
 def parallel_direction(uF, eps):
     """Return (ρ ``(m,)``, n ``(m, 3)``, |n_xy| ``(m,)``) of C-contiguous forces ``(m, 3)`` N: ρ = |u_F| (as nested
     hypot), n = u_F / max(ρ, eps), or ẑ where ρ ≤ eps, and hypot(n_x, n_y) (φ's numerator, eq. 5.13)."""

@@ -452,3 +452,15 @@ def test_model_accepts_arm_arrays(vehicle, arms):
     assert _arrays(m) is m.arms and _arrays(arms) is arms
     with pytest.raises(TypeError):
         _arrays("twist-tilt-quad")
+
+
+def test_count_within_decides_each_row_as_numpy_does():
+    """kernels.count_within (the 6-input blend's cheap first test) counts exactly NumPy's |x − c| < w rows,
+    NaN and the band's edges included."""
+    from twisttilt.kernels import count_within
+
+    rng = np.random.default_rng(5)
+    c, w = 0.5 * np.pi, np.radians(25.0)
+    x = np.concatenate([rng.uniform(0, np.pi, 500), [np.nan, c - w, c + w, np.nextafter(c + w, 0), c]])
+    assert count_within(x, c, w) == int(np.count_nonzero(np.abs(x - c) < w))
+    assert count_within(np.array([0.0, np.pi]), c, w) == 0

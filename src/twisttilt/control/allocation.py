@@ -23,7 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twisttilt.kernels import clip_squared_speeds, damped_coefficients, parallel_direction, parallel_system
+from twisttilt.kernels import (
+    clip_squared_speeds,
+    count_within,
+    damped_coefficients,
+    parallel_direction,
+    parallel_system,
+)
 from twisttilt.kinematics import (
     JointLimits,
     block_diagonal,
@@ -284,13 +290,13 @@ def allocate_6(
     prev = _prev(prev_joint_rad, batch, n)
     joint, _, clamped = ik_xy(n_A.reshape(*batch, n, 3), prev, model.limits, None)
     blended = None
-    if model.blend_outer_rad > 0.0:
+    # A compiled count first: at n = 1 the mask and its any() cost ~4 µs a call, and almost no row is near φ = π/2.
+    if model.blend_outer_rad > 0.0 and count_within(phi, 0.5 * np.pi, model.blend_outer_rad):
         near = np.abs(phi - 0.5 * np.pi) < model.blend_outer_rad
-        if near.any():
-            joint, omega, clamped, clipped, omega2, blended = _blend_toward_12(
-                U2, near, phi, n_A, omega2, joint, omega, clamped, clipped, prev, model
-            )
-            singular = singular | near
+        joint, omega, clamped, clipped, omega2, blended = _blend_toward_12(
+            U2, near, phi, n_A, omega2, joint, omega, clamped, clipped, prev, model
+        )
+        singular = singular | near
     omega2 = omega2.reshape(*batch, n)
     if not thrust_vectors:
         q_B = None
