@@ -18,6 +18,7 @@ import numpy as np
 
 import twisttilt
 from twisttilt.analysis.growth import envelope_growth
+from twisttilt.analysis.metrics import LIFTOFF_RISE_M
 from twisttilt.control.laws import HighLevelGains
 from twisttilt.scenarios import load_scenario
 from twisttilt.sim.loop import RunConfig
@@ -44,21 +45,43 @@ def _window_stats(t: np.ndarray, rpy: np.ndarray, rows: np.ndarray) -> dict:
             "std_deg": x.std(axis=0).round(4).tolist()}
 
 
+def _liftoff_s(t: np.ndarray, z_m: np.ndarray) -> float:
+    """Return the first time ``z`` is :data:`~twisttilt.analysis.metrics.LIFTOFF_RISE_M` above its start (the
+    lift-off of metrics.json's ``after_liftoff``)."""
+    up = np.flatnonzero(z_m >= z_m[0] + LIFTOFF_RISE_M)
+    return float(t[up[0]]) if len(up) else float("nan")
+
+
 def hover600(seconds: float, save: str | None = None) -> None:
+    """The issue 13 criterion: each axis's half peak-to-peak attitude in the last 60 s against the first 60 s after
+    lift-off (and, stricter, against 5–65 s, once the hover height is reached), per seed; the envelope growth rate
+    over the whole hover; one verdict line per scheme."""
     v = twisttilt.load_vehicle("twist-tilt-quad")
     scen = dataclasses.replace(load_scenario("hover"), duration_s=seconds, name=f"hover-{seconds:g}s")
     for scheme in SCHEMES:
         f = _batch(v, scen, scheme, "default")
         t = f.t_s
-        first = (t >= 5.0) & (t < 65.0)  # the hover is reached at 4 s (0.3 m at 0.1 m/s from 1 s)
         last = t >= t[-1] - 60.0
+        first_after_liftoff = []
+        for i in range(len(SEEDS)):
+            t_up = _liftoff_s(t, f.p_WB_m[:, i, 2])
+            first_after_liftoff.append(_window_stats(t, f.rpy_rad[:, i:i + 1], (t >= t_up) & (t < t_up + 60.0)))
+        lift = {k: [row[k][0] for row in first_after_liftoff] for k in ("half_p2p_deg", "std_deg")}
+        hovering = (t >= 5.0) & (t < 65.0)  # the hover is reached at 4 s (0.3 m at 0.1 m/s from 1 s)
+        last_stats, hover_stats = _window_stats(t, f.rpy_rad, last), _window_stats(t, f.rpy_rad, hovering)
         minutes = {f"{int(a)}-{int(a + 60)}s": _window_stats(t, f.rpy_rad, (t >= a) & (t < a + 60.0))
                    for a in np.arange(5.0, t[-1] - 59.0, 60.0)}
         growth = [[envelope_growth(t, f.rpy_rad[:, i, j], start_s=5.0, window_s=20.0).rate_1_s for j in range(3)]
                   for i in range(len(SEEDS))]  # 1/s per seed and axis: the envelope's e^{σt} over the whole hover
+        last_p2p = np.array(last_stats["half_p2p_deg"])
+        verdict = {"last_le_first_after_liftoff": bool(np.all(last_p2p <= np.array(lift["half_p2p_deg"]))),
+                   "last_le_5_to_65s": bool(np.all(last_p2p <= np.array(hover_stats["half_p2p_deg"]))),
+                   "worst_last_over_first_after_liftoff": float(np.max(last_p2p / np.array(lift["half_p2p_deg"]))),
+                   "worst_last_over_5_to_65s": float(np.max(last_p2p / np.array(hover_stats["half_p2p_deg"]))),
+                   "max_abs_growth_1_s": float(np.max(np.abs(growth)))}
         print(json.dumps({"what": "hover", "seconds": seconds, "scheme": scheme, "completed": f.completed.tolist(),
-                          "first60": _window_stats(t, f.rpy_rad, first), "last60": _window_stats(t, f.rpy_rad, last),
-                          "envelope_growth_1_s": growth, "windows": minutes}), flush=True)
+                          "first60_after_liftoff": lift, "first60_5s": hover_stats, "last60": last_stats,
+                          "envelope_growth_1_s": growth, "verdict": verdict, "windows": minutes}), flush=True)
         if save:
             np.savez_compressed(f"{save}-{scheme}.npz", t_s=t, rpy_rad=f.rpy_rad, p_WB_m=f.p_WB_m)
 

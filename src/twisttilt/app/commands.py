@@ -23,6 +23,7 @@ from twisttilt.sim.bench import fly_bench
 from twisttilt.sim.logschema import LogSchema
 from twisttilt.sim.loop import RunConfig, RunResult, fly
 from twisttilt.vehicle import load_vehicle
+from twisttilt.vehicle.params import require_multibody
 
 OUTPUT_FILES = ("log.parquet", "metrics.json", "tracking.png", "actuators.png", "run.json")
 BENCH_OUTPUT_FILES = ("log.parquet", "metrics.json", "bench.png", "run.json")
@@ -117,6 +118,8 @@ def run_fly(
     config.rates  # noqa: B018 - validates the rates before the run starts
     if scen.kind == "single-arm" and config.fidelity != "multibody":
         raise InputError(f"single-arm scenario {scen.name!r} needs --fidelity multibody, got --fidelity {fidelity}")
+    if config.fidelity == "multibody":
+        require_multibody(veh)  # a clear error naming the file before any work (the design model needs none of it)
     final_dir = Path(out) if out is not None else new_run_dir(runs_root, scen.name, controller)
     with atomic_folder(final_dir, error=InputError, overwrite=overwrite) as out_dir:
         outcome = _fly_into(out_dir, veh=veh, scen=scen, config=config, gain_file=gain_file, controller=controller,

@@ -27,7 +27,7 @@ from twisttilt.rotations import continuous_quaternions, mat2euler_zyx, mat2quat_
 from twisttilt.scenarios import ReferenceTrajectory, Scenario, TrackingBounds, reference_trajectory
 from twisttilt.sim.log import Log
 from twisttilt.sim.logschema import LogSchema
-from twisttilt.vehicle.params import Vehicle
+from twisttilt.vehicle.params import Vehicle, require_multibody
 
 # There is no attitude bound: a run may fly any attitude. It fails on a non-finite state, on leaving its
 # distance bound, on losing tracking (the scenario's TrackingBounds) and on whatever its plant reports (contact).
@@ -124,6 +124,8 @@ def plant_for(config: RunConfig, scenario: Scenario, plant_vehicles: Sequence[Ve
     from twisttilt.models.multibody.plant import MultibodyPlant
 
     vehicles = [plant_vehicles] * n if isinstance(plant_vehicles, Vehicle) else plant_vehicles
+    for v in {id(v): v for v in (nominal, *vehicles)}.values():
+        require_multibody(v)
     return MultibodyPlant(
         vehicles, rates=config.rates, initial_poses=initial_poses, effects=config.effects,
         seeds=[config.seed] if seeds is None else seeds, platform=scenario.platform, enclosure=scenario.enclosure,

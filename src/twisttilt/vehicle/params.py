@@ -500,3 +500,33 @@ def lumped_mass_properties(
     return MassProperties(
         mass_kg=m, com_B_m=com, inertia_com_B_kg_m2=about(com), inertia_origin_B_kg_m2=about(np.zeros(3))
     )
+
+
+def multibody_gaps(vehicle: Vehicle) -> tuple[str, ...]:
+    """Return what ``vehicle`` lacks for the multibody model (empty when nothing): each a phrase naming the file's
+    part — a gearmotor and a position loop (Table 5.2) for every joint, a propeller motor for every rotor, the
+    ``[supply]`` and ``[collision]`` tables. The design model needs none of them."""
+    gaps = []
+    for arm in vehicle.arms:
+        for joint in arm.joints:
+            if joint.motor is None:
+                gaps.append(f"arm {arm.name} joint {joint.name}: no gearmotor ('motor = …' naming a [motors] entry)")
+            if joint.loop is None:
+                gaps.append(f"arm {arm.name} joint {joint.name}: no position loop (a 'loop' table, Table 5.2)")
+        if arm.rotor.motor is None:
+            gaps.append(f"arm {arm.name} rotor: no propeller motor ('motor = …' naming a bldc [motors] entry)")
+    if vehicle.supply is None:
+        gaps.append("no [supply] table (the ESCs' supply: nominal_V, empty_V, …)")
+    if vehicle.collision is None:
+        gaps.append("no [collision] table (the contact geometry)")
+    return tuple(gaps)
+
+
+def require_multibody(vehicle: Vehicle) -> None:
+    """Raise :class:`VehicleError` naming ``vehicle``'s file and every gap of :func:`multibody_gaps`, if any: a run
+    on the multibody model checks this before anything is built or written."""
+    gaps = multibody_gaps(vehicle)
+    if gaps:
+        shown = "; ".join(gaps[:4]) + (f"; and {len(gaps) - 4} more" if len(gaps) > 4 else "")
+        raise VehicleError(f"{vehicle.source}: vehicle {vehicle.name!r} cannot fly on the multibody model: {shown} "
+                           "(--fidelity design needs none of these)")
