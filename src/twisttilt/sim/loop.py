@@ -136,6 +136,64 @@ def plant_for(config: RunConfig, scenario: Scenario, plant_vehicles: Sequence[Ve
     )
 
 
+LOG_BYTES_PER_VALUE = 64
+"""Peak memory per logged value of a full-log run, B: an upper bound with a margin (measured: ``twisttilt fly``'s
+peak RSS grows 3.5 kB a tick with the design model's 74 columns, 47 B a value, and 3.65 kB with the multibody
+model's 104, 35 B a value — the loop's histories, the log, its DataFrame and Parquet table, and the metrics'
+copies). The log is held in memory until the run ends: it does not stream to disk."""
+MULTIBODY_COLUMNS_PER_ARM = 8
+"""The multibody plant's own log columns per arm (joint volts and currents, rotor current, charge, duty …; 30 for
+the shipped four-arm vehicle), rounded up: the estimate knows them before the plant exists."""
+LOG_MEMORY_FRACTION = 0.8
+"""A run whose estimated log needs more than this fraction of the available memory is refused."""
+
+
+def log_memory_estimate_bytes(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, n: int = 1) -> int:
+    """Return the estimated peak memory (B) of the full logs of ``n`` runs of ``scenario``: ticks × columns ×
+    :data:`LOG_BYTES_PER_VALUE` (columns of :meth:`LogSchema.flight_columns`, plus
+    :data:`MULTIBODY_COLUMNS_PER_ARM` per arm on the multibody model)."""
+    ticks = int(np.floor(scenario.duration_s * config.control_hz + 1e-9)) + 1
+    columns = len(LogSchema.of(vehicle.arms).flight_columns())
+    if config.fidelity is Fidelity.MULTIBODY:
+        columns += MULTIBODY_COLUMNS_PER_ARM * len(vehicle.arms)
+    return ticks * columns * LOG_BYTES_PER_VALUE * int(n)
+
+
+def available_memory_bytes() -> int | None:
+    """Return the memory the system can give a process without swapping (Linux ``MemAvailable``; elsewhere the free
+    physical pages), None when it cannot tell."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def require_log_memory(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, n: int = 1,
+                       available_bytes: int | None = None) -> None:
+    """Raise :class:`~twisttilt.errors.InputError` naming the scenario's file when its full log
+    (:func:`log_memory_estimate_bytes`) needs more than :data:`LOG_MEMORY_FRACTION` of the available memory
+    (``available_bytes``, else :func:`available_memory_bytes`; unknown: no check)."""
+    from twisttilt.errors import InputError
+
+    have = available_memory_bytes() if available_bytes is None else available_bytes
+    need = log_memory_estimate_bytes(vehicle, scenario, config, n=n)
+    if have is not None and need > LOG_MEMORY_FRACTION * have:
+        raise InputError(
+            f"{scenario.source}: duration_s = {scenario.duration_s:g} s needs about {need / 1e9:.1f} GB of memory for "
+            f"its log ({need / (scenario.duration_s * config.control_hz + 1) / 1e3:.1f} kB a tick at "
+            f"{config.control_hz} Hz, held until the run ends); {have / 1e9:.1f} GB is available. Shorten the "
+            "scenario or split it into several runs")
+
+
 def scheme_controller(vehicle: Vehicle, config: RunConfig) -> SchemeController:
     """Return the controller ``config`` names for ``vehicle``: its scheme at the control rate with its gains (the
     scheme's default preset when ``config.gains`` is None)."""
@@ -163,6 +221,7 @@ def fly(
     once and keeps the rows logged so far, with the reason in ``failure``.
     """
     config = config or RunConfig()
+    require_log_memory(vehicle, scenario, config)
     plant = plant_for(config, scenario, plant_vehicle or vehicle, n=1,
                       initial_poses=np.array(scenario.initial, dtype=float)[None], nominal=vehicle)
     flight = fly_plant(plant, controller or scheme_controller(vehicle, config), scenario, config, arms=vehicle.arms,
