@@ -244,3 +244,17 @@ def test_the_command_line_warns_about_an_implausible_vehicle_and_strict_refuses_
     assert main(["--strict", "fly", "--vehicle", str(p), "--fidelity", "design", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "overlap" in err[0] and str(p) in err[0] and not (tmp_path / "o").exists()
+
+
+def test_a_fit_far_from_the_base_vehicle_is_named_and_a_near_one_is_not(vehicle):
+    """fit_findings: C_p 1000× (grams under a [kg] header) is reported with its key; ±20 % is a real vehicle."""
+    from twisttilt.vehicle.plausibility import fit_findings
+    from twisttilt.vehicle.variations import scaled_vehicle
+
+    assert fit_findings(vehicle, vehicle) == ()
+    assert fit_findings(scaled_vehicle(vehicle, thrust_coefficient=1.2, body_mass=0.8), vehicle) == ()
+    slipped = fit_findings(scaled_vehicle(vehicle, thrust_coefficient=1000.0), vehicle)
+    keys = sorted({f.message.split(" = ")[0].removeprefix("fitted ") for f in slipped})
+    assert len(keys) == len(vehicle.arms) and all(k.endswith("rotor.thrust_coefficient_N_s2") for k in keys)
+    assert all(f.code == "fit-far-from-base" and "1e+03×" in f.message for f in slipped)
+    assert len(fit_findings(scaled_vehicle(vehicle, drag_coefficient=1e-3), vehicle)) == len(vehicle.arms)

@@ -329,6 +329,15 @@ def _check_plausible(name_or_path: str, *, strict: bool) -> None:
         print(f"twisttilt: warning: {vehicle.source}: {f.message}", file=sys.stderr)
 
 
+def _check_fit(vehicle_path: Path, *, base: str) -> None:
+    """Print a warning line on stderr for each fitted parameter far from the base vehicle's (a unit slip)."""
+    from twisttilt.vehicle import load_vehicle
+    from twisttilt.vehicle.plausibility import fit_findings
+
+    for f in fit_findings(load_vehicle(vehicle_path), load_vehicle(base)):
+        print(f"twisttilt: warning: {vehicle_path}: {f.message}", file=sys.stderr)
+
+
 def _run(args: argparse.Namespace, command: str) -> int:
     """Run the parsed command; return its exit code. Heavy modules are imported here, per command."""
     if getattr(args, "vehicle", None) is not None:
@@ -359,6 +368,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
             return EXIT_OK
         outcome = sysid_fit(bench_dir=args.bench_dir, out=args.out, base=args.base, report=args.report)
         print(sysid_fit_summary(outcome))
+        _check_fit(outcome.vehicle_path, base=args.base)
         return EXIT_OK
     from twisttilt.app.commands import new_run_dir
 

@@ -59,3 +59,43 @@ def plausibility_findings(vehicle: Vehicle) -> tuple[Finding, ...]:
         out.append(Finding("cannot-hover", f"the rotors' full thrust {thrust:.3g} N is below the weight {weight:.3g} N "
                                            f"(thrust-to-weight {thrust / weight:.2f} < {MIN_THRUST_TO_WEIGHT:g})"))
     return tuple(out)
+
+
+FIT_FACTOR = 10.0
+"""A fitted parameter more than this factor from the base vehicle's (either way) is reported: a unit slip (grams
+under a ``[kg]`` header: 1000×; millimetres as metres) fits as well as the right units, so R² cannot tell."""
+
+
+def _numbers(obj, path: str = ""):
+    """Yield ``(dotted path, value)`` of every finite float field in the dataclass tree ``obj`` (arms by name)."""
+    from dataclasses import fields, is_dataclass
+
+    if is_dataclass(obj):
+        for f in fields(obj):
+            if f.name in ("provenance", "source", "name"):
+                continue
+            yield from _numbers(getattr(obj, f.name), f"{path}{f.name}.")
+    elif isinstance(obj, tuple | list):
+        for i, item in enumerate(obj):
+            label = getattr(item, "name", None) or str(i)
+            yield from _numbers(item, f"{path[:-1]}[{label}].")
+    elif isinstance(obj, float) and np.isfinite(obj):
+        yield path[:-1], obj
+
+
+def fit_findings(fitted: Vehicle, base: Vehicle, *, factor: float = FIT_FACTOR) -> tuple[Finding, ...]:
+    """Return a ``fit-far-from-base`` :class:`Finding` for each parameter of ``fitted`` more than ``factor`` times
+    larger or smaller than the same parameter of ``base`` (the vehicle the fit started from); parameters the base
+    has as 0, or not at all, are not compared."""
+    ref = dict(_numbers(base))
+    out = []
+    for key, value in _numbers(fitted):
+        b = ref.get(key)
+        if b is None or b == 0.0 or value == b:
+            continue
+        ratio = value / b
+        if not (1.0 / factor <= abs(ratio) <= factor) or ratio < 0:
+            out.append(Finding("fit-far-from-base", f"fitted {key} = {value:.4g} is {ratio:.3g}× the base vehicle's "
+                                                    f"{b:.4g}: a unit slip in a bench file (grams as kilograms, mm "
+                                                    "as m)?"))
+    return tuple(out)
