@@ -335,7 +335,7 @@ def low_level_tick(
     state, joint_cols, arm_cols, arm_joints, joint_par, arm_par, supply_par, mode, dt_s,
     joint_ref, open_loop_V, qfrc_bias, stribeck_exp, stribeck_tanh,
     integral_V, previous_rad, rate_rad_s, feedforward_V, joint_volts,
-    duty, omega_cmd, omega_state, prop_current_A, charge_As,
+    duty, omega_cmd, omega_state, prop_current_A, charge_As, esc_current_A, esc_charge_As,
     terminal_V, supply_charge_As, state_of_charge, supply_drawn_As,
 ):
     """Run one low-level tick of every vehicle, in place (see the comment above; why compiled: docs/performance.md).
@@ -356,8 +356,10 @@ def low_level_tick(
     ``previous_rad`` and ``rate_rad_s`` ``(n, J)``; ``feedforward_V`` ``(n, J)``, the precession feed-forward added
     to each joint's PID this tick (0 without ``MODE_PRECESSION_FF``); ``omega_state`` ``(n, A)`` rad/s (welded or
     ideal propellers);
-    ``charge_As`` ``(n, A)``; ``terminal_V``, ``supply_charge_As``, ``state_of_charge``, ``supply_drawn_As``
-    ``(n,)``. Outputs: ``joint_volts`` ``(n, J)`` V, ``prop_current_A`` ``(n, A)`` A.
+    ``charge_As`` ``(n, A)`` (motor side) and ``esc_charge_As`` ``(n, A)`` (each ESC's supply side); ``terminal_V``,
+    ``supply_charge_As``, ``state_of_charge``, ``supply_drawn_As`` ``(n,)``. Outputs: ``joint_volts`` ``(n, J)`` V,
+    ``prop_current_A`` ``(n, A)`` A (motor side) and ``esc_current_A`` ``(n, A)`` A (what each ESC draws from the
+    supply, duty × motor current; their sum over the arms is the supply current).
     """
     n, nj = joint_ref.shape
     na = duty.shape[1]
@@ -419,7 +421,10 @@ def low_level_tick(
             omega = state[i, arm_cols[0, a]] if spinning else omega_state[i, a]
             current = bldc_current(motor_V, omega, p[A_KT], p[A_R], -p[A_I_MAX] if brakes else 0.0, p[A_I_MAX])
             prop_current_A[i, a] = current
-            supply_current += esc_supply_current(duty[i, a], current)  # from 0.0, as NumPy's sum over the arms
+            arm_supply = esc_supply_current(duty[i, a], current)
+            esc_current_A[i, a] = arm_supply
+            esc_charge_As[i, a] += arm_supply * dt_s
+            supply_current += arm_supply  # from 0.0, as NumPy's sum over the arms
             if spinning and not ideal:
                 state[i, arm_cols[1, a]] = motor_V
             elif ideal:

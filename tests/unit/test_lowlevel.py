@@ -93,7 +93,10 @@ def _reference_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
         current = np.clip((motor_V - p.torque_constant_N_m_A * omega) / p.resistance_ohm, -p.current_limit_A,
                           p.current_limit_A)
     out["prop current"] = current
-    supply_current = oracles.esc_supply_current(plant.duty, current).sum(-1)
+    arm_supply = oracles.esc_supply_current(plant.duty, current)
+    out["ESC supply current"] = arm_supply
+    out["ESC supply charge"] = plant.esc_charge_As + arm_supply * dt
+    supply_current = arm_supply.sum(-1)
     if e.battery:
         out["terminal"], supply = oracles.supply_step(plant.supply_state, supply_current, supply=plant.supply, dt_s=dt)
         out["soc"], out["drawn"] = supply.state_of_charge, supply.charge_drawn_As
@@ -121,6 +124,7 @@ def _after_tick(plant: MultibodyPlant) -> dict[str, np.ndarray]:
         "previous": ls.previous_measured_rad, "rate": ls.derivative_rad_s, "prop current": plant.prop_current_A,
         "terminal": plant.terminal_V, "soc": ss.state_of_charge, "drawn": ss.charge_drawn_As,
         "charge": plant.charge_As, "supply charge": plant.supply_charge_As, "omega state": plant.omega_state,
+        "ESC supply current": plant.esc_current_A, "ESC supply charge": plant.esc_charge_As,
         "ESC ctrl": plant.ctrl[:, ix.prop_actuator], "thrust ctrl": plant.ctrl[:, ix.thrust_actuator],
     }
 

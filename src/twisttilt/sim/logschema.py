@@ -15,7 +15,8 @@ A flight log (:func:`twisttilt.sim.loop.fly`) has, in this order::
     per arm i = 1…: <joint>_cmd_rad_i <joint>_rad_i (each joint), omega_cmd_rad_s_i omega_rad_s_i
     x_meas_m … yaw_meas_rad                                                 what the controller saw
     the plant's extra signals (multibody: <joint>_current_A_i, <joint>_volts_V_i, prop_current_A_i,
-      prop_charge_As_i, esc_duty_i per arm, then supply_V, supply_charge_As; either model, when the scenario
+      prop_charge_As_i (motor side), esc_supply_current_A_i, esc_supply_charge_As_i (the ESC's supply side),
+      esc_duty_i per arm, then supply_V, supply_charge_As; either model, when the scenario
       has them: wind_x_m_s wind_y_m_s wind_z_m_s drag_x_N drag_y_N drag_z_N (air velocity and drag at B, in W),
       payload_kg (mass attached so far)), then the controller's diagnostics (12-input with allocator "qp":
       alloc_solve_time_s, alloc_iterations, alloc_residual_Fx_N … alloc_residual_tz_N_m, alloc_active_limits,

@@ -370,6 +370,8 @@ class MultibodyPlant:
         self.joint_volts = np.zeros(shape)
         self.feedforward_V = np.zeros(shape)  # the precession feed-forward of the last tick, V (0 when off)
         self.charge_As = np.zeros((n, self.n_arms))
+        self.esc_current_A = np.zeros((n, self.n_arms))  # supply side of each ESC (duty × motor current), A
+        self.esc_charge_As = np.zeros((n, self.n_arms))  # its running integral, A·s
         self.supply_charge_As = np.zeros(n)
         self._low_level_tables()
         self.time_s = 0.0
@@ -488,6 +490,7 @@ class MultibodyPlant:
             flat(ls.integral_V), flat(ls.previous_measured_rad), flat(ls.derivative_rad_s), flat(self.feedforward_V),
             flat(self.joint_volts),
             self.duty, self.omega_cmd, self.omega_state, self.prop_current_A, self.charge_As,
+            self.esc_current_A, self.esc_charge_As,
             self.terminal_V, self.supply_charge_As, ss.state_of_charge, ss.charge_drawn_As,
         )
 
@@ -674,13 +677,17 @@ class MultibodyPlant:
         return (self._W @ q_B.reshape(*q_B.shape[:-2], -1, 1))[..., 0]
 
     def log_arrays(self) -> dict[str, np.ndarray]:
-        """Return the extra per-tick signals: joint currents and volts ``(n, n_arms, n_joints)``, prop current,
-        charge and duty ``(n, n_arms)``, supply voltage and charge ``(n,)`` (A, V, A·s)."""
+        """Return the extra per-tick signals: joint currents and volts ``(n, n_arms, n_joints)``; per arm
+        ``(n, n_arms)`` the propeller motor current and charge (motor side), the ESC's supply-side current and
+        charge (``esc_supply_current_A`` = duty × motor current, ``esc_supply_charge_As``) and the duty; the supply
+        voltage and charge ``(n,)`` (A, V, A·s)."""
         mo = self.motors
         qd = self.qvel[:, self.index.joint_qvel]
         out = {
             "joint_current_A": (self.joint_volts - mo.kt * mo.N * qd) / mo.R, "joint_volts_V": self.joint_volts,
-            "prop_current_A": self.prop_current_A, "prop_charge_As": self.charge_As.copy(), "esc_duty": self.duty,
+            "prop_current_A": self.prop_current_A, "prop_charge_As": self.charge_As.copy(),
+            "esc_supply_current_A": self.esc_current_A, "esc_supply_charge_As": self.esc_charge_As.copy(),
+            "esc_duty": self.duty,
             "supply_V": self.terminal_V, "supply_charge_As": self.supply_charge_As.copy(),
         }
         if self.wind is not None or self._has_payloads:
