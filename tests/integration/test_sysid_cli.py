@@ -35,9 +35,12 @@ def test_synth_writes_truth_and_every_bench_file(round_trip):
         "truth.toml",
         "thrust.csv",
         "drag.csv",
-        "gearmotor.csv",
-        "inductance.csv",
-        "encoder.csv",
+        "gearmotor_alpha.csv",
+        "gearmotor_beta.csv",
+        "inductance_alpha.csv",
+        "inductance_beta.csv",
+        "encoder_alpha.csv",
+        "encoder_beta.csv",
         "esc_24.0V.csv",
         "esc_22.2V.csv",
         "esc_20.4V.csv",
@@ -51,8 +54,11 @@ def test_fit_writes_a_vehicle_with_provenance_and_a_report(round_trip):
     _, out, report, _ = round_trip
     v = load_vehicle(out)
     fitted = {k: s for k, s in v.provenance.items() if s.startswith("fitted from ")}
-    # 10 section 4.2 values of this module and the 4 friction parameters of the grey box
-    assert len(fitted) == 14, sorted(fitted)
+    # 13 section 4.2 values of this module (k_t, L and encoder counts of the alpha and of the beta gearmotor) and
+    # the 4 friction parameters of the grey box (beta's: alpha has no friction experiment)
+    assert len(fitted) == 17, sorted(fitted)
+    assert fitted["motors.beta-gearmotor.torque_constant_N_m_A"].startswith("fitted from gearmotor_beta.csv")
+    assert fitted["motors.beta-gearmotor.coulomb_N_m"].startswith("fitted from joint_friction_beta.csv")
     assert fitted["motors.propeller-bldc.kv_rpm_V"].startswith("fitted from esc_")
     assert "(1σ)" in fitted["arm_types.twist-tilt.rotor.thrust_coefficient_N_s2"]
     # everything not fitted keeps its base source

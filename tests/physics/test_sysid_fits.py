@@ -13,7 +13,7 @@ from twisttilt import load_vehicle
 from twisttilt.models.actuators import bldc_steady_speed, esc_duty_for_speed, propeller_spin_inertia_kg_m2
 from twisttilt.sysid import fits, synth
 from twisttilt.sysid.csvio import read_bench_table, write_bench_csv
-from twisttilt.sysid.result import IllConditionedFit
+from twisttilt.sysid.result import BenchDataError, IllConditionedFit
 from twisttilt.sysid.writer import (
     SysidTargets,
     VehicleWriteError,
@@ -24,16 +24,18 @@ from twisttilt.sysid.writer import (
 )
 from twisttilt.vehicle.loader import VehicleFileError
 
-TYPE, GEAR, BLDC = "twist-tilt", "joint-gearmotor", "propeller-bldc"
+TYPE, BLDC = "twist-tilt", "propeller-bldc"
+GEARS = {"alpha": "alpha-gearmotor", "beta": "beta-gearmotor"}  # the built-in vehicle: a gearmotor per joint
+GEAR = GEARS["alpha"]
 # Stated tolerances at noise scale 1 (relative error against truth). C_p, C_tau within 2 %, the motor
-# constants (k_t, Kv) and L within 3 %; the ESC's derived quantities are looser where they are differences
-# (R from the small ω² term of the map, the bell inertia = spin inertia − propeller).
+# constants (k_t, Kv) and L within 3 % (each joint's motor from its own files); the ESC's derived quantities are
+# looser where they are differences (R from the small ω² term of the map, the bell inertia = spin inertia − propeller).
 TOLERANCE = {
     f"arm_types.{TYPE}.rotor.thrust_coefficient_N_s2": 0.02,
     f"arm_types.{TYPE}.rotor.drag_coefficient_N_m_s2": 0.02,
-    f"motors.{GEAR}.torque_constant_N_m_A": 0.03,
-    f"motors.{GEAR}.inductance_H": 0.03,
-    f"motors.{GEAR}.encoder_counts_per_rev": 0.0,
+    **{k: tol for m in GEARS.values() for k, tol in ((f"motors.{m}.torque_constant_N_m_A", 0.03),
+                                                    (f"motors.{m}.inductance_H", 0.03),
+                                                    (f"motors.{m}.encoder_counts_per_rev", 0.0))},
     f"motors.{BLDC}.kv_rpm_V": 0.03,
     f"motors.{BLDC}.resistance_ohm": 0.08,
     f"motors.{BLDC}.no_load_current_A": 0.05,
@@ -59,8 +61,10 @@ def bench(tmp_path_factory):
 def fitted(bench):
     d = bench.out_dir
     out = fits.fit_thrust(d / "thrust.csv", arm_type=TYPE) + fits.fit_drag(d / "drag.csv", arm_type=TYPE)
-    out += fits.fit_gearmotor(d / "gearmotor.csv", motor=GEAR) + fits.fit_inductance(d / "inductance.csv", motor=GEAR)
-    out += fits.fit_encoder(d / "encoder.csv", motor=GEAR)
+    for joint, motor in GEARS.items():
+        out += fits.fit_gearmotor(d / f"gearmotor_{joint}.csv", motor=motor)
+        out += fits.fit_inductance(d / f"inductance_{joint}.csv", motor=motor)
+        out += fits.fit_encoder(d / f"encoder_{joint}.csv", motor=motor)
     rotor = bench.truth.arms[0].rotor
     esc = fits.fit_esc(
         sorted(d.glob("esc_*.csv")),
@@ -270,7 +274,8 @@ def test_writer_replaces_only_the_fitted_lines_and_checks_the_result(tmp_path, f
         params[f"arm_types.{TYPE}.rotor.thrust_coefficient_N_s2"].value, rel=1e-7
     )
     assert isinstance(v.arms[0].joints[1].motor.encoder_counts_per_rev, int)
-    assert SysidTargets.from_text(text) == SysidTargets(TYPE, BLDC, GEAR)
+    assert SysidTargets.from_text(text) == SysidTargets(
+        TYPE, BLDC, GEAR, (("alpha-gearmotor", ("alpha",)), ("beta-gearmotor", ("beta",))))
     # A key the table lacks is added; a table the file lacks is an error; a value out of range is refused
     # by the loader and leaves no file behind.
     stripped = "\n".join(ln for ln in text.splitlines() if not ln.startswith("no_load_current_A")) + "\n"
@@ -324,3 +329,69 @@ def test_quantized_counts_do_not_collapse_the_outlier_threshold(tmp_path):
     counts[3] += 40  # a slipped reading is still caught
     p = write_bench_csv(tmp_path / "encoder2.csv", {"turns": ("rev", turns), "counts": ("count", counts)})
     assert "1 outlier(s) rejected" in fits.fit_encoder(p, motor=GEAR)[0].note
+
+
+# ---------------------------------------------------------------------------------- one gearmotor per joint
+
+
+def test_each_joint_motor_is_recovered_from_its_own_files_and_not_the_other(bench, fitted):
+    """Section 4.2 identifies α's and β's motor separately: the synthetic truths differ, and each fit lands within
+    3σ of its own motor's truth and many σ from the other's (the files are not mixed up)."""
+    params, _ = fitted
+    for key in ("torque_constant_N_m_A", "inductance_H"):
+        a, b = (params[f"motors.{m}.{key}"] for m in (GEARS["alpha"], GEARS["beta"]))
+        ta, tb = (_truth(bench.truth_path, f"motors.{m}.{key}") for m in (GEARS["alpha"], GEARS["beta"]))
+        assert abs(ta - tb) > 10 * max(a.stderr, b.stderr), (key, ta, tb)
+        assert abs(a.value - ta) <= 3 * a.stderr and abs(b.value - tb) <= 3 * b.stderr
+        assert abs(a.value - tb) > 5 * a.stderr and abs(b.value - ta) > 5 * b.stderr
+        assert a.source_file == ("gearmotor_alpha.csv" if key.startswith("torque") else "inductance_alpha.csv")
+
+
+@pytest.fixture(scope="module")
+def shared_base(tmp_path_factory):
+    """The built-in vehicle written with one gearmotor entry for both joints (the layout of older files)."""
+    text, _ = base_text("twist-tilt-quad")
+    text = text.replace('motor = "beta-gearmotor"', 'motor = "alpha-gearmotor"')
+    start = text.index("[motors.beta-gearmotor]")
+    text = text[:start] + text[text.index("[motors.propeller-bldc]"):]
+    path = tmp_path_factory.mktemp("shared") / "shared.toml"
+    write_vehicle_text(text, path)
+    return path
+
+
+def test_a_vehicle_with_one_shared_gearmotor_entry_loads_synthesises_and_fits(shared_base, tmp_path):
+    """One entry means both joints share it: one set of plain-named bench files, fitted into that entry, which
+    then drives both joints."""
+    from twisttilt.sysid.pipeline import fit_bench
+
+    v = load_vehicle(shared_base)
+    alpha, beta = v.arms[0].joints
+    assert alpha.motor == beta.motor and alpha.motor.name == "alpha-gearmotor"
+    targets = SysidTargets.from_text(shared_base.read_text())
+    assert targets.shared and targets.joint_motors == (("alpha-gearmotor", ("alpha", "beta")),)
+    res = synth.synth_bench(tmp_path / "bench", vehicle=shared_base, seed=0, friction=False, single_arm=False)
+    names = {p.name for p in res.files}
+    assert {"gearmotor.csv", "inductance.csv", "encoder.csv"} <= names
+    assert not any(n.startswith(("gearmotor_", "inductance_", "encoder_")) for n in names)
+    out = fit_bench(res.out_dir, out=tmp_path / "fitted.toml", base=shared_base, friction=False, validation=False)
+    kt = next(p for p in out.parameters if p.name == "motors.alpha-gearmotor.torque_constant_N_m_A")
+    true = _truth(res.truth_path, kt.name)
+    assert abs(kt.value - true) <= 3 * kt.stderr and kt.source_file == "gearmotor.csv"
+    fa, fb = out.vehicle.arms[0].joints
+    assert fa.motor.torque_constant_N_m_A == fb.motor.torque_constant_N_m_A == pytest.approx(kt.value, rel=1e-7)
+    # A bench with a motor per joint cannot be fitted into one shared entry: which file is it?
+    with pytest.raises(BenchDataError, match=r"share one gearmotor.*gearmotor_alpha\.csv, gearmotor_beta\.csv"):
+        _fit_per_joint_bench_into(shared_base, tmp_path)
+    # A plain-named bench (one motor measured) fits both motors of a vehicle with a motor per joint.
+    both = fit_bench(res.out_dir, out=tmp_path / "both.toml", base="twist-tilt-quad", friction=False,
+                     validation=False)
+    got = {p.name: p for p in both.parameters}
+    assert got["motors.alpha-gearmotor.torque_constant_N_m_A"].value == got[
+        "motors.beta-gearmotor.torque_constant_N_m_A"].value == kt.value
+
+
+def _fit_per_joint_bench_into(base, tmp_path):
+    from twisttilt.sysid.pipeline import fit_bench
+
+    per_joint = synth.synth_bench(tmp_path / "per-joint", seed=0, friction=False, single_arm=False)
+    return fit_bench(per_joint.out_dir, out=tmp_path / "x.toml", base=base, friction=False, validation=False)

@@ -126,7 +126,7 @@ def test_experiment_moves_slowly_and_fast_in_both_directions(vehicle):
 @pytest.mark.slow
 def test_fit_recovers_the_true_friction_at_noise_1(fits, truth, vehicle):
     res = fits[1.0]
-    assert [p.name for p in res] == [f"motors.joint-gearmotor.{k}" for k in fr.FRICTION_KEYS]
+    assert [p.name for p in res] == [f"motors.beta-gearmotor.{k}" for k in fr.FRICTION_KEYS]
     for p, true in zip(res, truth, strict=True):
         print(f"\n{p.key}: {p.value:.4g} ± {p.stderr:.2g} (truth {true:.4g}, {100 * (p.value / true - 1):+.1f} %)")
         assert abs(p.value / true - 1) < TOLERANCE[1.0], p

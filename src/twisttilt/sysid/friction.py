@@ -485,10 +485,35 @@ def _relative_stderr_note(rel: np.ndarray) -> str:
     return ", ".join(f"{k} ±{100 * r:.3g} %" for k, r in zip(FRICTION_KEYS, rel, strict=True))
 
 
+def friction_file(bench_dir: Path, joint: str) -> Path:
+    """Return the path of ``joint``'s friction file in ``bench_dir`` (``joint_friction_<joint>.csv``)."""
+    return Path(bench_dir) / f"joint_friction_{joint}.csv"
+
+
+def check_friction_joints(bench_dir: Path, vehicle: Vehicle) -> None:
+    """Raise BenchDataError for a ``joint_friction_*.csv`` in ``bench_dir`` that names no joint of ``vehicle``."""
+    for path in JOINT_FRICTION.files(bench_dir):
+        _joint_of(path, vehicle)
+
+
+def _motor_of_joints(vehicle: Vehicle, joints: list[str]) -> str:
+    """Return the one gearmotor driving ``joints`` on the first arm; InputError if they have several."""
+    arm = vehicle.arms[0]
+    names = sorted({arm.joints[_joint_index(vehicle, j, 0)].motor.name for j in joints})
+    if len(names) != 1:
+        raise InputError(f"vehicle {vehicle.name}: the friction files' joints {sorted(set(joints))} are driven by "
+                         f"different gearmotors {names}; fit each with motor_name and joints")
+    return names[0]
+
+
 def fit_friction(
-    bench_dir: Path, *, base_vehicle: Vehicle, motor_name: str = "joint-gearmotor", spread: float = 2.0
+    bench_dir: Path, *, base_vehicle: Vehicle, motor_name: str | None = None, joints: tuple[str, ...] | None = None,
+    spread: float = 2.0,
 ) -> list[FittedParameter]:
     """Return the four fitted friction parameters of ``motor_name`` from the ``joint_friction_*.csv`` files.
+
+    ``joints``: only the files of these joints (default: every file); ``motor_name`` defaults to the one
+    gearmotor that drives the files' joints (an InputError where they are driven by different motors).
 
     Grey box: :func:`simulate_joint` with the base vehicle's other constants (:func:`joint_plant`) reproduces
     every episode of every file from rest, driven by the recorded voltage; ``least_squares`` (trust region,
@@ -506,8 +531,18 @@ def fit_friction(
     from scipy.optimize import least_squares
 
     files = JOINT_FRICTION.files(bench_dir)
+    if joints is not None:
+        files = [p for p in files if p.stem.removeprefix("joint_friction_") in joints]
     if not files:
-        raise BenchDataError(Path(bench_dir) / JOINT_FRICTION.pattern, "no joint-friction bench file")
+        where = JOINT_FRICTION.pattern if joints is None else f"joint_friction_{'/'.join(joints)}.csv"
+        raise BenchDataError(Path(bench_dir) / where, "no joint-friction bench file")
+    if motor_name is None:
+        motor_name = _motor_of_joints(base_vehicle, [_joint_of(p, base_vehicle) for p in files])
+    arm = base_vehicle.arms[0]
+    for p in files:
+        if arm.joints[_joint_index(base_vehicle, _joint_of(p, base_vehicle), 0)].motor.name != motor_name:
+            raise BenchDataError(p, f"its joint is not driven by gearmotor {motor_name!r} in vehicle "
+                                 f"{base_vehicle.name}")
     vols, meas, mask, th0, plants = [], [], [], [], []
     for path in files:
         joint = _joint_of(path, base_vehicle)
@@ -665,13 +700,19 @@ def _motor(vehicle: Vehicle, motor_name: str) -> GearMotor:
 
 
 def with_friction(
-    vehicle: Vehicle, friction: Friction | dict, *, motor_name: str = "joint-gearmotor", source: str = ""
+    vehicle: Vehicle, friction: Friction | dict, *, motor_name: str | None = None, source: str = ""
 ) -> Vehicle:
-    """Return a copy of ``vehicle`` whose gearmotor ``motor_name`` has the given friction parameters.
+    """Return a copy of ``vehicle`` whose gearmotor ``motor_name`` (default: every joint gearmotor) has the given
+    friction parameters.
 
     ``friction`` is a :class:`Friction` of scalars or a dict ``{key: value}`` over (a subset of)
     :data:`FRICTION_KEYS`; every joint driven by that motor changes. ``source`` becomes the provenance text.
     """
+    if motor_name is None:
+        names = list(dict.fromkeys(j.motor.name for a in vehicle.arms for j in a.joints if j.motor is not None))
+        for name in names:
+            vehicle = with_friction(vehicle, friction, motor_name=name, source=source)
+        return vehicle
     changes = (
         {k: float(getattr(friction, k)) for k in FRICTION_KEYS}
         if isinstance(friction, Friction)
@@ -704,8 +745,10 @@ __all__ = [
     "Episodes",
     "Friction",
     "JointPlant",
+    "check_friction_joints",
     "fit_friction",
     "friction_experiment_volts",
+    "friction_file",
     "joint_plant",
     "open_loop_bench",
     "simulate_joint",

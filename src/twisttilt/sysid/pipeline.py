@@ -1,6 +1,9 @@
 """Bench folder in, vehicle file and report out: every section 4.2 fit in order, then validation (4.3).
 
-Order matters where one fit uses another: the ESC fit needs C_τ (drag.csv) to separate R from the
+The gearmotor experiments are fitted once per joint gearmotor of the base vehicle (``gearmotor_alpha.csv`` …
+for a motor per joint, ``gearmotor.csv`` for one shared by the joints; see
+:meth:`twisttilt.sysid.formats.BenchFormat.motor_file`), and the joint-friction files of a motor's joints fit
+that motor. Order matters where one fit uses another: the ESC fit needs C_τ (drag.csv) to separate R from the
 PWM→speed map, and the friction grey box (:mod:`twisttilt.sysid.friction`) simulates the joint with the
 fitted k_t, L and encoder. An experiment whose file is absent keeps the base vehicle's value and is listed
 in :attr:`FitOutcome.skipped`; a bad file or an ill-conditioned fit stops the whole fit with its error.
@@ -102,9 +105,19 @@ def fit_bench(
 
     run("thrust", fits.fit_thrust, arm_type=targets.arm_type)
     drag = run("drag", fits.fit_drag, arm_type=targets.arm_type)
-    run("gearmotor", fits.fit_gearmotor, motor=targets.joint_motor)
-    run("inductance", fits.fit_inductance, motor=targets.joint_motor)
-    run("encoder", fits.fit_encoder, motor=targets.joint_motor)
+    # The gearmotor experiments once per joint motor (section 4.2: α and β are two motors, each identified).
+    for motor, joints in targets.joint_motors:
+        for key, fn in (("gearmotor", fits.fit_gearmotor), ("inductance", fits.fit_inductance),
+                        ("encoder", fits.fit_encoder)):
+            fmt = FORMATS[key]
+            path, note = fmt.motor_file(bench_dir, joints)
+            if note is not None:
+                skipped.append(note)
+            if path is None:
+                own = " or ".join(fmt.joint_file_name(j) for j in joints)
+                skipped.append(f"{own or fmt.pattern} / {fmt.pattern}: not in {bench_dir}, base {motor} value kept")
+                continue
+            params.extend(fn(path, motor=motor))
 
     rotor = base_vehicle.arms[0].rotor
     esc = None
@@ -134,7 +147,14 @@ def fit_bench(
             interim = replace_values(text, {p.name: (p.value, p.provenance()) for p in params}, where=str(base_path))
             with tempfile.TemporaryDirectory() as tmp:
                 interim_vehicle = write_vehicle_text(interim, Path(tmp) / "interim.toml")
-            params.extend(fr.fit_friction(bench_dir, base_vehicle=interim_vehicle, motor_name=targets.joint_motor))
+            fr.check_friction_joints(bench_dir, interim_vehicle)
+            for motor, joints in targets.joint_motors:  # each motor from the files of the joints it drives
+                if not any(fr.friction_file(bench_dir, j).is_file() for j in joints):
+                    skipped.append(f"joint_friction_{'/'.join(joints)}.csv: not in {bench_dir}, base {motor} "
+                                   "friction kept")
+                    continue
+                params.extend(fr.fit_friction(bench_dir, base_vehicle=interim_vehicle, motor_name=motor,
+                                              joints=joints))
 
     out = Path(out)
     truth = truth_of(bench_dir, [p.name for p in params])  # before writing: a broken truth.toml leaves nothing

@@ -21,6 +21,7 @@ from twisttilt.errors import InputError
 from twisttilt.models.actuators import propeller_spin_inertia_kg_m2
 from twisttilt.sysid.csvio import write_bench_csv
 from twisttilt.sysid.fits import simulate_esc
+from twisttilt.sysid.formats import ENCODER, GEARMOTOR, INDUCTANCE
 from twisttilt.sysid.writer import SysidTargets, base_text, replace_name, replace_values, write_vehicle_text
 from twisttilt.vehicle.params import GearMotor, PropellerMotor, Vehicle
 
@@ -55,10 +56,32 @@ class SynthResult:
     files: tuple[Path, ...]
 
 
+FRICTION_JOINT = "beta"
+"""The joint of the synthetic friction experiment: β carries no gravity load, so 0 V leaves it at rest between
+episodes (α's offset centre of mass would swing it); α's friction has no synthetic experiment."""
+
+
 def _gear(v: Vehicle, t: SysidTargets) -> GearMotor:
     m = v.arms[0].joints[0].motor
     assert m is not None and m.name == t.joint_motor
     return m
+
+
+def _gear_named(v: Vehicle, name: str) -> GearMotor:
+    """Return the gearmotor ``name`` of the first arm (the bench arm)."""
+    for j in v.arms[0].joints:
+        if j.motor is not None and j.motor.name == name:
+            return j.motor
+    raise InputError(f"{v.source}: the first arm has no joint driven by gearmotor {name!r}")
+
+
+def _perturbed_gear_keys(joints: tuple[str, ...], *, friction_joint: str = FRICTION_JOINT) -> tuple[str, ...]:
+    """Return the gearmotor keys synth perturbs for a motor driving ``joints``: all of them where one of its joints
+    has the friction experiment, else only those its own bench files identify (k_t and L; its friction is then
+    the base vehicle's, which the fit keeps)."""
+    if not joints or friction_joint in joints:
+        return _PERTURBED_GEAR
+    return ("torque_constant_N_m_A", "inductance_H")
 
 
 def _bldc(v: Vehicle) -> PropellerMotor:
@@ -69,13 +92,19 @@ def _bldc(v: Vehicle) -> PropellerMotor:
 
 
 def truth_values(base: Vehicle, targets: SysidTargets, rng: np.random.Generator) -> dict[str, float]:
-    """Return the true values (vehicle-file key path → value) of the perturbed motor and rotor parameters."""
-    rotor, gear, bldc = base.arms[0].rotor, _gear(base, targets), _bldc(base)
+    """Return the true values (vehicle-file key path → value) of the perturbed motor and rotor parameters.
+
+    Every joint gearmotor of the arm type gets its own factors (distinct truths for α and β where the vehicle
+    has a motor per joint); a shared motor is perturbed once, with the same draws as before motors were per joint.
+    """
+    rotor, bldc = base.arms[0].rotor, _bldc(base)
     out: dict[str, float] = {}
     for key in _PERTURBED_ROTOR:
         out[f"arm_types.{targets.arm_type}.rotor.{key}"] = getattr(rotor, key)
-    for key in _PERTURBED_GEAR:
-        out[f"motors.{targets.joint_motor}.{key}"] = getattr(gear, key)
+    for name, joints in targets.joint_motors:
+        gear = _gear_named(base, name)
+        for key in _perturbed_gear_keys(joints):
+            out[f"motors.{name}.{key}"] = getattr(gear, key)
     for key in _PERTURBED_BLDC:
         out[f"motors.{targets.rotor_motor}.{key}"] = getattr(bldc, key)
     factors = 1.0 + TRUTH_SPREAD * rng.uniform(-1.0, 1.0, size=len(out))
@@ -155,7 +184,8 @@ def synth_drag(v: Vehicle, path: Path, *, rng: np.random.Generator, noise_scale:
 
 
 def synth_gearmotor(path: Path, *, rng: np.random.Generator, noise_scale: float, motor: GearMotor) -> Path:
-    """Write ``gearmotor.csv``: steady unloaded output speed and current at ±1…7 V (eq. 4.10–4.14 with friction).
+    """Write ``gearmotor.csv`` (or a joint's ``gearmotor_<joint>.csv``) of ``motor``: steady unloaded output speed
+    and current at ±1…7 V (eq. 4.10–4.14 with friction).
 
     Steady state: N k_t/R (V − N k_e ω) = b ω + F_c sgn ω (the Stribeck excess has died out at these speeds).
     """
@@ -172,12 +202,13 @@ def synth_gearmotor(path: Path, *, rng: np.random.Generator, noise_scale: float,
         path,
         {"voltage": ("V", v_meas), "omega": ("rad/s", np.round(w_meas, 4)), "current": ("A", i_meas)},
         constants={"gear_ratio": ("1", N), "resistance": ("ohm", R)},
-        comment="gearmotor constant: steady unloaded speed at each voltage (section 4.2.2); synthetic",
+        comment=f"gearmotor constant of {motor.name}: steady unloaded speed at each voltage (section 4.2.2); synthetic",
     )
 
 
 def synth_inductance(path: Path, *, rng: np.random.Generator, noise_scale: float, motor: GearMotor) -> Path:
-    """Write ``inductance.csv``: 5 V square wave through the motor and R1 = 47 Ω, V1 on an 8-bit scope (eq. 4.20).
+    """Write ``inductance.csv`` (or ``inductance_<joint>.csv``): 5 V square wave through the motor and R1 = 47 Ω,
+    V1 on an 8-bit scope (eq. 4.20).
 
     V1 follows the closed form of eq. 4.20 after each edge, from the value the previous half period left.
     """
@@ -206,18 +237,20 @@ def synth_inductance(path: Path, *, rng: np.random.Generator, noise_scale: float
         path,
         {"time": ("s", t), "v_in": ("V", v_in), "v_r1": ("V", v_r1)},
         constants={"r1": ("ohm", r1), "motor_resistance": ("ohm", rm)},
-        comment="inductance: square wave into motor + R1, voltage across R1 (section 4.2.2, Fig. 4.4); synthetic",
+        comment=f"inductance of {motor.name}: square wave into motor + R1, voltage across R1 (section 4.2.2, "
+        "Fig. 4.4); synthetic",
     )
 
 
 def synth_encoder(path: Path, *, rng: np.random.Generator, noise_scale: float, motor: GearMotor) -> Path:
-    """Write ``encoder.csv``: whole turns by hand and the counts read, with ±2 counts of hand positioning."""
+    """Write ``encoder.csv`` (or ``encoder_<joint>.csv``): whole turns by hand and the counts read, with ±2 counts
+    of hand positioning."""
     turns = np.array([1, 1, 2, 3, 5, -1, -2, 10, 4, -5], dtype=float)
     counts = np.round(turns * motor.encoder_counts_per_rev + rng.normal(0, 2.0 * noise_scale, turns.size))
     return write_bench_csv(
         path,
         {"turns": ("rev", turns), "counts": ("count", counts)},
-        comment="encoder counts per revolution (section 4.2.2); synthetic",
+        comment=f"encoder counts per revolution of {motor.name} (section 4.2.2); synthetic",
     )
 
 
@@ -296,19 +329,27 @@ def synth_bench(
     out_dir.mkdir(parents=True, exist_ok=True)
     truth, targets = write_truth(vehicle, out_dir / "truth.toml", seed=seed)
     rng = np.random.default_rng(seed)
-    gear = _gear(truth, targets)
     files = [
         synth_thrust(truth, out_dir / "thrust.csv", rng=rng, noise_scale=noise_scale),
-        synth_drag(truth, out_dir / "drag.csv", rng=rng, noise_scale=noise_scale, motor=gear),
-        synth_gearmotor(out_dir / "gearmotor.csv", rng=rng, noise_scale=noise_scale, motor=gear),
-        synth_inductance(out_dir / "inductance.csv", rng=rng, noise_scale=noise_scale, motor=gear),
-        synth_encoder(out_dir / "encoder.csv", rng=rng, noise_scale=noise_scale, motor=gear),
-        *synth_esc(truth, out_dir, rng=rng, noise_scale=noise_scale),
+        synth_drag(truth, out_dir / "drag.csv", rng=rng, noise_scale=noise_scale, motor=_gear(truth, targets)),
     ]
+    # One set of gearmotor files per joint motor (gearmotor_alpha.csv …), or the plain names for a shared one.
+    for name, joints in targets.joint_motors:
+        gear = _gear_named(truth, name)
+
+        def file(fmt, joints=joints):
+            return out_dir / (fmt.pattern if targets.shared else fmt.joint_file_name(joints[0]))
+
+        files += [
+            synth_gearmotor(file(GEARMOTOR), rng=rng, noise_scale=noise_scale, motor=gear),
+            synth_inductance(file(INDUCTANCE), rng=rng, noise_scale=noise_scale, motor=gear),
+            synth_encoder(file(ENCODER), rng=rng, noise_scale=noise_scale, motor=gear),
+        ]
+    files += synth_esc(truth, out_dir, rng=rng, noise_scale=noise_scale)
     if friction:
         from twisttilt.sysid.friction import synth_friction
 
-        files += synth_friction(truth, out_dir, rng=rng, noise_scale=noise_scale)
+        files += synth_friction(truth, out_dir, rng=rng, noise_scale=noise_scale, joint=FRICTION_JOINT)
     if single_arm:
         from twisttilt.sysid.validation import synth_single_arm
 

@@ -35,11 +35,30 @@ class VehicleWriteError(InputError):
 
 @dataclass(frozen=True, slots=True)
 class SysidTargets:
-    """The names the fits write to: the arm type of the first arm, its rotor's motor and its first joint's motor."""
+    """The names the fits write to: the arm type of the first arm, its rotor's motor and its joints' motors.
+
+    ``joint_motor`` is the first joint's (α's) gearmotor: the drag experiment reads its motor constant.
+    ``joint_motors`` lists every distinct gearmotor of the arm type with the joints it drives, in joint order:
+    ``(("alpha-gearmotor", ("alpha",)), ("beta-gearmotor", ("beta",)))`` for a file with a motor per joint,
+    ``(("joint-gearmotor", ("alpha", "beta")),)`` for one whose joints share one entry.
+    """
 
     arm_type: str
     rotor_motor: str
     joint_motor: str
+    joint_motors: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.joint_motors:
+            object.__setattr__(self, "joint_motors", ((self.joint_motor, ()),))
+        if self.joint_motors[0][0] != self.joint_motor:
+            raise ValueError(f"SysidTargets: the first joint motor is {self.joint_motor!r} but joint_motors starts "
+                             f"with {self.joint_motors[0][0]!r}")
+
+    @property
+    def shared(self) -> bool:
+        """True when one gearmotor entry drives every joint of the arm type (one set of bench files)."""
+        return len(self.joint_motors) == 1
 
     @classmethod
     def from_text(cls, text: str, *, where: str = "vehicle file") -> SysidTargets:
@@ -48,10 +67,15 @@ class SysidTargets:
         try:
             arm_type = doc["arms"][0]["type"]
             at = doc["arm_types"][arm_type]
-            return cls(arm_type=arm_type, rotor_motor=at["rotor"]["motor"], joint_motor=at["joints"][0]["motor"])
+            joints = [(j["name"], j["motor"]) for j in at["joints"]]
+            by_motor: dict[str, list[str]] = {}
+            for joint, motor in joints:
+                by_motor.setdefault(motor, []).append(joint)
+            return cls(arm_type=arm_type, rotor_motor=at["rotor"]["motor"], joint_motor=joints[0][1],
+                       joint_motors=tuple((m, tuple(js)) for m, js in by_motor.items()))
         except (KeyError, IndexError, TypeError) as e:
             raise VehicleWriteError(
-                f"{where}: cannot find the first arm's type, its rotor motor and first joint motor ({e!r})"
+                f"{where}: cannot find the first arm's type, its rotor motor and its joints' names and motors ({e!r})"
             ) from None
 
 
