@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twisttilt.errors import InputError
-from twisttilt.vehicle.params import Vehicle
+from twisttilt.vehicle.params import GearMotor, Vehicle
 
 
 def scaled_vehicle(
@@ -277,3 +277,61 @@ def varied_vehicle(vehicle: Vehicle, variations: Sequence[Variation], drawn: Map
     note = "randomised copy (" + ", ".join(f"{v.column} = {drawn[v.column]:.6g}" for v in variations) + ")"
     provenance = {k: f"{p}; {note}" for k, p in vehicle.provenance.items()}
     return dataclasses.replace(vehicle, body=body, arms=arms, supply=supply, provenance=provenance)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# A joint's own gearmotor (α and β are two motors, each with its own N, k_t, R, J_in, L and friction)
+# ------------------------------------------------------------------------------------------------------------
+
+BETA_GEARMOTOR_50_TO_1: dict[str, tuple[float, str]] = {
+    "gear_ratio": (50.0, "assumed alternative: a 50:1 gearhead on beta (100:1 on alpha), so that the bench shows "
+                   "beta deflected more than alpha by precession while beta turns faster (docs/joint-motors.md)"),
+    "encoder_counts_per_rev": (3200, "assumed alternative: the same 64-count motor-shaft encoder × 50:1"),
+}
+"""A documented alternative β gearmotor (not the built-in vehicle's): the built-in one with a 50:1 instead of a
+100:1 gearhead, everything else (motor k_t, R, J_in, L, friction) alike. Its reflected rotor inertia N² J_in is a
+quarter (0.005 kg·m²), so the held β joint yields to α's precession torque more than the held α (0.029 kg·m² in
+all) yields to β's, and its no-load speed V/(N k_e) doubles. See docs/joint-motors.md for what it changes."""
+
+
+def with_joint_motor(
+    vehicle: Vehicle, joint: str, changes: Mapping[str, float | tuple[float, str]], *, motor_name: str | None = None
+) -> Vehicle:
+    """Return a copy of ``vehicle`` whose joint ``joint`` has, on every arm, its own gearmotor with ``changes``.
+
+    ``changes`` maps :class:`~twisttilt.vehicle.params.GearMotor` fields to values, or to ``(value, source)``
+    pairs whose source becomes the provenance of ``motors.<motor_name>.<field>``. The new motor is named
+    ``motor_name`` (default: ``<joint>-gearmotor``); the other joints keep theirs, even where they shared one.
+    The vehicle is renamed ``<name>-<motor_name>``. Raises InputError for a joint that no arm has or that has no
+    gearmotor, or an unknown field.
+    """
+    name = motor_name or f"{joint}-gearmotor"
+    values = {k: (v[0] if isinstance(v, tuple) else v) for k, v in changes.items()}
+    sources = {k: v[1] for k, v in changes.items() if isinstance(v, tuple)}
+    fields = {f.name for f in dataclasses.fields(GearMotor)} - {"name"}
+    unknown = sorted(set(values) - fields)
+    if unknown:
+        raise InputError(f"with_joint_motor: unknown gearmotor fields {unknown}; expected some of {sorted(fields)}")
+    if "encoder_counts_per_rev" in values:
+        values["encoder_counts_per_rev"] = int(values["encoder_counts_per_rev"])
+    found = False
+
+    def joint_of(j):
+        nonlocal found
+        if j.name != joint:
+            return j
+        if j.motor is None:
+            raise InputError(f"vehicle {vehicle.name!r}: joint {joint!r} has no gearmotor")
+        found = True
+        return dataclasses.replace(j, motor=dataclasses.replace(j.motor, name=name, **values))
+
+    arms = tuple(dataclasses.replace(a, joints=tuple(joint_of(j) for j in a.joints)) for a in vehicle.arms)
+    if not found:
+        raise InputError(f"vehicle {vehicle.name!r} has no joint {joint!r}")
+    old = next(j.motor.name for a in vehicle.arms for j in a.joints if j.name == joint)
+    prov = dict(vehicle.provenance)
+    for k in fields:
+        if f"motors.{old}.{k}" in prov:
+            prov[f"motors.{name}.{k}"] = prov[f"motors.{old}.{k}"]
+    prov.update({f"motors.{name}.{k}": s for k, s in sources.items()})
+    return dataclasses.replace(vehicle, name=f"{vehicle.name}-{name}", arms=arms, provenance=prov)
