@@ -28,7 +28,8 @@ FAILURE_COST = 1000.0
 
 METRIC_COLUMNS = (
     *(f"rms_{k}" for k in METRIC_KEYS), *(f"max_{k}" for k in METRIC_KEYS),
-    "rms_position_cm", "rms_attitude_deg", "max_position_cm", "max_attitude_deg", "charge_total_As", "sim_s",
+    "rms_position_cm", "rms_attitude_deg", "max_position_cm", "max_attitude_deg", "charge_total_As",
+    "charge_motor_total_As", "sim_s",
 )
 """Metric columns of a flight row (m and degrees as the names say; NaN where undefined)."""
 
@@ -67,7 +68,9 @@ def flight_row(vehicle: Vehicle, scenario: Scenario, config: RunConfig, *, plant
         if LogSchema.extra_column("prop_charge_As", 1) in frame.columns and len(frame) >= 2:
             from twisttilt.analysis.charge import charge_table
 
-            row["charge_total_As"] = charge_table(frame).total_As
+            charge = charge_table(frame)
+            row["charge_total_As"] = charge.total_As  # the ESCs' supply side (Table 6.1's quantity)
+            row["charge_motor_total_As"] = charge.motor_total_As
     except Exception as e:
         row["completed"], row["failure"] = False, f"error: {type(e).__name__}: {e}"
     row["wall_s"] = time.perf_counter() - t0
