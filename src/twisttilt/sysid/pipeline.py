@@ -114,8 +114,8 @@ def fit_bench(
             if note is not None:
                 skipped.append(note)
             if path is None:
-                own = " or ".join(fmt.joint_file_name(j) for j in joints)
-                skipped.append(f"{own or fmt.pattern} / {fmt.pattern}: not in {bench_dir}, base {motor} value kept")
+                names = [*(fmt.joint_file_name(j) for j in joints), fmt.pattern]
+                skipped.append(f"{' / '.join(names)}: not in {bench_dir}, base {motor} value kept")
                 continue
             params.extend(fn(path, motor=motor))
 
