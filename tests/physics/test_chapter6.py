@@ -65,3 +65,23 @@ def test_chapter6_scenarios_fly_the_multibody_model_with_every_effect_on(vehicle
     """(hover and composite-40s are flown in test_multibody_flight.py.)"""
     r = fly(vehicle, load_scenario(name), RunConfig(fidelity="multibody", scheme=scheme))
     assert r.completed, (name, scheme, r.failure)
+
+
+@pytest.mark.slow
+def test_table_6_1_the_12_input_scheme_draws_less_supply_charge_with_closer_arms(vehicle):
+    """Table 6.1 (composite-40s, the 40 s run, on the multibody model with Table 5.1): 12-input draws less charge
+    and its arms are closer together. The table's charge is the ESCs' supply side: both schemes hold the same
+    thrust, so the motor-side totals (affine in Σω²) agree to 0.05 %, and what separates them is the supply
+    current duty · I_motor, convex in the speeds, which the 6-input scheme's differential yaw pays for."""
+    from twisttilt.analysis.charge import charge_table
+
+    tabs = {s: charge_table(fly(vehicle, load_scenario("composite-40s"),
+                                RunConfig(fidelity="multibody", scheme=s, gains=T51)).log.to_frame())
+            for s in ("12-input", "6-input")}
+    t12, t6 = tabs["12-input"], tabs["6-input"]
+    print({s: (t.total_As, t.spread_As, t.motor_total_As, t.motor_spread_As) for s, t in tabs.items()})
+    for t in tabs.values():
+        assert t.supply_charge_As == pytest.approx(t.total_As, rel=1e-9)  # the arms' ESCs make up the supply
+    assert t6.motor_total_As == pytest.approx(t12.motor_total_As, rel=5e-4)
+    assert t6.total_As > t12.total_As  # seen +0.17 % (the hardware: +2.1 %)
+    assert t6.spread_As > 1.5 * t12.spread_As  # seen 18.4 against 8.8 A·s (the hardware: 48.6 against 8.5)
