@@ -1,4 +1,4 @@
-"""Write fitted values back into a vehicle file, keeping every other line (comments included) as it was.
+"""Write fitted values back into a vehicle file, keeping every other line (comments included) as it was (tomlkit).
 
 A fitted value replaces the ``key = { value = ..., source = "..." }`` line of its table (the
 :class:`~twisttilt.sysid.result.FittedParameter` name is ``<table path>.<key>``, e.g.
@@ -11,12 +11,17 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import tempfile
 import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+
+import tomlkit
+import tomlkit.exceptions
+import tomlkit.items
+from tomlkit.container import Container
+from tomlkit.items import Table
 
 from twisttilt.errors import InputError
 from twisttilt.sysid.result import FittedParameter
@@ -24,8 +29,6 @@ from twisttilt.vehicle import load_vehicle
 from twisttilt.vehicle.loader import vehicle_path
 from twisttilt.vehicle.params import Vehicle
 
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]\s][^\]]*?)\s*\]\]?\s*(#.*)?$")
-_KEY = re.compile(r"^(\s*)([A-Za-z0-9_-]+)\s*=")
 _INTEGER_KEYS = {"encoder_counts_per_rev"}
 
 
@@ -55,81 +58,64 @@ class SysidTargets:
             ) from None
 
 
-def _toml_string(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ") + '"'
-
-
-def _toml_number(key: str, value: float) -> str:
+def _number(key: str, value: float) -> float | int:
+    """Return the value as written: an integer for a count, else the float rounded to 8 significant digits (a fit's
+    standard error is far above the ninth digit, and the file stays readable)."""
     if key in _INTEGER_KEYS:
-        return str(round(value))
+        return round(value)
     if not math.isfinite(value):
         raise VehicleWriteError(f"{key}: cannot write the non-finite value {value}")
-    return f"{value:.8g}" if "e" in f"{value:.8g}" or "." in f"{value:.8g}" else f"{value:.8g}.0"
+    return float(f"{value:.8g}")
+
+
+def _entry(key: str, value: float, source: str) -> tomlkit.items.InlineTable:
+    """Return ``{ value = …, source = "…" }`` as a tomlkit inline table in the vehicle files' spacing."""
+    text = (f"x = {{ value = {tomlkit.item(_number(key, value)).as_string()}, "
+            f"source = {tomlkit.string(source.replace(chr(10), ' ')).as_string()} }}")
+    return tomlkit.parse(text)["x"]
+
+
+def _table(doc: tomlkit.TOMLDocument, path: str) -> Container | Table | None:
+    """Return the named table at dotted ``path`` (``motors.propeller-bldc``), or None if the file has none there.
+    An array of tables is not a target: fits address named tables only."""
+    node = doc
+    for part in path.split("."):
+        if not isinstance(node, Container | Table) or part not in node:
+            return None
+        node = node[part]
+    return node if isinstance(node, Table) else None
 
 
 def replace_values(text: str, values: Mapping[str, tuple[float, str]], *, where: str = "vehicle file") -> str:
     """Return ``text`` with each ``"table.path.key" → (value, source)`` written as ``key = { value, source }``.
 
-    The key's existing line in ``[table.path]`` is replaced; a key the table lacks is added after the
-    table's last key. A table path that the file does not have raises :class:`VehicleWriteError`.
+    tomlkit edits the document in place: the key's existing entry in ``[table.path]`` takes the new value where
+    it stands, a key the table lacks is appended to it, and every other line, comment and blank line is kept as
+    it was. A table path that the file does not have raises :class:`VehicleWriteError`.
     """
-    lines = text.splitlines()
-    wanted: dict[str, dict[str, tuple[float, str]]] = {}
-    for name, vs in values.items():
-        table, _, key = name.rpartition(".")
-        if not table:
+    try:
+        doc = tomlkit.parse(text)
+    except tomlkit.exceptions.ParseError as e:
+        raise VehicleWriteError(f"{where}: not valid TOML ({e})") from None
+    for name, (value, source) in values.items():
+        path, _, key = name.rpartition(".")
+        if not path:
             raise VehicleWriteError(f"{where}: parameter name {name!r} has no table path")
-        wanted.setdefault(table, {})[key] = vs
-    found: set[str] = set()
-    done: set[tuple[str, str]] = set()
-    out: list[str] = []
-    table: str | None = None
-    last_key_index: dict[str, int] = {}
-
-    def new_line(indent: str, key: str, value: float, source: str) -> str:
-        return f"{indent}{key} = {{ value = {_toml_number(key, value)}, source = {_toml_string(source)} }}"
-
-    for line in lines:
-        h = _HEADER.match(line)
-        if h and not line.lstrip().startswith("#"):
-            # An array of tables ([[...]]) is not a target: fits address named tables only.
-            table = h.group(2).strip() if h.group(1) == "[" else None
-            if table is not None and table in wanted:
-                found.add(table)
-            out.append(line)
-            continue
-        k = _KEY.match(line)
-        if k and table in wanted:
-            last_key_index[table] = len(out)
-            if k.group(2) in wanted[table]:
-                value, source = wanted[table][k.group(2)]
-                out.append(new_line(k.group(1), k.group(2), value, source))
-                done.add((table, k.group(2)))
-                continue
-        out.append(line)
-    missing_tables = sorted(set(wanted) - found)
-    if missing_tables:
-        raise VehicleWriteError(
-            f"{where}: no table [{missing_tables[0]}] for the fitted values {sorted(wanted[missing_tables[0]])}"
-        )
-    # Keys the tables lack go after each table's last key, in a stable order (last table first keeps indices).
-    for tbl in sorted(wanted, key=lambda t: -last_key_index.get(t, -1)):
-        extra = [(key, vs) for key, vs in wanted[tbl].items() if (tbl, key) not in done]
-        if not extra:
-            continue
-        if tbl not in last_key_index:
-            raise VehicleWriteError(f"{where}: table [{tbl}] has no keys to place {sorted(k for k, _ in extra)} after")
-        at = last_key_index[tbl] + 1
-        out[at:at] = [new_line("", key, v, s) for key, (v, s) in extra]
-    return "\n".join(out) + "\n"
+        table = _table(doc, path)
+        if table is None:
+            keys = sorted(k.rpartition(".")[2] for k in values if k.rpartition(".")[0] == path)
+            raise VehicleWriteError(f"{where}: no table [{path}] for the fitted values {keys}")
+        table[key] = _entry(key, value, source)
+    return tomlkit.dumps(doc)
 
 
 def replace_name(text: str, name: str) -> str:
-    """Return ``text`` with the top-level ``name = "..."`` line set to ``name``."""
-    new, n = re.subn(r'(?m)^name\s*=\s*".*"\s*$', f"name = {_toml_string(name)}", text, count=1)
-    if n != 1:
+    """Return ``text`` with the top-level ``name = "..."`` entry set to ``name``."""
+    doc = tomlkit.parse(text)
+    if not isinstance(doc.get("name"), str):
         raise VehicleWriteError("vehicle file has no top-level name line")
-    return new
+    doc["name"] = name
+    return tomlkit.dumps(doc)
 
 
 def base_text(base: str | Path) -> tuple[str, Path]:
