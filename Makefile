@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean
+.PHONY: demo test test-fast lint bench clean docs
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,12 +19,18 @@ demo: $(STAMP)
 	$(BIN)/twisttilt compare --scenario composite-40s --out runs/demo-compare
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests bench examples
+	$(BIN)/ruff check src tests bench examples docs/make_images.py
 	$(BIN)/python -m pytest
+	$(MAKE) docs
+
+# The documentation site (mkdocs.yml) into build/site: --strict turns every warning (a broken link or anchor, a page
+# left out of the nav, a docstring mkdocstrings cannot read) into a failure. Offline: nothing is fetched.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict --quiet
 
 # The inner loop: every tier but the tests marked slow (about a third of the time).
 test-fast: $(STAMP)
-	$(BIN)/ruff check src tests bench examples
+	$(BIN)/ruff check src tests bench examples docs/make_images.py
 	$(BIN)/python -m pytest -m 'not slow'
 
 bench: $(STAMP)

@@ -1,7 +1,7 @@
 """The readable NumPy formulations of the compiled laws: the oracles that pin twisttilt.kernels bit for bit.
 
 Each function here is the plain-NumPy formulation a kernel replaced, written for reading, not speed: the
-actuator laws of models/actuators.py (DESIGN.md §5–§7), the sensor tick and fusion of models/sensors.py, and the
+actuator laws of models/actuators.py (docs/conventions.md), the sensor tick and fusion of models/sensors.py, and the
 x–y inverse kinematics of kinematics.py. The kernels perform the same IEEE operations in the same order (no
 fastmath), so the tests compare with ``assert_array_equal``; where NumPy's tan, arctan2, exp or tanh round
 differently from libm's, both sides use NumPy's (docs/performance.md). Nothing in src/ imports this module.

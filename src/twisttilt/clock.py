@@ -1,4 +1,4 @@
-"""Integer-tick clock: every rate is a whole divisor of the physics rate (DESIGN.md §7)."""
+"""Integer-tick clock: every rate is a whole divisor of the physics rate (docs/conventions.md)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 LOW_LEVEL_HZ = 500
 """Rate of the vehicle's low level, below the plant/controller interface: the MyRIO's joint position loops
-(Table 5.2, on the encoder angles) and the ESC commands (DESIGN.md §7). Written once; a bench file is sampled
+(Table 5.2, on the encoder angles) and the ESC commands (docs/conventions.md). Written once; a bench file is sampled
 at it."""
 
 

@@ -7,7 +7,7 @@ This module sits in the bottom layer (it imports nothing from twisttilt): the ki
 
 What is here:
 
-- **The actuator laws** (DESIGN.md §5–§7; dissertation sections 4.2.2, 4.3.1, 6.4.2, 6.7), each written once as a
+- **The actuator laws** (docs/conventions.md; dissertation sections 4.2.2, 4.3.1, 6.4.2, 6.7), each written once as a
   small scalar function: :func:`encoder_angle`, :func:`joint_pid` (PID with clamping anti-windup),
   :func:`pwm_volts` / :func:`pwm_duty` (PWM quantisation), :func:`gearmotor_torque` (eq. 4.10–4.14),
   :func:`stribeck_torque`, :func:`bldc_current`, :func:`esc_supply_current`, :func:`propeller_acceleration`
@@ -444,7 +444,7 @@ def low_level_tick(
         supply_charge_As[i] += supply_current * dt_s
 
 
-# Columns of the ESC map constants (n, n_arms, E_COUNT): the controller's nominal PWM→speed map (DESIGN.md §5)
+# Columns of the ESC map constants (n, n_arms, E_COUNT): the controller's nominal PWM→speed map (docs/conventions.md)
 E_KT = 0  # torque constant k_t = k_e, N·m/A
 E_R = 1  # resistance, Ω
 E_C_TAU = 2  # drag coefficient, N·m·s²

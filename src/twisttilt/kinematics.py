@@ -1,6 +1,6 @@
-"""Forward and inverse kinematics of twist-tilt arms (DESIGN.md §3–§4; dissertation eq. 4.1, 4.9).
+"""Forward and inverse kinematics of twist-tilt arms (docs/conventions.md; dissertation eq. 4.1, 4.9).
 
-Conventions (DESIGN.md §3): a joint chain is a tuple of principal axes, each joint rotating about that axis
+Conventions (docs/conventions.md): a joint chain is a tuple of principal axes, each joint rotating about that axis
 of the frame left by the joints before it; the propeller spins about the z axis after the last joint. For
 the twist-tilt chain ``('x', 'y')`` (α about x_A, then β about the α-rotated y axis)
 
@@ -242,7 +242,7 @@ def inverse_kinematics(
     """Return ``(joint_rad (..., n, 2) in rad, omega_rad_s (..., n) in rad/s)`` realising ``q_A`` (eq. 4.9).
 
     ``q_A`` ``(..., n, 3)`` is the wanted thrust vector ``ω² t`` of each arm in its arm frame A, rad²/s²;
-    ``ω = sqrt(|q|)``, ``β = asin(t_x)``, ``α = atan2(−t_y, t_z)`` (DESIGN.md §4). Of both branches and their
+    ``ω = sqrt(|q|)``, ``β = asin(t_x)``, ``α = atan2(−t_y, t_z)`` (docs/conventions.md). Of both branches and their
     2π wraps the candidate inside ``[lower_rad, upper_rad]`` (``(n, 2)``) nearest (Euclidean, joint space)
     to ``prev_joint_rad`` ``(..., n, 2)`` is returned; if none is inside, the nearest is clamped to the
     limits. ``|q| ≤ zero_eps_rad2_s2`` holds the previous angles (ω = 0); at gimbal lock α is held (module

@@ -1,7 +1,7 @@
 """Rotation helpers on arrays with leading batch axes ``(..., 3)`` / ``(..., 3, 3)``.
 
 Quaternions are always scalar-first (``q_wxyz``), as MuJoCo stores them. Euler angles are the
-intrinsic Z-Y-X sequence (yaw, pitch, roll) of DESIGN.md §3, returned and taken as ``(..., 3)`` arrays
+intrinsic Z-Y-X sequence (yaw, pitch, roll) of docs/conventions.md, returned and taken as ``(..., 3)`` arrays
 ordered ``(roll, pitch, yaw)``.
 """
 

@@ -250,7 +250,7 @@ def test_implicitfast_at_1ms_flies_composite_like_rk4_at_half_the_step(vehicle, 
 
     Measured: 0.20 mm and 0.007° (6-input), 0.20 mm and 0.021° (12-input); RK4 at 1 ms gives 0.09 mm and
     0.006° / 0.04 mm and 0.012°. With armature N²J_in = 0.02 kg·m² on every joint, the gyroscopic nutation that
-    makes the implicit integrators wrong on light gimbals (DESIGN.md §7) is slow enough for 1 ms. Encoder
+    makes the implicit integrators wrong on light gimbals (docs/conventions.md) is slow enough for 1 ms. Encoder
     quantization is off so that count flips (see the step-halving test) do not hide the integrator's error.
     """
     s = load_scenario("composite-40s")

@@ -39,7 +39,7 @@ from twisttilt.models.actuators import (
 )
 from twisttilt.vehicle import JointLoopGains
 
-DT = 0.002  # the 500 Hz low-level rate (DESIGN.md §7)
+DT = 0.002  # the 500 Hz low-level rate (docs/conventions.md)
 STEP = math.radians(20.0)
 OUTPUT_INERTIA = {"alpha": 9368.3e-6, "beta": 42.4e-6}  # Table 2.1, about each joint's axis
 ALPHA_GRAVITY_N_M = 0.251 * 9.81 * 0.06  # α arm mass × g × 6 cm offset of the beta motor (vehicle file)
@@ -135,7 +135,7 @@ def test_hover_needs_about_13_A_of_motor_current(rotor, hover_speed):
     i_supply = float(esc_supply_current(duty, i_motor))
     print(f"\nhover: ω = {hover_speed:.1f} rad/s, duty {duty:.3f}, motor {volts:.2f} V / {i_motor:.2f} A, "
           f"supply {i_supply:.2f} A per arm, drag {C * hover_speed**2:.3f} N·m")
-    assert 400 < hover_speed < 420  # DESIGN.md §8: ~410 rad/s
+    assert 400 < hover_speed < 420  # docs/conventions.md, parameters: ≈ 410 rad/s
     assert 10.0 <= i_motor <= 16.0
     # the steady current balances the drag and the no-load loss exactly
     assert m.torque_constant_N_m_A * i_motor == pytest.approx(C * hover_speed**2

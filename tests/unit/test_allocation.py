@@ -1,4 +1,4 @@
-"""Control allocation, 12-input and 6-input schemes (DESIGN.md §3–§4, §9; dissertation eq. 5.7–5.17)."""
+"""Control allocation, 12-input and 6-input schemes (docs/conventions.md; dissertation eq. 5.7–5.17)."""
 
 from __future__ import annotations
 
@@ -363,7 +363,7 @@ def test_allocate_12_zero_wrench_and_saturation(model):
 
 @pytest.mark.parametrize("scheme", [allocate_12, allocate_6])
 def test_sign_table_roll_and_pitch(vehicle, model, scheme):
-    """DESIGN.md §3: +τ_x needs ω2↑ ω4↓; +τ_y needs ω3↑ ω1↓ (at hover force)."""
+    """docs/conventions.md, sign checks: +τ_x needs ω2↑ ω4↓; +τ_y needs ω3↑ ω1↓ (at hover force)."""
     U0 = _hover(vehicle)
     w0 = scheme(U0, None, model=model).omega_rad_s
     np.testing.assert_allclose(w0, w0[0], rtol=1e-12)

@@ -1,4 +1,4 @@
-"""Forward and inverse kinematics of the twist-tilt arm (DESIGN.md §3–§4, §9; dissertation eq. 4.1, 4.9)."""
+"""Forward and inverse kinematics of the twist-tilt arm (docs/conventions.md; dissertation eq. 4.1, 4.9)."""
 
 from __future__ import annotations
 

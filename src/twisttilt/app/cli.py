@@ -44,11 +44,79 @@ here because importing the control package loads numba (through the kinematics k
 must not wait for."""
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Help that ends each option with its default, ``(default: …)``, unless the help already names it or there is
+    none to name (a flag, an option whose absence means something the help says)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], "", argparse.SUPPRESS) or action.required:
+            return text
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error on one line and exits with :data:`EXIT_BAD_INPUT`."""
+    """argparse that reports a usage error on one line and exits with :data:`EXIT_BAD_INPUT`; every parser's help
+    shows the defaults (:class:`_HelpFormatter`)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        # An option without help text still shows its default (argparse prints nothing for an empty help).
+        if not kwargs.get("help") and kwargs.get("default") not in (None, False, [], "") and args[0].startswith("-"):
+            kwargs["help"] = "(default: %(default)s)"
+        return super().add_argument(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(EXIT_BAD_INPUT, f"twisttilt: error: {message}\n")
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the installed package's version (looked up only when asked: ``--help`` stays fast)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import twisttilt
+
+        print(f"twisttilt {twisttilt.__version__}")
+        parser.exit(0)
+
+
+_compile_notice_registered = False
+
+
+def announce_kernel_compilation() -> None:
+    """Print one line on stderr the first time numba compiles a kernel in this process.
+
+    The kernels (:mod:`twisttilt.kernels`) are compiled once after an install or a change of their source and
+    cached in ``__pycache__``; a warm cache loads them silently. numba emits its ``numba:compile`` event only for a
+    real compilation (not for a cache load), so the line appears exactly when the wait does.
+    """
+    global _compile_notice_registered
+    if _compile_notice_registered:
+        return
+    from numba.core import event
+
+    class _Notice(event.Listener):
+        said = False
+
+        def on_start(self, ev):
+            if not self.said:
+                self.said = True
+                from tqdm import tqdm  # above an open progress bar, which is redrawn below the line
+
+                tqdm.write("twisttilt: compiling the simulation kernels (once after an install or an update, "
+                           "~30 s) ...", file=sys.stderr)
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", _Notice())
+    _compile_notice_registered = True
 
 
 def _non_negative_int(text: str) -> int:
@@ -100,8 +168,8 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     epilog = "exit codes:\n" + "\n".join(f"  {code}  {meaning}" for code, meaning in EXIT_CODES.items())
-    parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.", epilog=epilog,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="twisttilt", description="Simulate and control the twist-tilt quadcopter.", epilog=epilog)
+    parser.add_argument("--version", action=_VersionAction, help="print the package version and exit")
     parser.add_argument("--strict", action="store_true",
                         help="refuse an implausible vehicle (overlapping rotors, unit slips, no hover thrust) instead "
                              "of warning about it")
@@ -116,7 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--allocator", default="pinv", choices=ALLOCATORS,
                      help="12-input wrench mapper: pinv (W⁺U, eq. 5.11) or qp (joint-aware constrained, daqp)")
     fly.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
-                     help="multibody: MuJoCo integrator (RK4, validated; implicitfast: faster, see README)")
+                     help="multibody: MuJoCo integrator (RK4, validated; implicitfast: faster; "
+                          "see docs/performance.md)")
     fly.add_argument("--out", type=Path, default=None,
                      help="output folder, new or empty (default: a new one under runs/)")
     fly.add_argument("--overwrite", action="store_true", help="replace an existing --out folder whole")
@@ -157,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
                           f"names: {', '.join(PARAMETERS)}")
     swp.add_argument("--controller", default="12-input", choices=SCHEMES)
     swp.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
-                     help="multibody: MuJoCo integrator (implicitfast: each run about 1.8× faster, see README)")
+                     help="multibody: MuJoCo integrator (implicitfast: each run about 1.8× faster; "
+                          "see docs/performance.md)")
     swp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     swp.add_argument("--gains", default=None, metavar="NAME|FILE",
                      help="gain preset (default, dissertation = Table 5.1) or gain file; default: default")
@@ -248,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--noise", type=_non_negative_float, default=1.0, help="multiplies every noise level (default 1)")
     syn.add_argument("--vehicle", default="twist-tilt-quad", help="base of the truth: built-in name or a .toml file")
     fit = ssub.add_parser("fit", help="fit a bench folder and write a vehicle file with provenance")
-    fit.add_argument("bench_dir", type=Path, help="folder of bench CSV files (see README, System identification)")
+    fit.add_argument("bench_dir", type=Path, help="folder of bench CSV files (see docs/formats/bench.md)")
     fit.add_argument("--out", type=Path, required=True, help="vehicle file to write")
     fit.add_argument("--base", default="twist-tilt-quad", help="vehicle whose other values are kept: name or .toml")
     fit.add_argument("--report", type=Path, default=None, help="folder for sysid.json/md and the validation report")
@@ -331,6 +401,8 @@ def _check_plausible(name_or_path: str, *, strict: bool) -> None:
 
 def _run(args: argparse.Namespace, command: str) -> int:
     """Run the parsed command; return its exit code. Heavy modules are imported here, per command."""
+    if args.command != "scenarios":
+        announce_kernel_compilation()
     if getattr(args, "vehicle", None) is not None:
         _check_plausible(args.vehicle, strict=args.strict)
     if args.command == "scenarios":
@@ -357,7 +429,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
             r = sysid_synth(out=args.out, seed=args.seed, noise_scale=args.noise, vehicle=args.vehicle)
             print(f"wrote {r.truth_path} and {len(r.files)} bench files to {r.out_dir}/")
             return EXIT_OK
-        outcome = sysid_fit(bench_dir=args.bench_dir, out=args.out, base=args.base, report=args.report)
+        outcome = sysid_fit(bench_dir=args.bench_dir, out=args.out, base=args.base, report=args.report, progress=True)
         print(sysid_fit_summary(outcome))
         return EXIT_OK
     from twisttilt.app.commands import new_run_dir
@@ -477,6 +549,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
         out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
         effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains, integrator=args.integrator,
         overwrite=args.overwrite, allocator=args.allocator, supply_compensation=not args.no_supply_compensation,
+        progress=True,
     )
     m = outcome.metrics
     sim_s = float(outcome.result.log.columns["time_s"][-1]) if len(outcome.result.log) else 0.0

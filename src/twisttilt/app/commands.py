@@ -80,7 +80,7 @@ def run_fly(
     out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
     physics_hz: int | None = None, effects_off: tuple[str, ...] = (), effects_on: tuple[str, ...] = (),
     gains: str | Path | None = None, integrator: str = "RK4", allocator: str = "pinv", overwrite: bool = False,
-    supply_compensation: bool = True,
+    supply_compensation: bool = True, progress: bool = False,
 ) -> FlyOutcome:
     """Fly a scenario and write log.parquet, metrics.json, tracking.png, actuators.png and run.json.
 
@@ -92,7 +92,8 @@ def run_fly(
     option) raise :class:`~twisttilt.errors.InputError` before anything is written. A run that diverges still
     writes everything it logged. The files are written into a temporary folder beside ``out`` that becomes ``out``
     only when all are written (:func:`~twisttilt.files.atomic_folder`): ``out`` must be new or empty, or is
-    replaced whole with ``overwrite``; it is checked before the flight.
+    replaced whole with ``overwrite``; it is checked before the flight. ``progress`` draws a bar of the simulated
+    seconds on stderr (:func:`~twisttilt.studies.engine.progress_bar`).
     """
     veh = load_vehicle(vehicle)
     scen = load_scenario(scenario)
@@ -120,17 +121,28 @@ def run_fly(
     final_dir = Path(out) if out is not None else new_run_dir(runs_root, scen.name, controller)
     with atomic_folder(final_dir, error=InputError, overwrite=overwrite) as out_dir:
         outcome = _fly_into(out_dir, veh=veh, scen=scen, config=config, gain_file=gain_file, controller=controller,
-                            fidelity=fidelity)
+                            fidelity=fidelity, progress=progress)
     return replace(outcome, out_dir=final_dir)
 
 
-def _fly_into(out_dir: Path, *, veh, scen, config: RunConfig, gain_file, controller: str, fidelity: str
-              ) -> FlyOutcome:
+def _fly_into(out_dir: Path, *, veh, scen, config: RunConfig, gain_file, controller: str, fidelity: str,
+              progress: bool = False) -> FlyOutcome:
     """Fly ``scen`` and write its files into ``out_dir`` (see :func:`run_fly`)."""
+    from twisttilt.studies.engine import progress_bar
+
     started = datetime.now(UTC)
     t0 = time.perf_counter()
     bench = scen.kind == "single-arm"
-    result = fly_bench(veh, scen, config) if bench else fly(veh, scen, config)
+    if bench:
+        result = fly_bench(veh, scen, config)
+    else:
+        duration = round(float(scen.duration_s), 1)
+        with progress_bar(duration, desc=f"fly {scen.name}", unit="sim s", enabled=progress,
+                          bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]") as bar:
+            def advance(t_s: float) -> None:
+                bar.update(min(t_s, duration) - bar.n)
+
+            result = fly(veh, scen, config, progress=advance)
     wall = time.perf_counter() - t0
 
     frame = result.log.to_frame()
@@ -172,12 +184,14 @@ def _fly_into(out_dir: Path, *, veh, scen, config: RunConfig, gain_file, control
 
 
 def summary_table(metrics: dict) -> str:
-    """Return a short plain-text table of RMS and maximum errors per degree of freedom."""
-    lines = [f"{'DOF':<8}{'RMS':>12}{'max':>12}"]
+    """Return a short plain-text table of RMS and maximum errors per degree of freedom, positions in cm and angles in
+    degrees (the units of the compare and sweep reports), the unit beside every number."""
+    lines = [f"{'error':<14}{'RMS':>13}{'max':>13}"]
     for k in metrics["rms_error"]:
         name, unit = k.rsplit("_", 1)
-        unit = "m" if unit == "m" else "deg"
-        lines.append(f"{name:<8}{metrics['rms_error'][k]:>9.4f} {unit:<3}{metrics['max_error'][k]:>8.4f} {unit}")
+        scale, shown = (100.0, "cm") if unit == "m" else (1.0, "deg")
+        rms, peak = (scale * metrics[t][k] for t in ("rms_error", "max_error"))
+        lines.append(f"{name:<14}{rms:>9.3f} {shown:<3}{peak:>9.3f} {shown}")
     return "\n".join(lines)
 
 
@@ -249,11 +263,12 @@ def sysid_synth(*, out: Path, seed: int = 0, noise_scale: float = 1.0, vehicle: 
     return synth_bench(out, vehicle=vehicle, seed=seed, noise_scale=noise_scale)
 
 
-def sysid_fit(*, bench_dir: Path, out: Path, base: str = "twist-tilt-quad", report: Path | None = None):
+def sysid_fit(*, bench_dir: Path, out: Path, base: str = "twist-tilt-quad", report: Path | None = None,
+              progress: bool = False):
     """Fit every bench file in ``bench_dir`` and write the fitted vehicle to ``out``; return the FitOutcome."""
     from twisttilt.sysid.pipeline import fit_bench
 
-    return fit_bench(bench_dir, out=out, base=base, report_dir=report)
+    return fit_bench(bench_dir, out=out, base=base, report_dir=report, progress=progress)
 
 
 def sysid_fit_summary(outcome) -> str:

@@ -7,7 +7,7 @@
   come from the IK of ``n`` in its frame, and the squared speeds from the 4×n system
   ``[ρ; u_τ] = A(φ, θ) ω²`` derived here from the general map (:func:`parallel_thrust_matrix`).
 
-Spin convention (DESIGN.md §3, eq. 4.2): ``spin_i = +1`` (ccw seen from above, arms 1 and 3) puts the drag
+Spin convention (docs/conventions.md, eq. 4.2): ``spin_i = +1`` (ccw seen from above, arms 1 and 3) puts the drag
 torque ``−C_τ ω² t`` on the body, so ``J_i = C_p [d_i]× − spin_i C_τ I``, which is eq. 5.9's
 ``C_p [d_i]× + (−1)^i C_τ I`` for the dissertation's vehicle (eq. 5.9 prints ``c_p d_i``: the cross-product
 matrix is meant, as eq. 4.8 shows).

@@ -1,6 +1,6 @@
 """High-level control laws of chapter 5: position (eq. 5.1, 5.3–5.4) and attitude (eq. 5.2, 5.5–5.6).
 
-Conventions chosen where the text leaves room (DESIGN.md §5):
+Conventions chosen where the text leaves room (docs/conventions.md):
 - Position gains multiply the mass (eq. 5.1): they are accelerations per metre, per metre-second and per
   metre per second. The law runs in W and is then rotated into B.
 - The attitude error is Lee's ``e_R = ½ vee(R_dᵀR − RᵀR_d)`` (eq. 5.5 as printed has no ½). With the ½,

@@ -1,6 +1,6 @@
 """Low-level actuator models of the twist-tilt vehicle, run by the Python side at the 500 Hz control rate.
 
-What lives here (DESIGN.md §5–§7; dissertation sections 4.1, 4.2.2, 4.3.1, 5.1, 6.4.2, 6.7):
+What lives here (docs/conventions.md; dissertation sections 4.1, 4.2.2, 4.3.1, 5.1, 6.4.2, 6.7):
 
 - the α/β joint position loops (PID, Table 5.2; output in volts, errors in rad) with voltage saturation at
   the 7.4 V rail and clamping anti-windup;
@@ -20,7 +20,7 @@ Each law is written once, as a compiled scalar function in :mod:`twisttilt.kerne
 500 Hz tick calls; the functions here are its array form (a NumPy ufunc over the broadcast arguments), so the
 tests, sysid and the flying plant run the same arithmetic (tests/oracles.py pins it to plain NumPy).
 
-Physics shared with the MuJoCo model (DESIGN.md §6), which must match these functions exactly:
+Physics shared with the MuJoCo model (docs/models.md), which must match these functions exactly:
 
 - gearmotor: MuJoCo ``general`` actuator, ctrl = volts, gain ``N k_t / R``, velocity bias ``−N² k_t k_e / R``,
   ``armature = N² J_in``, ``damping = b_out``, ``frictionloss = F_c`` (:func:`gearmotor_torque` is the

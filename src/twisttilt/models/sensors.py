@@ -1,4 +1,4 @@
-"""Pose sensors of the twist-tilt vehicle and the controller's fusion of them (DESIGN.md §6 "Sensors").
+"""Pose sensors of the twist-tilt vehicle and the controller's fusion of them (docs/models.md).
 
 Hardware (dissertation §6.1, §6.3): two Crazyflie 2.1 with Lighthouse decks, mounted on connector plates
 of the frame — *not* at the body origin B — stream their state over a 100 Hz radio link (and Wi-Fi) to the

@@ -8,7 +8,7 @@ vehicles. The plant is any :class:`~twisttilt.models.plant.Plant`, the controlle
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -143,7 +143,7 @@ def scheme_controller(vehicle: Vehicle, config: RunConfig) -> SchemeController:
 
 def fly(
     vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = None, *, plant_vehicle: Vehicle | None = None,
-    controller: Controller | None = None,
+    controller: Controller | None = None, progress: Callable[[float], None] | None = None,
 ) -> RunResult:
     """Return the :class:`RunResult` of flying ``scenario`` with ``vehicle`` under ``config``.
 
@@ -158,13 +158,14 @@ def fly(
     The run is the n = 1 case of the batch loop (:func:`fly_plant`): the high level runs every
     ``physics_hz / control_hz`` physics ticks; commands are held in between. A run that diverges, loses
     tracking (the scenario's :attr:`~twisttilt.scenarios.Scenario.tracking_bounds`) or whose plant fails stops at
-    once and keeps the rows logged so far, with the reason in ``failure``.
+    once and keeps the rows logged so far, with the reason in ``failure``. ``progress`` (see :func:`fly_plant`) is
+    told the simulated time as the run goes.
     """
     config = config or RunConfig()
     plant = plant_for(config, scenario, plant_vehicle or vehicle, n=1,
                       initial_poses=np.array(scenario.initial, dtype=float)[None], nominal=vehicle)
     flight = fly_plant(plant, controller or scheme_controller(vehicle, config), scenario, config, arms=vehicle.arms,
-                       full_log=True)
+                       full_log=True, progress=progress)
     return RunResult(log=flight.log(0), completed=flight.failure[0] is None, failure=flight.failure[0],
                      config=config, scenario=scenario, vehicle_name=vehicle.name)
 
@@ -217,6 +218,7 @@ class Flight:
 def fly_plant(
     plant: Plant, controller: Controller, scenario: Scenario, config: RunConfig, *, arms,
     force_scale: np.ndarray | None = None, full_log: bool = False, measure: bool = True,
+    progress: Callable[[float], None] | None = None,
 ) -> Flight:
     """Return the :class:`Flight` of ``plant``'s ``n`` vehicles flying ``scenario`` with ``controller``: the loop.
 
@@ -230,7 +232,9 @@ def fly_plant(
     ``Command.diagnostics`` (the constrained allocator's solver figures) are logged as extra columns. ``arms``
     (the controller's vehicle's) name the log columns. ``full_log`` keeps every signal of a flight log;
     otherwise only the poses. ``measure=False`` runs open loop: no sensor is read, the controller is handed the
-    true state (a bench schedule that ignores it, :mod:`twisttilt.sim.bench`).
+    true state (a bench schedule that ignores it, :mod:`twisttilt.sim.bench`). ``progress(t_s)``, when given, is
+    called with the simulated time in s about once per simulated second and at the end (a progress bar; it sees
+    nothing of the state, so it cannot change a run).
     """
     rates = config.rates
     n = plant.n
@@ -348,7 +352,11 @@ def fly_plant(
             plant.freeze(alive)
         if k == K - 1 or not (all_alive or alive.any()):
             break
+        if progress is not None and k % rates.control_hz == 0:
+            progress(float(ref.t_s[k]))
         plant.advance(rates.physics_per_control, force)
+    if progress is not None:
+        progress(float(ref.t_s[k]))
     if all_alive:
         rows[:] = rows_all
     if full_log:

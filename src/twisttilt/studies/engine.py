@@ -88,14 +88,15 @@ def tracking_cost(row: dict[str, Any]) -> float:
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str | None = None, *, workers: int = 2) -> Iterator[Any]:
+def dask_client(scheduler: str | None = None, *, workers: int = 2, announce: bool = False) -> Iterator[Any]:
     """Yield a ``distributed.Client``: to ``scheduler`` (an address) or to a new local cluster of ``workers``.
 
     The local cluster has one single-threaded *process* per worker (MuJoCo and NumPy hold the GIL for much of
     a step, so threads would not run flights in parallel), its HTTP server (dashboard) on a free loopback port
     (:data:`DASHBOARD_ADDRESS`: no other host can reach it, and two sweeps on one machine never collide on 8787;
     ``client.dashboard_link`` says where), its scheduler and workers on 127.0.0.1, and is shut down on exit.
-    A user's cluster is only disconnected from.
+    A user's cluster is only disconnected from. ``announce`` prints the local cluster's dashboard link on stderr
+    (a user's cluster has its own).
     """
     from distributed import Client, LocalCluster
 
@@ -114,6 +115,10 @@ def dask_client(scheduler: str | None = None, *, workers: int = 2) -> Iterator[A
                            host="127.0.0.1", dashboard_address=DASHBOARD_ADDRESS, silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
+        if announce:
+            import sys
+
+            print(f"twisttilt: Dask dashboard (this host only): {client.dashboard_link}", file=sys.stderr, flush=True)
         try:
             yield client
         finally:

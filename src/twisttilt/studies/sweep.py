@@ -252,7 +252,7 @@ def _fly_and_write(store: RunStore, task: SweepTask, *, scheduler: str | None, w
     try:
         with sigterm_as_interrupt():
             if scheduler or workers > 0:
-                with dask_client(scheduler, workers=workers) as client:
+                with dask_client(scheduler, workers=workers, announce=progress) as client:
                     where = scheduler or f"LocalCluster({workers} worker processes, 1 thread each)"
                     run_tasks(sweep_run, args, client=client, **kw)
             else:

@@ -304,7 +304,7 @@ def _tune_and_write(store: RunStore, study, d: TuneDefinition, *, scheduler: str
     t0 = time.perf_counter()
     stored = len(store.done())
     try:
-        with sigterm_as_interrupt(), _client(scheduler, workers) as client:
+        with sigterm_as_interrupt(), _client(scheduler, workers, announce=progress) as client:
             with progress_bar(d.trials, desc=f"tune {controller}", unit="trial", enabled=progress,
                               initial=stored) as bar:
                 while stored < d.trials:
@@ -376,12 +376,12 @@ def _tune_and_write(store: RunStore, study, d: TuneDefinition, *, scheduler: str
                               out_dir / files["journal"]))
 
 
-def _client(scheduler: str | None, workers: int):
+def _client(scheduler: str | None, workers: int, *, announce: bool = False):
     """Return a context giving a Dask client, or None (serial) for 0 local workers and no scheduler."""
     import contextlib
 
     if scheduler or workers > 0:
-        return dask_client(scheduler, workers=workers)
+        return dask_client(scheduler, workers=workers, announce=announce)
     return contextlib.nullcontext(None)
 
 

@@ -72,15 +72,30 @@ def fit_bench(
     report_dir: str | Path | None = None,
     friction: bool = True,
     validation: bool = True,
+    progress: bool = False,
 ) -> FitOutcome:
     """Fit every bench file in ``bench_dir``, write the fitted vehicle to ``out``; return the outcome.
 
     With ``report_dir``: ``sysid.json`` (every parameter with stderr, fit quality, provenance and, when
     ``truth.toml`` is present, its error; the PWM→speed map and the spin-up/spin-down time constants per
     supply voltage) and ``sysid.md``, then the single-arm validation report of
-    :func:`twisttilt.sysid.validation.write_validation_report`.
+    :func:`twisttilt.sysid.validation.write_validation_report`. ``progress`` draws a bar of the fitting steps on
+    stderr (:func:`~twisttilt.studies.engine.progress_bar`).
     """
-    bench_dir = Path(bench_dir)
+    from twisttilt.studies.engine import progress_bar
+
+    with progress_bar(_STEPS, desc="sysid fit", unit="step", enabled=progress) as bar:
+        return _fit_bench(Path(bench_dir), out=out, base=base, report_dir=report_dir, friction=friction,
+                          validation=validation, step=lambda name: (bar.set_postfix_str(name), bar.update(1)))
+
+
+_STEPS = 9
+"""The steps :func:`fit_bench` reports: thrust, drag, gearmotor, inductance, encoder, ESC, friction, the vehicle file
+and the validation report."""
+
+
+def _fit_bench(bench_dir: Path, *, out, base, report_dir, friction: bool, validation: bool, step) -> FitOutcome:
+    """:func:`fit_bench`'s work; ``step(name)`` is called after each of the :data:`_STEPS` steps."""
     if not bench_dir.is_dir():
         raise BenchDataError(bench_dir, "no such bench data folder")
     text, base_path = base_text(base)
@@ -100,11 +115,15 @@ def fit_bench(
         params.extend(got)
         return got
 
-    run("thrust", fits.fit_thrust, arm_type=targets.arm_type)
-    drag = run("drag", fits.fit_drag, arm_type=targets.arm_type)
-    run("gearmotor", fits.fit_gearmotor, motor=targets.joint_motor)
-    run("inductance", fits.fit_inductance, motor=targets.joint_motor)
-    run("encoder", fits.fit_encoder, motor=targets.joint_motor)
+    def done(name: str, result=None):
+        step(name)
+        return result
+
+    done("thrust", run("thrust", fits.fit_thrust, arm_type=targets.arm_type))
+    drag = done("drag", run("drag", fits.fit_drag, arm_type=targets.arm_type))
+    done("gearmotor", run("gearmotor", fits.fit_gearmotor, motor=targets.joint_motor))
+    done("inductance", run("inductance", fits.fit_inductance, motor=targets.joint_motor))
+    done("encoder", run("encoder", fits.fit_encoder, motor=targets.joint_motor))
 
     rotor = base_vehicle.arms[0].rotor
     esc = None
@@ -123,6 +142,7 @@ def fit_bench(
             propeller_inertia_kg_m2=rotor.link.inertia_about_origin_axis("z"),
         )
         params.extend(esc.parameters)
+    step("ESC")
 
     if friction:
         from twisttilt.sysid import friction as fr
@@ -135,10 +155,12 @@ def fit_bench(
             with tempfile.TemporaryDirectory() as tmp:
                 interim_vehicle = write_vehicle_text(interim, Path(tmp) / "interim.toml")
             params.extend(fr.fit_friction(bench_dir, base_vehicle=interim_vehicle, motor_name=targets.joint_motor))
+    step("friction")
 
     out = Path(out)
     truth = truth_of(bench_dir, [p.name for p in params])  # before writing: a broken truth.toml leaves nothing
     vehicle = write_fitted_vehicle(base_path, params, out, name=f"{base_vehicle.name}-fitted")
+    step("vehicle file")
 
     reports: list[Path] = []
     if report_dir is not None:
@@ -158,6 +180,7 @@ def fit_bench(
                     skipped.append(f"validation report: no {val.SINGLE_ARM.pattern} in {bench_dir}")
                 else:
                     reports.append(Path(val.write_validation_report(vehicle, bench_dir, report_dir)))
+    step("validation")
     return FitOutcome(
         vehicle_path=out,
         vehicle=vehicle,

@@ -1,6 +1,6 @@
 """Vehicle parameters: frozen, validated dataclasses built by :mod:`twisttilt.vehicle.loader`.
 
-Geometry conventions (DESIGN.md §3): arm ``i`` is mounted at azimuth ψ_i about z_B; its frame A_i has x
+Geometry conventions (docs/conventions.md): arm ``i`` is mounted at azimuth ψ_i about z_B; its frame A_i has x
 radially outward and z up; its origin is the rotor centre (the intersection of the joint axes), at
 ``distance_m`` along x_A and ``height_m`` along z_B. Each joint rotates about a principal axis of the frame
 left by the joints before it; the rotor spins about the z axis of the frame after the last joint.

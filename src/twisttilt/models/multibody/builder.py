@@ -1,4 +1,4 @@
-"""The multibody model (DESIGN.md §6): a MuJoCo model generated with ``mujoco.MjSpec`` from a Vehicle.
+"""The multibody model (docs/models.md): a MuJoCo model generated with ``mujoco.MjSpec`` from a Vehicle.
 
 Nothing here is typed twice: every mass, inertia, motor constant and joint limit comes from the
 :class:`~twisttilt.vehicle.params.Vehicle`; nothing assumes four arms or two joints per arm.

@@ -1,4 +1,4 @@
-"""Multibody plant (DESIGN.md §6–7): MuJoCo model + the 500 Hz Python-side actuator models + sensors.
+"""Multibody plant (docs/models.md): MuJoCo model + the 500 Hz Python-side actuator models + sensors.
 
 Per physics tick MuJoCo integrates the 13 bodies with native gearmotor, BLDC/ESC and thrust actuators. Every
 ``physics_hz / low_level_hz`` ticks the Python side runs what the MyRIO and the ESC do at 500 Hz: encoder
@@ -337,7 +337,7 @@ class MultibodyPlant:
         b, ix, n, arms, vehicles = self.batch, self.index, self.n, self.arms, self.vehicles
         shape = (n, self.n_arms, self.n_joints)
         props = lambda v: [a.rotor for a in arms_of(v)]  # noqa: E731
-        # The ESC's PWM→speed map is the controller's (DESIGN.md §5): built from the nominal vehicle, so a plant
+        # The ESC's PWM→speed map is the controller's (docs/conventions.md): built from the nominal vehicle, so a plant
         # with another supply voltage, C_τ or motor reaches another speed for the same duty (section 6.4.2).
         esc = [nominal_vehicle] * n if nominal_vehicle is not None else vehicles
         self.esc_motor = _propeller_motors(esc, props)
