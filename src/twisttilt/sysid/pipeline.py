@@ -83,10 +83,20 @@ def fit_bench(
     stderr (:func:`~twisttilt.studies.engine.progress_bar`).
     """
     from twisttilt.studies.engine import progress_bar
+    from twisttilt.vehicle import load_vehicle
 
+    # Bad input (no such folder, an unknown or broken base vehicle) is refused before the bar is drawn: its error
+    # stays the one line on stderr.
+    bench_dir = Path(bench_dir)
+    if not bench_dir.is_dir():
+        raise BenchDataError(bench_dir, "no such bench data folder")
+    text, base_path = base_text(base)
+    targets = SysidTargets.from_text(text, where=str(base_path))
+    base_vehicle = load_vehicle(base_path)
     with progress_bar(_STEPS, desc="sysid fit", unit="step", enabled=progress) as bar:
-        return _fit_bench(Path(bench_dir), out=out, base=base, report_dir=report_dir, friction=friction,
-                          validation=validation, step=lambda name: (bar.set_postfix_str(name), bar.update(1)))
+        return _fit_bench(bench_dir, out=out, text=text, base_path=base_path, targets=targets,
+                          base_vehicle=base_vehicle, report_dir=report_dir, friction=friction, validation=validation,
+                          step=lambda name: (bar.set_postfix_str(name), bar.update(1)))
 
 
 _STEPS = 9
@@ -94,15 +104,10 @@ _STEPS = 9
 and the validation report."""
 
 
-def _fit_bench(bench_dir: Path, *, out, base, report_dir, friction: bool, validation: bool, step) -> FitOutcome:
-    """:func:`fit_bench`'s work; ``step(name)`` is called after each of the :data:`_STEPS` steps."""
-    if not bench_dir.is_dir():
-        raise BenchDataError(bench_dir, "no such bench data folder")
-    text, base_path = base_text(base)
-    targets = SysidTargets.from_text(text, where=str(base_path))
-    from twisttilt.vehicle import load_vehicle
-
-    base_vehicle = load_vehicle(base_path)
+def _fit_bench(bench_dir: Path, *, out, text: str, base_path: Path, targets: SysidTargets, base_vehicle: Vehicle,
+               report_dir, friction: bool, validation: bool, step) -> FitOutcome:
+    """:func:`fit_bench`'s work on a checked folder and base vehicle; ``step(name)`` is called after each of the
+    :data:`_STEPS` steps."""
     params: list[FittedParameter] = []
     skipped: list[str] = []
 
