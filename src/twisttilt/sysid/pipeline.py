@@ -75,22 +75,42 @@ def fit_bench(
     report_dir: str | Path | None = None,
     friction: bool = True,
     validation: bool = True,
+    progress: bool = False,
 ) -> FitOutcome:
     """Fit every bench file in ``bench_dir``, write the fitted vehicle to ``out``; return the outcome.
 
     With ``report_dir``: ``sysid.json`` (every parameter with stderr, fit quality, provenance and, when
     ``truth.toml`` is present, its error; the PWM→speed map and the spin-up/spin-down time constants per
     supply voltage) and ``sysid.md``, then the single-arm validation report of
-    :func:`twisttilt.sysid.validation.write_validation_report`.
+    :func:`twisttilt.sysid.validation.write_validation_report`. ``progress`` draws a bar of the fitting steps on
+    stderr (:func:`~twisttilt.studies.engine.progress_bar`).
     """
+    from twisttilt.studies.engine import progress_bar
+    from twisttilt.vehicle import load_vehicle
+
+    # Bad input (no such folder, an unknown or broken base vehicle) is refused before the bar is drawn: its error
+    # stays the one line on stderr.
     bench_dir = Path(bench_dir)
     if not bench_dir.is_dir():
         raise BenchDataError(bench_dir, "no such bench data folder")
     text, base_path = base_text(base)
     targets = SysidTargets.from_text(text, where=str(base_path))
-    from twisttilt.vehicle import load_vehicle
-
     base_vehicle = load_vehicle(base_path)
+    with progress_bar(_STEPS, desc="sysid fit", unit="step", enabled=progress) as bar:
+        return _fit_bench(bench_dir, out=out, text=text, base_path=base_path, targets=targets,
+                          base_vehicle=base_vehicle, report_dir=report_dir, friction=friction, validation=validation,
+                          step=lambda name: (bar.set_postfix_str(name), bar.update(1)))
+
+
+_STEPS = 9
+"""The steps :func:`fit_bench` reports: thrust, drag, gearmotor, inductance, encoder, ESC, friction, the vehicle file
+and the validation report."""
+
+
+def _fit_bench(bench_dir: Path, *, out, text: str, base_path: Path, targets: SysidTargets, base_vehicle: Vehicle,
+               report_dir, friction: bool, validation: bool, step) -> FitOutcome:
+    """:func:`fit_bench`'s work on a checked folder and base vehicle; ``step(name)`` is called after each of the
+    :data:`_STEPS` steps."""
     params: list[FittedParameter] = []
     skipped: list[str] = []
 
@@ -104,7 +124,9 @@ def fit_bench(
         return got
 
     run("thrust", fits.fit_thrust, arm_type=targets.arm_type)
+    step("thrust")
     drag = run("drag", fits.fit_drag, arm_type=targets.arm_type)
+    step("drag")
     # The gearmotor experiments once per joint motor (section 4.2: α and β are two motors, each identified).
     for motor, joints in targets.joint_motors:
         for key, fn in (("gearmotor", fits.fit_gearmotor), ("inductance", fits.fit_inductance),
@@ -118,6 +140,8 @@ def fit_bench(
                 skipped.append(f"{' / '.join(names)}: not in {bench_dir}, base {motor} value kept")
                 continue
             params.extend(fn(path, motor=motor))
+    for key in ("gearmotor", "inductance", "encoder"):
+        step(key)
 
     rotor = base_vehicle.arms[0].rotor
     esc = None
@@ -136,6 +160,7 @@ def fit_bench(
             propeller_inertia_kg_m2=rotor.link.inertia_about_origin_axis("z"),
         )
         params.extend(esc.parameters)
+    step("ESC")
 
     if friction:
         from twisttilt.sysid import friction as fr
@@ -155,10 +180,12 @@ def fit_bench(
                     continue
                 params.extend(fr.fit_friction(bench_dir, base_vehicle=interim_vehicle, motor_name=motor,
                                               joints=joints))
+    step("friction")
 
     out = Path(out)
     truth = truth_of(bench_dir, [p.name for p in params])  # before writing: a broken truth.toml leaves nothing
     vehicle = write_fitted_vehicle(base_path, params, out, name=f"{base_vehicle.name}-fitted")
+    step("vehicle file")
 
     reports: list[Path] = []
     if report_dir is not None:
@@ -178,6 +205,7 @@ def fit_bench(
                     skipped.append(f"validation report: no {val.SINGLE_ARM.pattern} in {bench_dir}")
                 else:
                     reports.append(Path(val.write_validation_report(vehicle, bench_dir, report_dir)))
+    step("validation")
     return FitOutcome(
         vehicle_path=out,
         vehicle=vehicle,
