@@ -139,11 +139,11 @@ def plant_for(config: RunConfig, scenario: Scenario, plant_vehicles: Sequence[Ve
 LOG_BYTES_PER_VALUE = 64
 """Peak memory per logged value of a full-log run, B: an upper bound with a margin (measured: ``twisttilt fly``'s
 peak RSS grows 3.5 kB a tick with the design model's 74 columns, 47 B a value, and 3.65 kB with the multibody
-model's 104, 35 B a value — the loop's histories, the log, its DataFrame and Parquet table, and the metrics'
+model's then 104, 35 B a value — the loop's histories, the log, its DataFrame and Parquet table, and the metrics'
 copies). The log is held in memory until the run ends: it does not stream to disk."""
-MULTIBODY_COLUMNS_PER_ARM = 8
-"""The multibody plant's own log columns per arm (joint volts and currents, rotor current, charge, duty …; 30 for
-the shipped four-arm vehicle), rounded up: the estimate knows them before the plant exists."""
+MULTIBODY_COLUMNS_PER_ARM = 10
+"""The multibody plant's own log columns per arm (joint volts and currents, motor- and supply-side rotor current and
+charge, duty …; 38 for the shipped four-arm vehicle), rounded up: the estimate knows them before the plant exists."""
 LOG_MEMORY_FRACTION = 0.8
 """A run whose estimated log needs more than this fraction of the available memory is refused."""
 
