@@ -153,6 +153,8 @@ def _check(command, option, value, world, tmp_path, capsys):
     signal.alarm(CASE_LIMIT_S)
     try:
         code = main(argv)
+    except SystemExit as e:  # argparse's own refusals exit from inside main, as on the command line
+        code = e.code
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
