@@ -136,9 +136,17 @@ def test_compare_writes_a_report_and_experiments_an_index(tmp_path, capsys):
     scen = tmp_path / "short.toml"
     scen.write_text(SHORT)
     out = tmp_path / "cmp"
-    assert main(["compare", "--scenario", str(scen), "--out", str(out)]) == 0
+    assert main(["compare", "--scenario", str(scen), "--out", str(out), "--seeds", "1"]) == 0
     assert (out / "report.html").stat().st_size > 0 and (out / "report.md").stat().st_size > 0
     assert "2 runs, all completed" in capsys.readouterr().out
+
+
+def test_compare_flies_three_seeds_by_default_for_its_spread_verdict():
+    from twisttilt.app.cli import build_parser
+    from twisttilt.app.experiments import DEFAULT_COMPARE_SEEDS
+
+    assert build_parser().parse_args(["compare"]).seeds == DEFAULT_COMPARE_SEEDS == 3
+    assert build_parser().parse_args(["compare", "--seeds", "1"]).seeds == 1
 
 
 @pytest.mark.parametrize(

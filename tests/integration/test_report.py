@@ -12,11 +12,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from twisttilt.analysis.metrics import GEODESIC_KEYS, METRIC_KEYS
+from twisttilt.analysis.metrics import GEODESIC_KEYS, METRIC_KEYS, shown
 from twisttilt.analysis.report import (
-    NOT_APPLICABLE_1_SEED,
-    display_unit,
+    VERDICT,
     format_number,
+    markdown_anchor,
     markdown_to_html,
     verdict,
     write_report,
@@ -121,22 +121,22 @@ def _check_report(out: Path, seeds: int, schemes=SCHEMES) -> Page:
         table = page.tables[f"metrics-{section}"]
         header, rows = table[0], table[1:]
         assert header[:4] == ["DOF", "unit", *schemes]
-        assert header[4:] == [f"Δ ({schemes[0]} − {schemes[1]})", "larger than seed spread?"]
+        # Δ = B − A (the second scheme minus the first); the verdict only where seeds give a spread
+        assert header[4:] == [f"Δ = {schemes[1]} − {schemes[0]}", *([VERDICT] if seeds > 1 else [])]
         assert len(rows) == len(METRIC_KEYS) + len(GEODESIC_KEYS)  # the Euler DOFs, then |Δp| and the geodesic
         for row in rows:
-            key = next(k for k in runs[schemes[0]][0][section] if display_unit(k)[0] == row[0])
-            _, unit, factor = display_unit(key)
-            assert row[1] == unit
+            key = next(k for k in runs[schemes[0]][0][section] if shown(section, k).label == row[0])
+            unit = shown(section, key)
+            assert row[1] == unit.unit == ("cm" if key.endswith("_m") else "deg")
+            factor = unit.scale
             vals = {s: [m[section][key] for m in runs[s]] for s in schemes}
             for j, s in enumerate(schemes):
                 assert row[2 + j].removesuffix(" ⚠") == _expected_cell(vals[s], factor), (section, key, s)
                 if seeds > 1:
                     assert " ± " in row[2 + j]
             m0, m1 = (statistics.mean(v) * factor for v in vals.values())
-            assert row[4] == format_number(m0 - m1, signed=True)
-            if seeds == 1:
-                assert row[5] == NOT_APPLICABLE_1_SEED
-            else:
+            assert row[4] == format_number(m1 - m0, signed=True)
+            if seeds > 1:
                 s0, s1 = (statistics.stdev(v) * factor for v in vals.values())
                 if abs(m0 - m1) >= 0.0005:
                     assert row[5].startswith("yes" if abs(m0 - m1) > s0 + s1 else "no (spread")
@@ -149,7 +149,7 @@ def _check_report(out: Path, seeds: int, schemes=SCHEMES) -> Page:
     assert {"tracking.png", *(f"actuators-{s}.png" for s in schemes)} <= set(images)
     for section in ("rms_error", "max_error"):  # every HTML cell appears in the Markdown table row as well
         for row in page.tables[f"metrics-{section}"][1:]:
-            assert "| " + " | ".join(row) + " |" in md
+            assert "| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" in md
     return page
 
 
@@ -165,33 +165,44 @@ def test_format_number_uses_three_significant_digits_and_a_fixed_resolution(valu
     assert format_number(value) == text
 
 
-def test_signed_format_and_units():
+def test_signed_format_and_units_come_from_the_metric_metadata_not_the_key():
     assert format_number(0.5, signed=True) == "+0.500"
     assert format_number(-0.5, signed=True) == "-0.500"
     assert format_number(1e-9, signed=True) == "0"
-    assert display_unit("x_m") == ("x", "cm", 100.0)
-    assert display_unit("roll_deg") == ("roll", "deg", 1.0)
-    assert display_unit("settling_time_s") == ("settling_time", "s", 1.0)
-    assert display_unit("vx_m_s") == ("vx", "cm/s", 100.0)
-    assert display_unit("count") == ("count", "", 1.0)
+    x = shown("rms_error", "x_m")
+    assert (x.label, x.unit, x.scale, x.si_unit) == ("x", "cm", 100.0, "m")
+    assert (shown("max_error", "roll_deg").unit, shown("max_error", "roll_deg").scale) == ("deg", 1.0)
+    # a block of times keyed by DOF: seconds whatever the key says (not cm for x_m, not deg for yaw_deg)
+    for block in ("settling_time_s", "steady_from_s"):
+        for key in ("x_m", "yaw_deg"):
+            u = shown(block, key)
+            assert (u.unit, u.scale) == ("s", 1.0), (block, key)
+    assert shown("settling_time_s", "roll_deg").missing == "did not settle"
+    assert shown("rms_error", "position_m").unit == "cm" and shown("oscillation_range", "z_m").scale == 100.0
+    unknown = shown("whatever", "vx_m_s")  # no guessing from the suffix: shown as stored, under its own name
+    assert (unknown.label, unknown.unit, unknown.scale) == ("vx_m_s", "as stored", 1.0)
 
 
-def test_verdict_compares_the_difference_with_the_sum_of_spreads():
-    assert verdict([1.0, 1.2], [2.0, 2.2]) == ("-1.00", "yes (spread 0.283)")
+def test_verdict_compares_the_difference_b_minus_a_with_the_sum_of_spreads():
+    assert verdict([1.0, 1.2], [2.0, 2.2]) == ("+1.00", "yes (spread 0.283)")
     assert verdict([1.0, 2.0], [1.5, 2.5])[1] == "no (spread 1.41)"
-    assert verdict([1.0], [2.0]) == ("-1.00", NOT_APPLICABLE_1_SEED)
+    assert verdict([1.0], [2.0]) == ("+1.00", "n/a (1 seed)")
     assert verdict([1.0, 1.0], [1.0, 1.0]) == ("0", "no (below resolution)")
-    assert verdict([0.01, 0.01], [0.02, 0.02], 100.0) == ("-1.00", "yes (spread 0)")  # m shown in cm
+    assert verdict([0.01, 0.01], [0.02, 0.02], 100.0) == ("+1.00", "yes (spread 0)")  # m shown in cm
+    settle = shown("settling_time_s", "x_m")
+    assert verdict([1.0, None], [2.0, 2.0], settle) == ("+1.00", "n/a (did not settle in some runs)")
+    assert verdict([None, None], [2.0, 2.0], settle) == ("—", "—")
 
 
-def test_markdown_subset_renders_tables_and_escapes_the_rest():
+def test_markdown_section_renders_tables_and_escapes_the_rest():
     md = ("# Charge\n\nTotal over the run, **per arm**:\n\n| arm | 12-input | 6-input |\n|---|--:|--:|\n"
           "| 1 | 180 | 184 |\n| total | 720 | 736 |\n\n- a <script>alert(1)</script> item\n")
     out = markdown_to_html(md)
     root = ET.fromstring(f"<div>{out}</div>")
-    assert root.find("h3").text == "Charge"
+    assert root.find("h4").text == "Charge"
     rows = [[c.text for c in tr] for tr in root.iter("tr")]
     assert rows == [["arm", "12-input", "6-input"], ["1", "180", "184"], ["total", "720", "736"]]
+    assert markdown_anchor("Per phase (7 phases)") == "per-phase-7-phases"
     assert "<script>" not in out and "&lt;script&gt;" in out
     assert root.find("p/strong").text == "per arm"
 
@@ -206,11 +217,13 @@ def test_any_section_of_numbers_in_the_metrics_becomes_a_table(tmp_path):
                                       extra_markdown="| a | b |\n|---|---|\n| 1 | 2 |")
     page = _parse(html_path)
     assert {"metrics-rms_error", "metrics-settling", "metrics-phases-yaw-offset"} <= set(page.tables)
-    assert page.tables["metrics-settling"][1][:4] == ["z", "s", "0.030 ± 0.014", "0.080 ± 0.028"]
-    assert page.tables["metrics-phases-yaw-offset"][0][0] == "quantity"
-    assert page.tables["metrics-rms_error"][1][2:] == ["1.50 ± 0.707", "4.00 ± 1.41", "-2.50", "yes (spread 2.12)"]
+    # a key the metadata does not know is shown as stored, under its own name
+    assert page.tables["metrics-settling"][1][:4] == ["z_s", "as stored", "0.030 ± 0.014", "0.080 ± 0.028"]
+    assert page.tables["metrics-settling"][0][0] == "quantity"  # not keyed by a degree of freedom
+    assert page.tables["metrics-phases-yaw-offset"][0][0] == "DOF"
+    assert page.tables["metrics-rms_error"][1][2:] == ["1.50 ± 0.707", "4.00 ± 1.41", "+2.50", "yes (spread 2.12)"]
     md = md_path.read_text()
-    assert "### phases / yaw / offset" in md and "## Charge consumption" in md
+    assert "### Phase yaw" in md and "#### offset" in md and "## Charge consumption" in md
 
 
 def _bar(total: int, stream) -> object:
@@ -308,7 +321,7 @@ def test_failed_runs_are_shown_first_and_their_cells_marked(tmp_path):
     page = _check_report(out, seeds=1)
     assert "failures" in page.ids
     html_text = (out / "report.html").read_text()
-    assert html_text.index('id="failures"') < html_text.index("<h2>Figures</h2>")
+    assert html_text.index('id="failures"') < html_text.index('<h2 id="figures">Figures</h2>')
     assert "lost tracking at t =" in html_text
     assert all(r[2].startswith("FAILED: lost tracking") for r in page.tables["runs"][1:])
     assert all(c.endswith(" ⚠") for r in page.tables["metrics-rms_error"][1:] for c in r[2:4])
@@ -329,9 +342,15 @@ def test_experiments_writes_an_index_linking_every_report(tmp_path):
         outcome = run_experiments(out=out, scenarios=scens, progress=bar)
     assert set(outcome.reports) == {"alpha", "beta"} and outcome.completed
     page = _parse(out / "index.html")
-    rows = page.tables["index"][1:]
+    header, rows = page.tables["index"][0], page.tables["index"][1:]
     assert [r[0] for r in rows] == ["alpha", "beta"]
-    assert all(r[2] == "2/2 completed" and r[3] == "n/a (1 seed)" for r in rows)
+    col = {h: i for i, h in enumerate(header)}
+    assert all(r[2] == "2/2 completed" and r[col["differences larger than seed spread"]] == "n/a (1 seed)"
+               for r in rows)
+    for name, r in zip(("alpha", "beta"), rows, strict=True):  # the headline numbers are the reports' own
+        m = _run_metrics(out / name, "6-input", 1)[0]
+        assert r[col["RMS position error, 6-input (cm)"]] == format_number(100 * m["rms_error"]["position_m"])
+        assert r[col["RMS attitude error, 6-input (deg)"]] == format_number(m["rms_error"]["attitude_deg"])
     assert sorted(page.links) == ["alpha/report.html", "alpha/report.md", "beta/report.html", "beta/report.md"]
     assert all((out / link).is_file() for link in page.links)
     md_links = re.findall(r"\]\(([^)]+)\)", (out / "index.md").read_text())
@@ -380,7 +399,8 @@ def test_a_bench_scenario_is_flown_once_per_seed_at_multibody_fidelity(tmp_path)
     rows = page.tables["metrics-rms_error"]
     assert rows[0] == ["DOF", "unit", "bench"]
     assert rows[1] == ["alpha", "deg", format_number(m["rms_error"]["alpha_deg"])]
-    assert _parse(out / "index.html").tables["index"][1][3] == "n/a (one scheme)"
+    index = _parse(out / "index.html").tables["index"]
+    assert index[1][index[0].index("differences larger than seed spread")] == "n/a (one scheme)"
 
 
 @pytest.mark.parametrize(("kwargs", "expect"), [
@@ -400,3 +420,71 @@ def test_input_errors_raise_before_anything_is_written(tmp_path, short_toml, kwa
         rest = {k: v for k, v in kwargs.items() if k != "scenario"}
         run_experiments(out=out, progress=False, scenarios=[kwargs.get("scenario", short_toml)], **rest)
     assert not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------- what the report says
+
+
+def _flight_run(settle_roll, seed=0):
+    """A run in the metrics.json layout of a flight (run_metrics), small."""
+    return {
+        "completed": True, "failure": None, "seed": seed, "tracking_held": True,
+        "rms_error": {"x_m": 0.01 + 0.001 * seed, "roll_deg": 0.5, "position_m": 0.012, "attitude_deg": 0.6},
+        "settling_time_s": {"x_m": 2.0 + 0.1 * seed, "roll_deg": settle_roll},
+        "settle_band": {"relative": 0.05, "floor_m": 0.01, "floor_deg": 0.5, "min_dwell_s": 1.0},
+        "tracking": {"longest_beyond_s": 0.0,
+                     "bounds": {"attitude_deg": 30.0, "position_m": 0.5, "hold_s": 1.0, "distance_m": 100.0,
+                                "sources": {"attitude_deg": "assumed"}}},
+        "phases": [{"name": "1: x → (0.5)", "index": 1, "t_start_s": 1.0, "t_end_s": 7.0, "channels": ["x"],
+                    "n_samples": 600, "band": {"x_m": 0.025, "roll_deg": 0.5},
+                    "settling_time_s": {"x_m": 2.0, "roll_deg": settle_roll},
+                    "steady_from_s": {"x_m": 2.5, "roll_deg": 3.0}}],
+    }
+
+
+def test_settling_time_says_did_not_settle_times_are_seconds_and_configuration_is_apart(tmp_path):
+    metrics = {"12-input": [_flight_run(1.5, 0), _flight_run(1.7, 1)], "6-input": [_flight_run(None, 0),
+                                                                                   _flight_run(None, 1)]}
+    html_path, md_path = write_report(tmp_path, title="t", scenario="s", frames={}, metrics=metrics)
+    page = _parse(html_path)
+    settle = {r[0]: r for r in page.tables["metrics-settling_time_s"][1:]}
+    assert settle["roll"][1] == "s" and settle["roll"][2] == "1.60 ± 0.141" and settle["roll"][3] == "did not settle"
+    assert settle["roll"][4] == "—"  # no Δ against a run that has no value
+    assert settle["x"][1] == "s" and settle["x"][2] == "2.05 ± 0.071"  # seconds, not ×100 "cm"
+    steady = {r[0]: r for r in page.tables["metrics-phases-1-x-0.5--steady_from_s"][1:]}
+    assert steady["x"][1:3] == ["s", "2.50 ± 0"] and steady["roll"][1:3] == ["s", "3.00 ± 0"]  # not deg
+    # configuration: in its own tables, without Δ or verdict columns, never among the metric tables
+    assert not [t for t in page.tables if t.startswith("metrics-") and ("band" in t or "bounds" in t)]
+    band = page.tables["config-settle-band"]
+    assert band[0] == ["setting", "unit", "value"] and ["floor, positions", "cm", "1.00"] in band
+    assert ["position error |p − p_ref|", "cm", "50.0"] in page.tables["config-tracking-bounds"]
+    assert page.tables["config-phases"][1][:3] == ["1: x → (0.5)", "1.00", "7.00"]
+    assert "band x (cm)" in page.tables["config-phases"][0]
+    text = html_path.read_text()
+    assert '<details id="phase-0">' in text and "12-input: 2 of 2 channels settled" in text
+    assert "6-input: 1 of 2 channels settled" in text
+    assert "Δ = B − A" in text  # the convention is stated
+    nav = text[text.index('<nav class="contents"'):text.index("</nav>")]
+    targets = re.findall(r'href="#([^"]+)"', nav)
+    assert targets and set(targets) <= page.ids  # every contents entry leads somewhere
+    md = md_path.read_text()
+    for name, anchor in re.findall(r"^\d+\. \[([^\]]+)\]\(#([^)]+)\)", md, flags=re.M):
+        assert f"\n## {name}\n" in md and anchor == markdown_anchor(name)
+    summary = {r[0]: r for r in page.tables["summary"][1:]}
+    assert summary["RMS position error |p − p_ref|"][1:4] == ["cm", "1.20 ± 0", "1.20 ± 0"]
+    assert summary["tracking held (runs)"][2:4] == ["2 of 2", "2 of 2"]
+
+
+def test_one_seed_leaves_the_verdict_out_and_the_header_names_no_absolute_path(two_seed_compare, short_toml,
+                                                                               tmp_path):
+    metrics = {"12-input": [_flight_run(1.5)], "6-input": [_flight_run(2.0)]}
+    page = _parse(write_report(tmp_path, title="t", scenario="s", frames={}, metrics=metrics)[0])
+    assert page.tables["metrics-rms_error"][0] == ["DOF", "unit", "12-input", "6-input", "Δ = 6-input − 12-input"]
+    outcome, _ = two_seed_compare
+    for path in (outcome.html_path, outcome.md_path):
+        text = path.read_text()
+        assert str(Path(short_toml).parent) not in text and str(outcome.out_dir) not in text
+    import os
+
+    rel = Path(os.path.relpath(short_toml, outcome.out_dir)).as_posix()
+    assert f"<dt>scenario file</dt><dd>{rel}</dd>" in outcome.html_path.read_text()

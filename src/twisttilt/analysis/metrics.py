@@ -31,6 +31,73 @@ components (degrees)."""
 LIFTOFF_RISE_M = 0.05  # assumed: lift-off is the first sample 5 cm above the start height (a platform takeoff)
 
 
+@dataclass(frozen=True, slots=True)
+class Shown:
+    """How a report shows one metric: ``label`` and ``unit`` in the table, ``scale`` × the stored value.
+
+    ``si_unit`` is the unit the value is stored in (metrics.json); ``missing`` is what a cell says where the value
+    is None (undefined for that run, e.g. a channel that never settled)."""
+
+    label: str
+    unit: str
+    scale: float
+    si_unit: str
+    missing: str = "n/a"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"Shown {self.label!r}: scale must be finite and > 0, got {self.scale!r}")
+
+
+_CM = 100.0  # m → cm
+KEY_UNITS: dict[str, Shown] = {
+    **{f"{a}_m": Shown(a, "cm", _CM, "m") for a in POSITION_AXES},
+    **{f"{a}_deg": Shown(a, "deg", 1.0, "deg") for a in ATTITUDE_AXES},
+    "position_m": Shown("|p − p_ref|", "cm", _CM, "m"),
+    "attitude_deg": Shown("attitude |e| (geodesic)", "deg", 1.0, "deg"),
+    **{f"attitude_{a}_deg": Shown(f"attitude e_{a} (body)", "deg", 1.0, "deg") for a in POSITION_AXES},
+    "alpha_deg": Shown("alpha", "deg", 1.0, "deg"),
+    "beta_deg": Shown("beta", "deg", 1.0, "deg"),
+}
+"""Metric key → how it is shown, for the blocks keyed by degree of freedom (``rms_error``, ``max_error``,
+``mean_offset``, ``oscillation_range``; :data:`METRIC_KEYS`, :data:`GEODESIC_KEYS` and the bench joints)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Block:
+    """A metric block of metrics.json: its title and, where every key of it has the same unit (a time), that unit;
+    otherwise (None) each key's own unit from :data:`KEY_UNITS`."""
+
+    title: str
+    unit: Shown | None = None
+
+
+METRIC_BLOCKS: dict[str, Block] = {
+    "rms_error": Block("RMS error"),
+    "max_error": Block("Maximum error"),
+    "mean_offset": Block("Mean offset (actual − reference)"),
+    "oscillation_range": Block("Oscillation range (peak-to-peak over the steady window)"),
+    "settling_time_s": Block("Settling time", Shown("", "s", 1.0, "s", "did not settle")),
+    "steady_from_s": Block("Steady window starts (after the phase start)", Shown("", "s", 1.0, "s", "never steady")),
+}
+"""Block name → how a report shows it; the blocks of :func:`run_metrics` and :func:`phase_metrics` that are
+results (their other entries — ``settle_band``, ``tracking.bounds``, a phase's ``band`` and times — are the
+configuration the results were judged with)."""
+CONFIG_BLOCKS = ("settle_band", "band", "bounds")
+"""Names of the number blocks of metrics.json that are configuration, not results (the settling band, a phase's
+band half-widths, the tracking bounds)."""
+
+
+def shown(block: str, key: str) -> Shown:
+    """Return how metric ``key`` of ``block`` is shown: the block's unit (a time), else the key's; a key in neither
+    table is shown as stored, labelled with its key and the unit "as stored"."""
+    b = METRIC_BLOCKS.get(block)
+    if b is not None and b.unit is not None:
+        base = KEY_UNITS.get(key)
+        return Shown(base.label if base else key, b.unit.unit, b.unit.scale, b.unit.si_unit, b.unit.missing)
+    return KEY_UNITS.get(key) or Shown(key, "as stored", 1.0, "")
+
+
 def attitude_matrices(frame: pd.DataFrame, *, ref: bool = False) -> np.ndarray:
     """Return the true (or reference) attitudes R_WB ``(K, 3, 3)`` of a flight log: from its quaternion columns,
     or from its Z-Y-X Euler columns in a log written before it had them."""

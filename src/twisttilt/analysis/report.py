@@ -1,75 +1,74 @@
 """Comparison report of several runs of one scenario: ``report.html`` (self-contained) and ``report.md``.
 
 The report takes *generic* metrics: one dict per run in the layout of ``metrics.json`` (``completed``,
-``failure`` and nested sections of numbers such as ``rms_error`` and ``max_error``). Every nested dict whose
-values are numbers becomes one table; deeper nesting (per-phase metrics, say) becomes one table per path.
-An optional Markdown section (the charge tables of section 6.6, or anything else) is appended as given.
+``failure`` and nested blocks of numbers such as ``rms_error`` and ``max_error``). Every nested dict whose
+values are numbers (or None, "undefined for this run") becomes one table. How a value is shown — label, unit,
+scale and what an undefined value means — comes from the metric metadata next to where the metrics are computed
+(:func:`twisttilt.analysis.metrics.shown`, :data:`~twisttilt.analysis.metrics.KEY_UNITS`,
+:data:`~twisttilt.analysis.metrics.METRIC_BLOCKS`), never from a key's spelling; a key the metadata does not know
+is shown as stored, under its own name.
 
-Layout (the same in both files)::
+Layout (the same in both files; the HTML one is rendered from the Jinja templates in ``analysis/templates``)::
 
-    title, scenario, description, schemes, seeds
+    title; a header table (scenario, schemes, seeds, model, files relative to the report)
+    contents
     failures (red box) — or "all N runs completed"
+    summary: the headline numbers (RMS and maximum position / attitude error, tracking held, charge)
     runs: one row per scheme and seed with its status
-    figures: tracking overlay of all schemes (Fig. 6.3); one actuator figure per scheme (Fig. 6.4)
-    one table per metric section: DOF | unit | scheme 1 | scheme 2 … | Δ and verdict per further scheme
-    extra section (e.g. "Charge consumption"), if given
-    notes: how the numbers are formatted and what the verdict means
+    figures
+    whole-run metrics: one table per block (DOF | unit | scheme A | scheme B … | Δ = B − A | verdict)
+    per phase: one collapsible section (<details>) per scenario phase with its tables
+    configuration: what the results were judged with (settling band, tracking bounds, per-phase bands)
+    extra section (e.g. "Charge consumption"), if given, as Markdown
+    notes: how the numbers are formatted, the Δ convention and what the verdict means
 
 Formatting rules (:func:`format_number`; all cells use it):
 
-- Units: keys ending in ``_m`` are shown in cm, ``_deg`` and ``_rad`` in degrees, ``_m_s`` in cm/s,
-  ``_rad_s`` in deg/s; other suffixes (``_s``, ``_pct``, ``_As``, ``_A``, ``_N`` …) keep their unit.
-- Three significant digits in fixed point, but never more than three decimals (resolution 0.001 cm =
-  10 µm, 0.001°); no exponent notation (values ≥ 1000 show all their integer digits); a value whose
-  magnitude is below 0.0005 prints as ``0``; NaN prints ``nan``.
+- Three significant digits in fixed point, but never more than three decimals; no exponent notation; a value
+  whose magnitude is below 0.0005 (in the shown unit) prints as ``0``; NaN prints ``nan``.
 - With more than one seed a cell is ``mean ± std``: std is the *sample* standard deviation (n − 1).
-- Δ (``scheme_1 − scheme_k``) is computed from the unrounded means and formatted with a sign.
-- Verdict "larger than the seed-to-seed spread?": ``yes`` when |Δ| > std_1 + std_k, else ``no``; ``no``
-  also when |Δ| is below the table's resolution (it would print as 0); ``n/a (1 seed)`` with one seed.
+- Δ = B − A: every further scheme B is compared with the first one A, from the unrounded means.
+- Verdict "larger than the seed-to-seed spread?": ``yes`` when |Δ| > std_A + std_B, else ``no``; ``no`` also when
+  |Δ| is below the resolution. With one seed there is no spread, and the verdict column is left out.
 
-HTML is written with the standard library only (``html.escape``); the page is well-formed XHTML-style
-markup (it parses with ``xml.etree`` as well as ``html.parser``). Every image is saved as a PNG file beside
-the report and also embedded in ``report.html`` as a base64 ``data:`` URI. All files are written atomically.
+Every image is saved as a PNG file beside the report and also embedded in ``report.html`` as a base64 ``data:``
+URI. All files are written atomically.
 """
 
 from __future__ import annotations
 
 import base64
-import html
 import io
 import math
+import os
 import re
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from functools import cache
 from pathlib import Path
 
 import pandas as pd
 
+from twisttilt.analysis.metrics import CONFIG_BLOCKS, KEY_UNITS, METRIC_BLOCKS, Shown, shown
 from twisttilt.files import write_atomic
 
-KNOWN_SECTIONS = {"rms_error": "RMS error", "max_error": "Maximum error"}
-SECTION_ORDER = ("rms_error", "max_error")
-# (key suffix, unit shown, factor from the SI value to the shown value); the longest suffix wins.
-UNIT_SUFFIXES: tuple[tuple[str, str, float], ...] = tuple(sorted(
-    [
-        ("_m", "cm", 100.0), ("_deg", "deg", 1.0), ("_rad", "deg", math.degrees(1.0)),
-        ("_m_s", "cm/s", 100.0), ("_rad_s", "deg/s", math.degrees(1.0)), ("_deg_s", "deg/s", 1.0),
-        ("_s", "s", 1.0), ("_pct", "%", 1.0), ("_As", "A·s", 1.0), ("_A", "A", 1.0), ("_N", "N", 1.0),
-        ("_N_m", "N·m", 1.0), ("_V", "V", 1.0), ("_J", "J", 1.0), ("_W", "W", 1.0),
-    ],
-    key=lambda s: -len(s[0]),
-))
 RESOLUTION = 0.0005  # below this magnitude (in the shown unit) a number prints as 0
-NOT_APPLICABLE_1_SEED = "n/a (1 seed)"
 MISSING = "—"
+VERDICT = "larger than seed spread?"
+TEMPLATES = Path(__file__).with_name("templates")
 
 NOTES = (
-    "Units: positions in cm, angles in degrees (keys ending in _m and _deg/_rad); other keys keep their unit.",
-    "Numbers: 3 significant digits, at most 3 decimals (resolution 0.001 cm or 0.001 deg); "
-    "magnitudes below 0.0005 print as 0.",
+    "Units are those of each table's unit column (positions in cm, angles in degrees, times in s), converted from "
+    "the SI values of metrics.json.",
+    "Numbers: 3 significant digits, at most 3 decimals; magnitudes below 0.0005 print as 0.",
     "With several seeds a cell is mean ± std over the seeds (sample standard deviation, n − 1).",
-    "Δ is the difference of the unrounded means. 'Larger than seed spread?' is yes when |Δ| > std₁ + std₂ "
-    "(and |Δ| is not below the resolution), no otherwise, and n/a with a single seed.",
+    "Δ = B − A everywhere in this report (the charge section too): A is the first scheme column, B the one named "
+    "in the Δ column, and Δ is the difference of the unrounded means; a positive Δ means B's value is larger.",
+    "'Larger than seed spread?' is yes when |Δ| > std_A + std_B (and |Δ| is not below the resolution), no "
+    "otherwise. With one seed there is no spread and the column is left out (compare --seeds N, N ≥ 2).",
+    "'did not settle': the error never stayed inside the settling band (see Configuration) to the end of a phase; "
+    "the whole-run settling time is the longest of the phases', so one phase that does not settle leaves none.",
     "Metrics of a failed run cover only the part it flew; its cells are marked ⚠.",
 )
 
@@ -98,14 +97,6 @@ def _decimals(a: float) -> int:
     return min(3, max(0, 2 - math.floor(math.log10(a)))) if a > 0 else 3
 
 
-def display_unit(key: str) -> tuple[str, str, float]:
-    """Return (label, unit, factor) of a metric key: ``"x_m"`` → ``("x", "cm", 100)``."""
-    for suffix, unit, factor in UNIT_SUFFIXES:
-        if key.endswith(suffix) and len(key) > len(suffix):
-            return key[: -len(suffix)], unit, factor
-    return key, "", 1.0
-
-
 def mean_std(values: Sequence[float]) -> tuple[float, float]:
     """Return the mean and the sample standard deviation (n − 1; NaN for one value) of ``values``."""
     vals = [float(v) for v in values]
@@ -118,24 +109,43 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
     return mean, math.sqrt(math.fsum((v - mean) ** 2 for v in vals) / (n - 1))
 
 
-def cell_text(values: Sequence[float], factor: float = 1.0) -> str:
-    """Return a table cell: the value, or ``mean ± std`` over several values, in the shown unit."""
+def _defined(values: Sequence[float | None]) -> list[float]:
+    return [float(v) for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+
+
+def cell_text(values: Sequence[float | None], unit: Shown | float = 1.0) -> str:
+    """Return a table cell: the value, or ``mean ± std`` over several values, in the shown unit.
+
+    ``values`` are stored values (None: undefined for that run); ``unit`` a :class:`Shown` (or a bare scale).
+    All undefined: the unit's ``missing`` text (e.g. "did not settle"); some: the statistics of the others and
+    how many runs had none."""
+    u = unit if isinstance(unit, Shown) else Shown("", "", float(unit), "")
     if not values:
         return MISSING
-    mean, std = mean_std([v * factor for v in values])
-    return format_number(mean) if len(values) == 1 else f"{format_number(mean)} ± {format_number(std)}"
+    vals = [v * u.scale for v in _defined(values)]
+    if not vals:
+        return u.missing
+    mean, std = mean_std(vals)
+    text = format_number(mean) if len(vals) == 1 else f"{format_number(mean)} ± {format_number(std)}"
+    if len(vals) < len(values):
+        text += f" ({len(values) - len(vals)} of {len(values)} {u.missing})"
+    return text
 
 
-def verdict(a: Sequence[float], b: Sequence[float], factor: float = 1.0) -> tuple[str, str]:
-    """Return (Δ text, verdict) of Δ = ``mean(a) − mean(b)``: is |Δ| larger than ``std(a) + std(b)``?"""
-    if not a or not b:
+def verdict(a: Sequence[float | None], b: Sequence[float | None], unit: Shown | float = 1.0) -> tuple[str, str]:
+    """Return (Δ text, verdict) of Δ = ``mean(b) − mean(a)`` (B − A): is |Δ| larger than ``std(a) + std(b)``?"""
+    u = unit if isinstance(unit, Shown) else Shown("", "", float(unit), "")
+    da, db = _defined(a), _defined(b)
+    if not da or not db:
         return MISSING, MISSING
-    ma, sa = mean_std([v * factor for v in a])
-    mb, sb = mean_std([v * factor for v in b])
-    delta = ma - mb
+    ma, sa = mean_std([v * u.scale for v in da])
+    mb, sb = mean_std([v * u.scale for v in db])
+    delta = mb - ma
     text = format_number(delta, signed=True)
-    if len(a) < 2 or len(b) < 2:
-        return text, NOT_APPLICABLE_1_SEED
+    if len(da) < len(a) or len(db) < len(b):
+        return text, f"n/a ({u.missing} in some runs)"
+    if len(da) < 2 or len(db) < 2:
+        return text, "n/a (1 seed)"
     if math.isnan(delta) or math.isnan(sa + sb):
         return text, "n/a (nan)"
     spread = sa + sb
@@ -147,16 +157,22 @@ def verdict(a: Sequence[float], b: Sequence[float], factor: float = 1.0) -> tupl
 # ---------------------------------------------------------------------------------------------- tables
 
 
-def metric_sections(metrics: Mapping[str, Sequence[Mapping]]) -> list[tuple[str, tuple[str, ...]]]:
-    """Return the (title, path) of every section of numbers found in any run's metrics, in report order."""
-    found: dict[tuple[str, ...], None] = {}
-    for runs in metrics.values():
-        for run in runs:
-            for path in _number_dicts(run, ()):
-                found.setdefault(path)
-    paths = sorted(found, key=lambda p: (SECTION_ORDER.index(p[0]) if len(p) == 1 and p[0] in SECTION_ORDER
-                                         else len(SECTION_ORDER)))
-    return [(_section_title(p), p) for p in paths]
+@dataclass(frozen=True, slots=True)
+class Table:
+    """One table of the report: ``frame`` holds the cell texts (columns = header), ``id`` its HTML id."""
+
+    id: str
+    title: str
+    frame: pd.DataFrame
+    note: str = ""
+
+    @property
+    def header(self) -> list[str]:
+        return [str(c) for c in self.frame.columns]
+
+    @property
+    def rows(self) -> list[list[str]]:
+        return [[str(c) for c in row] for row in self.frame.itertuples(index=False, name=None)]
 
 
 def _is_number(v) -> bool:
@@ -165,7 +181,9 @@ def _is_number(v) -> bool:
 
 def _number_dicts(doc, path: tuple[str, ...]) -> Iterable[tuple[str, ...]]:
     if isinstance(doc, Mapping):
-        if path and doc and all(_is_number(v) for v in doc.values()):
+        vals = list(doc.values())
+        if (path and vals and all(_is_number(v) or v is None for v in vals)
+                and (any(_is_number(v) for v in vals) or path[-1] in METRIC_BLOCKS)):
             yield path
             return
         for k, v in doc.items():
@@ -185,54 +203,101 @@ def _lookup(doc, path: tuple[str, ...]):
                         if (str(v.get("name", i)) if isinstance(v, Mapping) else str(i)) == part), None)
         else:
             return None
-    return doc if isinstance(doc, Mapping) else None
+    return doc
 
 
-def _section_title(path: tuple[str, ...]) -> str:
-    return " / ".join(KNOWN_SECTIONS.get(p, p.replace("_", " ")) for p in path)
+def _kind(path: tuple[str, ...]) -> str:
+    """Return where a block of numbers goes: ``config``, ``phase``, ``charge`` (its own section) or ``run``."""
+    if path[-1] in CONFIG_BLOCKS or path[0] in CONFIG_BLOCKS:
+        return "config"
+    if path[0] == "charge":
+        return "charge"
+    return "phase" if path[0] == "phases" and len(path) > 2 else "run"
 
 
-def section_table(metrics: Mapping[str, Sequence[Mapping]], path: tuple[str, ...]) -> tuple[list[str], list[list[str]]]:
-    """Return (header, rows) of one metric section: one row per key, one value column per scheme, then Δ/verdict.
+def block_paths(metrics: Mapping[str, Sequence[Mapping]]) -> list[tuple[str, ...]]:
+    """Return the path of every block of numbers found in any run's metrics, in report order (known blocks first,
+    in :data:`~twisttilt.analysis.metrics.METRIC_BLOCKS` order, within their parent)."""
+    found: dict[tuple[str, ...], None] = {}
+    for runs in metrics.values():
+        for run in runs:
+            for path in _number_dicts(run, ()):
+                found.setdefault(path)
+    order = list(METRIC_BLOCKS)
+    first_seen = {p: i for i, p in enumerate(found)}
 
-    Δ (first − other) and the verdict compare every further scheme with the first one.
-    """
+    def key(p):
+        parent = p[:-1]
+        parent_rank = min(first_seen[q] for q in found if q[:-1] == parent)
+        return (len(p) > 1 and p[0] != "phases", parent_rank,
+                order.index(p[-1]) if p[-1] in order else len(order), first_seen[p])
+
+    return sorted(found, key=key)
+
+
+def _title(path: tuple[str, ...]) -> str:
+    names = {"after_liftoff": "after lift-off"}
+    parts = [names.get(p, METRIC_BLOCKS[p].title if p in METRIC_BLOCKS else p.replace("_", " ")) for p in path]
+    return " / ".join(parts)
+
+
+def _values(metrics, scheme: str, path: tuple[str, ...], key: str) -> list[float | None]:
+    """Return the stored value of ``path/key`` of every run of ``scheme`` that has the block (None: undefined)."""
+    out = []
+    for run in metrics[scheme]:
+        d = _lookup(run, path)
+        if isinstance(d, Mapping) and key in d and (_is_number(d[key]) or d[key] is None):
+            out.append(d[key])
+    return out
+
+
+def _verdicts(n_seeds: int) -> bool:
+    return n_seeds > 1
+
+
+def section_table(metrics: Mapping[str, Sequence[Mapping]], path: tuple[str, ...], *, table_id: str | None = None,
+                  title: str | None = None) -> Table:
+    """Return the table of one metric block: one row per key (label, unit), one value column per scheme, then
+    Δ = B − A (and, with several seeds, the verdict) for every further scheme B against the first, A."""
     schemes = list(metrics)
     keys: dict[str, None] = {}
     for runs in metrics.values():
         for run in runs:
-            for k, v in (_lookup(run, path) or {}).items():
-                if _is_number(v):
+            d = _lookup(run, path)
+            for k, v in (d.items() if isinstance(d, Mapping) else ()):
+                if _is_number(v) or v is None:
                     keys.setdefault(k)
-    header = ["DOF" if path[-1] in KNOWN_SECTIONS else "quantity", "unit", *schemes]
+    seeds = max((len(v) for v in metrics.values()), default=0)
+    by_dof = all(k in KEY_UNITS for k in keys)
     first = schemes[0] if schemes else None
-    for other in schemes[1:]:
-        header += [f"Δ ({first} − {other})", "larger than seed spread?"]
     rows = []
     for key in keys:
-        label, unit, factor = display_unit(key)
-        values = {s: [float(d[key]) for run in metrics[s] if (d := _lookup(run, path)) and _is_number(d.get(key))]
-                  for s in schemes}
-        row = [label, unit]
+        u = shown(path[-1], key)
+        vals = {s: _values(metrics, s, path, key) for s in schemes}
+        row = {"DOF" if by_dof else "quantity": u.label, "unit": u.unit}
         for s in schemes:
-            text = cell_text(values[s], factor)
+            text = cell_text(vals[s], u)
             if any(not run.get("completed", True) for run in metrics[s]):
                 text += " ⚠"
-            row.append(text)
+            row[s] = text
         for other in schemes[1:]:
-            row += list(verdict(values[first], values[other], factor))
+            d, v = verdict(vals[first], vals[other], u)
+            row[f"Δ = {other} − {first}"] = d
+            if _verdicts(seeds):
+                row[f"{VERDICT} ({other})" if len(schemes) > 2 else VERDICT] = v
         rows.append(row)
-    return header, rows
+    frame = pd.DataFrame(rows) if rows else pd.DataFrame(columns=["DOF", "unit", *schemes])
+    return Table(table_id or "metrics-" + slug("-".join(path)), title or _title(path), frame)
 
 
-def runs_table(metrics: Mapping[str, Sequence[Mapping]]) -> tuple[list[str], list[list[str]]]:
-    """Return (header, rows) of the runs: scheme, seed, status."""
+def runs_table(metrics: Mapping[str, Sequence[Mapping]]) -> Table:
+    """Return the runs: scheme, seed, status."""
     rows = []
     for scheme, runs in metrics.items():
         for i, run in enumerate(runs):
             status = "completed" if run.get("completed", True) else f"FAILED: {run.get('failure') or 'unknown'}"
-            rows.append([scheme, str(run.get("seed", i)), status])
-    return ["scheme", "seed", "status"], rows
+            rows.append({"scheme": scheme, "seed": str(run.get("seed", i)), "status": status})
+    return Table("runs", "Runs", pd.DataFrame(rows, columns=["scheme", "seed", "status"]))
 
 
 def failures(metrics: Mapping[str, Sequence[Mapping]]) -> list[str]:
@@ -242,149 +307,257 @@ def failures(metrics: Mapping[str, Sequence[Mapping]]) -> list[str]:
 
 
 def larger_than_spread_count(metrics: Mapping[str, Sequence[Mapping]]) -> tuple[int, int]:
-    """Return (yes, decided) over every verdict cell of every section (decided excludes n/a)."""
+    """Return (yes, decided) over every verdict cell of every result block (decided excludes n/a)."""
     yes = decided = 0
-    for _, path in metric_sections(metrics):
-        header, rows = section_table(metrics, path)
-        cols = [i for i, h in enumerate(header) if h == "larger than seed spread?"]
-        for row in rows:
-            for i in cols:
-                if row[i].startswith(("yes", "no")):
+    for path in block_paths(metrics):
+        if _kind(path) not in ("run", "phase"):
+            continue
+        t = section_table(metrics, path)
+        for col in (c for c in t.header if c.startswith(VERDICT)):
+            for cell in t.frame[col]:
+                if cell.startswith(("yes", "no")):
                     decided += 1
-                    yes += row[i].startswith("yes")
+                    yes += cell.startswith("yes")
     return yes, decided
 
 
-# ---------------------------------------------------------------------------------------------- markdown
+# ---------------------------------------------------------------------------------------------- headline
+
+# (label, unit metadata key, path of the value in metrics.json): the numbers a reader looks at first
+HEADLINE: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("RMS position error |p − p_ref|", "position_m", ("rms_error", "position_m")),
+    ("RMS attitude error (geodesic)", "attitude_deg", ("rms_error", "attitude_deg")),
+    ("max position error |p − p_ref|", "position_m", ("max_error", "position_m")),
+    ("max attitude error (geodesic)", "attitude_deg", ("max_error", "attitude_deg")),
+    ("RMS alpha error", "alpha_deg", ("rms_error", "alpha_deg")),
+    ("RMS beta error", "beta_deg", ("rms_error", "beta_deg")),
+)
+_CHARGE_HEADLINE = (("propeller charge, total", ("charge", "total_As")),
+                    ("propeller charge, spread between arms", ("charge", "spread_As")))
 
 
-def _md_cell(text: str) -> str:
+def headline_table(metrics: Mapping[str, Sequence[Mapping]]) -> Table:
+    """Return the summary table: the :data:`HEADLINE` numbers each run has, tracking held (runs of each scheme) and
+    the propeller charge of a multibody run (A·s), with Δ = B − A and the verdict as in the metric tables."""
+    schemes = list(metrics)
+    seeds = max((len(v) for v in metrics.values()), default=0)
+    rows = []
+
+    def add(label: str, u: Shown, path: tuple[str, ...]) -> None:
+        vals = {s: _values(metrics, s, path[:-1], path[-1]) for s in schemes}
+        if not any(vals.values()):
+            return
+        row = {"quantity": label, "unit": u.unit} | {s: cell_text(vals[s], u) for s in schemes}
+        for other in schemes[1:]:
+            d, v = verdict(vals[schemes[0]], vals[other], u)
+            row[f"Δ = {other} − {schemes[0]}"] = d
+            if _verdicts(seeds):
+                row[f"{VERDICT} ({other})" if len(schemes) > 2 else VERDICT] = v
+        rows.append(row)
+
+    for label, key, path in HEADLINE:
+        add(label, KEY_UNITS[key], path)
+    for label, path in _CHARGE_HEADLINE:
+        add(label, Shown(label, "A·s", 1.0, "A·s"), path)
+    if any("tracking_held" in run for runs in metrics.values() for run in runs):
+        row = {"quantity": "tracking held (runs)", "unit": ""}
+        for s in schemes:
+            held = [bool(r.get("tracking_held")) for r in metrics[s]]
+            row[s] = f"{sum(held)} of {len(held)}"
+        rows.append(row)
+    frame = pd.DataFrame(rows).fillna("") if rows else pd.DataFrame(columns=["quantity", "unit", *schemes])
+    return Table("summary", "Summary", frame)
+
+
+def headline_numbers(metrics: Mapping[str, Sequence[Mapping]]) -> dict[str, str]:
+    """Return ``{column: text}`` of the index's headline: RMS position (cm) and attitude (deg) error of every
+    scheme (mean ± std over the seeds), or the bench joints' RMS errors (deg)."""
+    out = {}
+    for label, key, path in HEADLINE[:2] + HEADLINE[4:]:
+        for s in metrics:
+            vals = _values(metrics, s, path[:-1], path[-1])
+            if vals:
+                short = label.split(" |")[0].replace(" (geodesic)", "")
+                out[f"{short}, {s} ({KEY_UNITS[key].unit})"] = cell_text(vals, KEY_UNITS[key])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- configuration
+
+
+def _same(values: list) -> bool:
+    return all(v == values[0] for v in values[1:])
+
+
+def config_tables(metrics: Mapping[str, Sequence[Mapping]]) -> list[Table]:
+    """Return the configuration the results were judged with (no Δ: these are inputs, not results): the settling
+    band, the tracking bounds and every phase's band half-widths and time span. One value column when every run
+    agrees, else one column per scheme (its first run)."""
+    schemes = list(metrics)
+    runs = [r for s in schemes for r in metrics[s]]
+    firsts = {s: metrics[s][0] for s in schemes if metrics[s]}
+    tables = []
+
+    def columns(get) -> dict[str, str]:
+        if _same([get(r) for r in runs]):
+            return {"value": _cfg(get(runs[0]))}
+        return {s: _cfg(get(r)) for s, r in firsts.items()}
+
+    band = [r.get("settle_band") for r in runs if isinstance(r.get("settle_band"), Mapping)]
+    if band:
+        spec = {"relative": ("relative width (of the phase's step)", "%", 100.0),
+                "floor_m": ("floor, positions", "cm", 100.0), "floor_deg": ("floor, attitudes", "deg", 1.0),
+                "min_dwell_s": ("must stay inside for at least", "s", 1.0)}
+        rows = [{"setting": lab, "unit": unit} | columns(lambda r, k=k, f=f: _scaled(r, ("settle_band", k), f))
+                for k, (lab, unit, f) in spec.items() if k in band[0]]
+        tables.append(Table("config-settle-band", "Settling band: |error| ≤ max(relative · |step|, floor)",
+                            pd.DataFrame(rows)))
+    bounds = [_lookup(r, ("tracking", "bounds")) for r in runs]
+    if bounds and all(isinstance(b, Mapping) for b in bounds):
+        spec = {"attitude_deg": ("attitude error (geodesic)", "deg", 1.0),
+                "position_m": ("position error |p − p_ref|", "cm", 100.0),
+                "hold_s": ("for at least", "s", 1.0), "distance_m": ("distance from the origin |p|∞", "m", 1.0)}
+        rows = [{"setting": lab, "unit": unit}
+                | columns(lambda r, k=k, f=f: _scaled(r, ("tracking", "bounds", k), f))
+                for k, (lab, unit, f) in spec.items() if k in bounds[0]]
+        tables.append(Table("config-tracking-bounds", "Tracking is lost beyond these bounds", pd.DataFrame(rows)))
+    phases = next((r["phases"] for r in runs if isinstance(r.get("phases"), list) and r["phases"]), [])
+    if phases:
+        rows = []
+        for p in phases:
+            row = {"phase": str(p.get("name", "")), "from (s)": _cfg(p.get("t_start_s")),
+                   "to (s)": _cfg(p.get("t_end_s"))}
+            for k, w in (p.get("band") or {}).items():
+                u = KEY_UNITS.get(k, Shown(k, "as stored", 1.0, ""))
+                row[f"band {u.label} ({u.unit})"] = _cfg(None if w is None else w * u.scale)
+            rows.append(row)
+        tables.append(Table("config-phases", "Phases and their settling band half-widths", pd.DataFrame(rows)))
+    return tables
+
+
+def _scaled(run, path, factor):
+    v = _lookup(run, path)
+    return v * factor if _is_number(v) else v
+
+
+def _cfg(v) -> str:
+    return MISSING if v is None else format_number(v) if _is_number(v) else str(v)
+
+
+# ---------------------------------------------------------------------------------------------- phases
+
+
+@dataclass(frozen=True, slots=True)
+class PhaseSection:
+    """One collapsible per-phase section: its id, title, one-line summary and tables."""
+
+    id: str
+    title: str
+    summary: str
+    tables: list[Table] = field(default_factory=list)
+
+
+def phase_sections(metrics: Mapping[str, Sequence[Mapping]], paths: Sequence[tuple[str, ...]]) -> list[PhaseSection]:
+    """Return one :class:`PhaseSection` per phase with its result tables and a summary (time span, and per scheme
+    how many channels settled in every run)."""
+    by_phase: dict[str, list[tuple[str, ...]]] = {}
+    for p in paths:
+        if _kind(p) == "phase":
+            by_phase.setdefault(p[1], []).append(p)
+    out = []
+    for n, (name, ps) in enumerate(by_phase.items()):
+        block = next((b for runs in metrics.values() for r in runs
+                      if isinstance(b := _lookup(r, ("phases", name)), Mapping)), {})
+        bits = []
+        if _is_number(block.get("t_start_s")) and _is_number(block.get("t_end_s")):
+            bits.append(f"t = {format_number(block['t_start_s'])}–{format_number(block['t_end_s'])} s")
+        if any(p[-1] == "settling_time_s" for p in ps):
+            for s in metrics:
+                d = [_lookup(r, ("phases", name, "settling_time_s")) for r in metrics[s]]
+                d = [x for x in d if isinstance(x, Mapping)]
+                if d:
+                    keys = list(d[0])
+                    ok = sum(all(_is_number(x.get(k)) for x in d) for k in keys)
+                    bits.append(f"{s}: {ok} of {len(keys)} channels settled")
+        out.append(PhaseSection(f"phase-{n}", name, "; ".join(bits),
+                                [section_table(metrics, p, title=_title(p[2:])) for p in ps]))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- rendering
+
+
+@cache
+def _env():
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=jinja2.select_autoescape(
+        enabled_extensions=("html.j2",), default_for_string=False), trim_blocks=True, lstrip_blocks=True,
+        undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
+    env.filters["md"] = _md_cell
+    env.filters["cell_class"] = _cell_class
+    env.filters["anchor"] = markdown_anchor
+    return env
+
+
+def markdown_anchor(heading: str) -> str:
+    """Return the anchor GitHub and most Markdown viewers give a heading: lower case, spaces as ``-``, other
+    punctuation dropped (``"Per phase (7 phases)"`` → ``"per-phase-7-phases"``)."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _md_cell(text) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """Return a GitHub pipe table."""
-    lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
+def _cell_class(text) -> str:
+    t = str(text)
+    if "⚠" in t or t.startswith("FAILED"):
+        return "bad"
+    if t.startswith("yes"):
+        return "yes"
+    return "unsettled" if ("did not settle" in t or "never steady" in t) else ""
 
 
-_INLINE = re.compile(r"`([^`]+)`|\*\*([^*]+)\*\*|\[([^\]]+)\]\(([^)\s]+)\)")
+def render(template: str, **context) -> str:
+    """Return ``template`` (a file of ``analysis/templates``) rendered with ``context``."""
+    return _env().get_template(template).render(**context)
 
 
-def _inline(text: str) -> str:
-    out, pos = [], 0
-    for m in _INLINE.finditer(text):
-        out.append(html.escape(text[pos:m.start()]))
-        if m.group(1) is not None:
-            out.append(f"<code>{html.escape(m.group(1))}</code>")
-        elif m.group(2) is not None:
-            out.append(f"<strong>{html.escape(m.group(2))}</strong>")
-        else:
-            out.append(f'<a href="{html.escape(m.group(4))}">{html.escape(m.group(3))}</a>')
-        pos = m.end()
-    out.append(html.escape(text[pos:]))
-    return "".join(out)
+def markdown_to_html(md: str) -> str:
+    """Return the HTML of a Markdown section (Python-Markdown with tables, XHTML output: it parses as XML), its
+    headings shifted three levels down to nest in the report (``#`` becomes ``<h4>``); raw HTML is escaped."""
+    import markdown
+
+    text = re.sub(r"^(#{1,3})(\s)", lambda m: "#" * min(6, len(m.group(1)) + 3) + m.group(2), md, flags=re.M)
+    return markdown.markdown(_escape_raw_html(text), extensions=["tables"], output_format="xhtml")
 
 
-def _split_row(line: str) -> list[str]:
-    s = line.strip()
-    s = s[1:] if s.startswith("|") else s
-    s = s[:-1] if s.endswith("|") and not s.endswith("\\|") else s
-    return [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", s)]
+def _escape_raw_html(md: str) -> str:
+    # Python-Markdown passes raw HTML through; a section is text and tables, so every < and & becomes an entity.
+    return md.replace("&", "&amp;").replace("<", "&lt;")
 
 
-def markdown_to_html(md: str, *, heading_offset: int = 2) -> str:
-    """Return HTML for a small Markdown subset: ATX headings, pipe tables, ``-`` lists, paragraphs,
-    and inline ``code``, ``**bold**`` and ``[links](url)``. Everything else is escaped text.
-
-    Headings are shifted down by ``heading_offset`` levels (``#`` becomes ``<h3>``) to nest in the report.
-    """
-    lines = md.splitlines()
-    out: list[str] = []
-    para: list[str] = []
-    i = 0
-
-    def flush() -> None:
-        if para:
-            out.append(f"<p>{_inline(' '.join(para))}</p>")
-            para.clear()
-
-    sep = re.compile(r"^\s*\|?\s*:?-+:?\s*(\|\s*:?-+:?\s*)*\|?\s*$")
-    while i < len(lines):
-        line = lines[i]
-        if not line.strip():
-            flush()
-            i += 1
-        elif m := re.match(r"^(#{1,6})\s+(.*?)\s*#*\s*$", line):
-            flush()
-            level = min(6, len(m.group(1)) + heading_offset)
-            out.append(f"<h{level}>{_inline(m.group(2))}</h{level}>")
-            i += 1
-        elif "|" in line and i + 1 < len(lines) and sep.match(lines[i + 1]):
-            flush()
-            header = _split_row(line)
-            i += 2
-            body = []
-            while i < len(lines) and "|" in lines[i] and lines[i].strip():
-                body.append(_split_row(lines[i]))
-                i += 1
-            out.append(_html_table(header, body, inline=True))
-        elif re.match(r"^\s*[-*]\s+", line):
-            flush()
-            items = []
-            while i < len(lines) and re.match(r"^\s*[-*]\s+", lines[i]):
-                item = _inline(re.sub(r"^\s*[-*]\s+", "", lines[i]))
-                items.append(f"<li>{item}</li>")
-                i += 1
-            out.append("<ul>" + "".join(items) + "</ul>")
-        else:
-            para.append(line.strip())
-            i += 1
-    flush()
-    return "\n".join(out)
+def slug(text: str) -> str:
+    """Return ``text`` as a file-name-safe slug (letters, digits, ``.``, ``_`` and ``-``)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-.") or "run"
 
 
-# ---------------------------------------------------------------------------------------------- html
-
-
-def _html_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, table_id: str | None = None,
-                css: str = "", inline: bool = False) -> str:
-    esc = _inline if inline else html.escape
-    attrs = (f' id="{html.escape(table_id)}"' if table_id else "") + (f' class="{css}"' if css else "")
-    head = "".join(f"<th>{esc(str(h))}</th>" for h in header)
-    body = []
-    for row in rows:
-        cells = []
-        for c in row:
-            c = str(c)
-            cls = ' class="bad"' if ("⚠" in c or c.startswith("FAILED")) else (
-                ' class="yes"' if c.startswith("yes") else "")
-            cells.append(f"<td{cls}>{esc(c)}</td>")
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table{attrs}><thead><tr>{head}</tr></thead><tbody>" + "".join(body) + "</tbody></table>"
-
-
-_CSS = """
-body { font-family: system-ui, sans-serif; max-width: 1300px; margin: 2em auto; padding: 0 1em; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 1.5em; }
-th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
-th { background: #eee; } td:first-child, th:first-child { text-align: left; }
-td.bad { background: #fdd; font-weight: bold; } td.yes { background: #dfd; }
-.failures { border: 3px solid #c00; background: #fee; padding: 0.5em 1em; margin: 1em 0; }
-.failures h2 { color: #c00; margin-top: 0.2em; }
-.ok { border: 1px solid #080; background: #efe; padding: 0.5em 1em; }
-figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
-dl.meta dt { font-weight: bold; float: left; width: 9em; } dl.meta dd { margin-left: 10em; }
-"""
-
-
-def html_page(title: str, body: str) -> str:
-    """Return a complete, well-formed HTML page (inline CSS, no external resources)."""
-    return (
-        '<!DOCTYPE html>\n<html xmlns="http://www.w3.org/1999/xhtml" lang="en">\n<head>\n<meta charset="utf-8"/>\n'
-        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n"
-    )
+def relative_path(path: str | Path, start: str | Path) -> str:
+    """Return how a report names a file: ``built-in <name>`` for a file shipped in the package, else its path
+    relative to the report's folder ``start`` (POSIX separators), never an absolute local path."""
+    p = Path(path)
+    pkg = Path(__file__).resolve().parents[1]
+    try:
+        return f"built-in {p.resolve().relative_to(pkg).name}"
+    except ValueError:
+        pass
+    if not p.is_absolute() and not str(path).startswith("."):
+        p = Path.cwd() / p
+    try:
+        return Path(os.path.relpath(p.resolve(), Path(start).resolve())).as_posix()
+    except ValueError:  # another drive (Windows): the name alone
+        return p.name
 
 
 # ---------------------------------------------------------------------------------------------- figures
@@ -399,11 +572,6 @@ def _png_bytes(fig) -> bytes:
     return buf.getvalue()
 
 
-def slug(text: str) -> str:
-    """Return ``text`` as a file-name-safe slug (letters, digits, ``.``, ``_`` and ``-``)."""
-    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-.") or "run"
-
-
 def _figures(out_dir: Path, title: str, frames: Mapping[str, pd.DataFrame]) -> list[tuple[str, str, bytes]]:
     """Render and write the figures; return (file name, caption, PNG bytes) of each."""
     from twisttilt.analysis.plots import actuator_figure, bench_figure, tracking_figure
@@ -412,21 +580,29 @@ def _figures(out_dir: Path, title: str, frames: Mapping[str, pd.DataFrame]) -> l
     bench = {k: f for k, f in frames.items() if k not in flight and "time_s" in f.columns}
     figs = []
     if flight:
-        figs.append(("tracking.png", f"Tracking, {' vs '.join(flight)} (reference dashed)",
+        figs.append(("tracking.png", f"Tracking, {' vs '.join(flight)} (reference dashed black; last row: errors)",
                      _png_bytes(tracking_figure(dict(flight), f"{title} — tracking"))))
         for label, f in flight.items():
-            figs.append((f"actuators-{slug(label)}.png", f"Actuators, {label} scheme (command dashed)",
+            figs.append((f"actuators-{slug(label)}.png",
+                         f"Actuators, {label} scheme (actual thick, command thin dashed on top)",
                          _png_bytes(actuator_figure(f, f"{title} — actuators, {label}"))))
     for label, f in bench.items():
         name = "bench.png" if label == "bench" else f"bench-{slug(label)}.png"
-        figs.append((name, f"Single-arm bench, {label}" if label != "bench" else "Single-arm bench (reference dashed)",
-                     _png_bytes(bench_figure(f, f"{title} — {label}"))))
+        figs.append((name, f"Single-arm bench, {label}: joints against their references, tracking error and the "
+                     "coupled joint zoomed", _png_bytes(bench_figure(f, f"{title} — {label}"))))
     for name, _, data in figs:
         write_atomic(out_dir / name, data)
     return figs
 
 
 # ---------------------------------------------------------------------------------------------- report
+
+_IDENTICAL = ("Every seed gave the same metrics (the model has no random input at this fidelity): "
+              "the seed-to-seed spread is zero.")
+
+
+def _strip_seed(run: Mapping) -> dict:
+    return {k: v for k, v in run.items() if k != "seed"}
 
 
 def write_report(
@@ -438,7 +614,8 @@ def write_report(
 
     ``frames`` maps a scheme to one representative run log (seed 0); ``metrics`` maps a scheme to one metrics
     dict per seed (the ``metrics.json`` layout). ``extra_markdown``, if given, becomes a section titled
-    ``extra_title``. ``details`` adds lines to the header (e.g. fidelity, vehicle). Returns (html, md) paths.
+    ``extra_title``. ``details`` adds lines to the header (e.g. fidelity, vehicle; paths in it should already be
+    relative, :func:`relative_path`). Returns (html, md) paths.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -448,99 +625,62 @@ def write_report(
     n_runs = sum(len(v) for v in metrics.values())
     from twisttilt import __version__
 
+    schemes = list(metrics)
     meta = {"scenario": scenario, **({"description": description} if description else {}),
-            "schemes": ", ".join(metrics), "seeds": str(n_seeds), **dict(details or {}),
-            "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "twisttilt": __version__}
-    failed = failures(metrics)
-    sections = [(t, p, *section_table(metrics, p)) for t, p in metric_sections(metrics)]
-    runs_header, runs_rows = runs_table(metrics)
+            "schemes": ", ".join(schemes) + (f" (A = {schemes[0]}; Δ = B − A)" if len(schemes) > 1 else ""),
+            "seeds": str(n_seeds) + ("" if n_seeds > 1 else " (no seed-to-seed spread: compare --seeds N)"),
+            **dict(details or {}), "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "twisttilt": __version__}
+    paths = block_paths(metrics)
+    whole = [section_table(metrics, p) for p in paths if _kind(p) == "run"]
+    phases = phase_sections(metrics, paths)
+    config = config_tables(metrics)
     identical = n_seeds > 1 and all(
         all(_strip_seed(r) == _strip_seed(runs[0]) for r in runs) for runs in metrics.values() if runs)
-
-    # Markdown
-    md = [f"# {title}", ""]
-    md += [f"- **{k}:** {v}" for k, v in meta.items()] + [""]
-    if failed:
-        md += [f"## ⚠ FAILED RUNS ({len(failed)} of {n_runs})", ""] + [f"- **{f}**" for f in failed] + [""]
-    else:
-        md += [f"All {n_runs} runs completed.", ""]
-    md += ["## Runs", "", markdown_table(runs_header, runs_rows), ""]
-    md += ["## Figures", ""]
-    for name, caption, _ in figs:
-        md += [f"![{caption}]({name})", "", f"*{caption}*", ""]
-    md += ["## Metrics", ""]
-    if identical:
-        md += [_IDENTICAL, ""]
-    for stitle, _, header, rows in sections:
-        md += [f"### {stitle}", "", markdown_table(header, rows), ""]
+    contents = [("summary", "Summary"), ("runs", "Runs"), ("figures", "Figures"), ("metrics", "Whole-run metrics")]
+    if phases:
+        contents.append(("phases", f"Per phase ({len(phases)} phases)"))
+    if config:
+        contents.append(("configuration", "Configuration"))
     if extra_markdown:
-        md += [f"## {extra_title}", "", extra_markdown.strip(), ""]
-    md += ["## Notes", ""] + [f"- {n}" for n in NOTES] + [""]
-
-    # HTML
-    h = [f"<h1>{html.escape(title)}</h1>", '<dl class="meta">']
-    h += [f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in meta.items()] + ["</dl>"]
-    if failed:
-        h += ['<div class="failures" id="failures">', f"<h2>⚠ FAILED RUNS ({len(failed)} of {n_runs})</h2><ul>"]
-        h += [f"<li><strong>{html.escape(f)}</strong></li>" for f in failed] + ["</ul></div>"]
-    else:
-        h += [f'<p class="ok" id="all-completed">All {n_runs} runs completed.</p>']
-    h += ["<h2>Runs</h2>", _html_table(runs_header, runs_rows, table_id="runs")]
-    h += ["<h2>Figures</h2>"]
-    for name, caption, data in figs:
-        uri = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
-        h += [f'<figure><img src="{uri}" alt="{html.escape(caption)}" data-file="{html.escape(name)}"/>'
-              f"<figcaption>{html.escape(caption)} (<a href=\"{html.escape(name)}\">{html.escape(name)}</a>)"
-              "</figcaption></figure>"]
-    h += ["<h2>Metrics</h2>"]
-    if identical:
-        h += [f'<p id="identical-seeds">{html.escape(_IDENTICAL)}</p>']
-    for stitle, path, header, rows in sections:
-        h += [f"<h3>{html.escape(stitle)}</h3>",
-              _html_table(header, rows, table_id="metrics-" + slug("-".join(path)), css="metrics")]
-    if extra_markdown:
-        h += [f'<h2 id="extra">{html.escape(extra_title)}</h2>', markdown_to_html(extra_markdown)]
-    h += ["<h2>Notes</h2><ul>"] + [f"<li>{html.escape(n)}</li>" for n in NOTES] + ["</ul>"]
-
+        contents.append(("extra", extra_title))
+    contents.append(("notes", "Notes"))
+    context = dict(
+        title=title, meta=list(meta.items()), contents=contents, failed=failures(metrics), n_runs=n_runs,
+        summary=headline_table(metrics), runs=runs_table(metrics),
+        figures=[{"name": n, "caption": c, "uri": "data:image/png;base64," + base64.b64encode(d).decode("ascii")}
+                 for n, c, d in figs],
+        identical=_IDENTICAL if identical else "", whole=whole, phases=phases, config=config,
+        extra_title=extra_title, extra_md=(extra_markdown or "").strip(),
+        extra_html=markdown_to_html(extra_markdown) if extra_markdown else "", notes=NOTES,
+    )
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
-    write_atomic(html_path, html_page(title, "\n".join(h)))
-    write_atomic(md_path, "\n".join(md).rstrip("\n") + "\n")
+    write_atomic(html_path, render("report.html.j2", **context))
+    write_atomic(md_path, render("report.md.j2", **context).rstrip("\n") + "\n")
     return html_path, md_path
 
 
-_IDENTICAL = ("Every seed gave the same metrics (the model has no random input at this fidelity): "
-              "the seed-to-seed spread is zero.")
-
-
-def _strip_seed(run: Mapping) -> dict:
-    return {k: v for k, v in run.items() if k != "seed"}
-
-
-def write_index(out_dir: Path, *, title: str, entries: Sequence[Mapping[str, str]],
-                details: Mapping[str, str] | None = None) -> tuple[Path, Path]:
+def write_index(out_dir: Path, *, title: str, entries: Sequence[Mapping], details: Mapping[str, str] | None = None
+                ) -> tuple[Path, Path]:
     """Write ``index.html`` and ``index.md`` linking each entry's report.
 
     Each entry has ``name``, ``description``, ``html`` and ``md`` (paths relative to ``out_dir``), ``runs``
-    (e.g. "4/4 completed") and ``differences`` (verdict summary); returns (html, md) paths.
+    (e.g. "4/4 completed"), ``differences`` (verdict summary) and optionally ``headline`` (column → text, e.g.
+    :func:`headline_numbers`; the index shows the union of the entries' columns); returns (html, md) paths.
     """
     out_dir = Path(out_dir)
-    header = ["scenario", "description", "runs", "differences larger than seed spread", "report"]
-    md_rows, html_rows = [], []
+    columns: dict[str, None] = {}
     for e in entries:
-        md_rows.append([e["name"], e.get("description", ""), e.get("runs", ""), e.get("differences", ""),
-                        f"[report.md]({e['md']}) · [report.html]({e['html']})"])
-        cls = ' class="bad"' if "FAILED" in e.get("runs", "") else ""
-        html_rows.append(
-            f"<tr><td>{html.escape(e['name'])}</td><td>{html.escape(e.get('description', ''))}</td>"
-            f"<td{cls}>{html.escape(e.get('runs', ''))}</td><td>{html.escape(e.get('differences', ''))}</td>"
-            f'<td><a href="{html.escape(e["html"])}">report</a> (<a href="{html.escape(e["md"])}">md</a>)</td></tr>')
-    meta = dict(details or {})
-    md = [f"# {title}", ""] + [f"- **{k}:** {v}" for k, v in meta.items()] + ["", markdown_table(header, md_rows), ""]
-    body = [f"<h1>{html.escape(title)}</h1>", '<dl class="meta">']
-    body += [f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in meta.items()] + ["</dl>"]
-    body += ['<table id="index"><thead><tr>' + "".join(f"<th>{html.escape(c)}</th>" for c in header)
-             + "</tr></thead><tbody>" + "".join(html_rows) + "</tbody></table>"]
+        for c in e.get("headline", {}):
+            columns.setdefault(c)
+    rows = []
+    for e in entries:
+        rows.append({"scenario": e["name"], "description": e.get("description", ""), "runs": e.get("runs", ""),
+                     **{c: e.get("headline", {}).get(c, MISSING) for c in columns},
+                     "differences larger than seed spread": e.get("differences", ""),
+                     "html": e["html"], "md": e["md"]})
+    context = dict(title=title, meta=list(dict(details or {}).items()), headline=list(columns), rows=rows)
     html_path, md_path = out_dir / "index.html", out_dir / "index.md"
-    write_atomic(html_path, html_page(title, "\n".join(body)))
-    write_atomic(md_path, "\n".join(md).rstrip("\n") + "\n")
+    write_atomic(html_path, render("index.html.j2", **context))
+    write_atomic(md_path, render("index.md.j2", **context).rstrip("\n") + "\n")
     return html_path, md_path

@@ -133,7 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     cmp = sub.add_parser("compare", help="fly both schemes on one scenario and write report.html / report.md")
     cmp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
-    cmp.add_argument("--seeds", type=_positive_int, default=1, help="noise seeds per scheme (mean ± std)")
+    cmp.add_argument("--seeds", type=_positive_int, default=3,
+                     help="noise seeds per scheme: mean ± std and a Δ-against-spread verdict (default 3; 1 allowed)")
     cmp.add_argument("--allocators", default="pinv", metavar="A,...",
                      help="12-input wrench mappers flown side by side: pinv, qp or pinv,qp (default pinv)")
     cmp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])

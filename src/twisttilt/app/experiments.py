@@ -27,7 +27,14 @@ from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from twisttilt.analysis.report import larger_than_spread_count, slug, write_index, write_report
+from twisttilt.analysis.report import (
+    headline_numbers,
+    larger_than_spread_count,
+    relative_path,
+    slug,
+    write_index,
+    write_report,
+)
 from twisttilt.app.commands import metrics_document
 from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
@@ -43,6 +50,8 @@ if TYPE_CHECKING:
     from tqdm import tqdm
 
 DEFAULT_SCHEMES = ("12-input", "6-input")
+DEFAULT_COMPARE_SEEDS = 3
+"""Seeds ``compare`` flies per scheme by default: enough for a mean ± std and a Δ-against-spread verdict."""
 BENCH_LABEL = "bench"
 COMPARE_FILES = ("report.html", "report.md", "tracking.png", "compare.json")
 RUN_FILES = ("log.parquet", "metrics.json", "run.json")
@@ -158,7 +167,7 @@ def runs_in(scen: Scenario, *, seeds: int, schemes: Sequence[str] = DEFAULT_SCHE
 
 
 def run_compare(
-    *, scenario: str | Path | Scenario, seeds: int = 1, out: Path, fidelity: str = "design",
+    *, scenario: str | Path | Scenario, seeds: int = DEFAULT_COMPARE_SEEDS, out: Path, fidelity: str = "design",
     vehicle: str | Path | Vehicle = "twist-tilt-quad", schemes: Sequence[str] = DEFAULT_SCHEMES,
     progress: bool | tqdm | None = None, charge: ChargeSection | str | None = None,
     metrics_fn: Callable[[RunResult], dict] = metrics_document, physics_hz: int | None = None,
@@ -194,9 +203,9 @@ def run_compare(
     if unknown:
         raise InputError(f"gains given for scheme {unknown[0]!r}, which this comparison does not fly ({list(schemes)})")
     high_level = {s: gains_for(s, gains.get(s), flag=f"gains for {s}") for s in schemes}
-    gains_note = {s: gains[s].describe() if s in gains else "default preset" for s in schemes}
-    RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
     out_dir = Path(out)
+    gains_note = {s: _describe(gains[s], out_dir) if s in gains else "default preset" for s in schemes}
+    RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
     bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes, allocators=allocators),
                            desc=f"compare {scen.name}")
     bench = scen.kind == "single-arm"
@@ -236,7 +245,7 @@ def run_compare(
     else:
         own = (", each at its own tuned gains" if set(gains) == set(schemes)
                else ", tuned gains for " + ", ".join(sorted(gains)))
-    details = {"fidelity": fidelity, "vehicle": veh.name, "scenario file": scen.source,
+    details = {"fidelity": fidelity, "vehicle": veh.name, "scenario file": relative_path(scen.source, out_dir),
                "simulated": f"{scen.duration_s:g} s per run"}
     if not bench:
         details |= {f"gains ({s})": gains_note[s] for s in schemes}
@@ -253,6 +262,14 @@ def run_compare(
     write_atomic(out_dir / "compare.json", json.dumps(summary, indent=2) + "\n")
     return CompareOutcome(out_dir=out_dir, html_path=html_path, md_path=md_path, scenario=scen.name,
                           description=scen.description, metrics=metrics, run_dirs=run_dirs, wall_s=wall)
+
+
+def _describe(gain_file: GainFile, out_dir: Path) -> str:
+    """Return :meth:`GainFile.describe` with its file named relative to the report (no absolute local path)."""
+    text = gain_file.describe()
+    if gain_file.path != "<memory>":
+        text = text.replace(f"({gain_file.path})", f"({relative_path(gain_file.path, out_dir)})")
+    return text
 
 
 def _fly_one(veh: Vehicle, scen: Scenario, config: RunConfig, run_dir: Path, *, label: str, bench: bool,
@@ -377,6 +394,7 @@ def run_experiments(
         diff = ("n/a (one scheme)" if len(r.metrics) < 2 else "n/a (1 seed)" if seeds < 2
                 else f"{yes} of {decided} metrics")
         entries.append({"name": key, "description": r.description, "runs": runs, "differences": diff,
+                        "headline": headline_numbers(r.metrics),
                         "html": f"{folders[key]}/{r.html_path.name}", "md": f"{folders[key]}/{r.md_path.name}"})
     details = {"fidelity": fidelity, "seeds": str(seeds), "schemes": ", ".join(schemes), "vehicle": veh.name}
     if skipped:
