@@ -120,8 +120,8 @@ def actuator_figure(frame: pd.DataFrame, title: str = ""):
     Joints: the actual value is solid and thick (:data:`ACTUAL`), the command thin, dashed, red and on top
     (:data:`COMMAND`). Rotor speeds, whose commands carry the feedback noise: the command thin and red under the
     actual value (:data:`NOISY_COMMAND`, :data:`NOISY_ACTUAL`). The ω rows share one y-range, that of the flight
-    from lift-off on (:func:`flight_limits`): the spin-up from rest before it is shaded and runs off the bottom of the axis, so
-    that differences of a few rad/s between the arms (the 6-input scheme yaws with them) stay readable."""
+    from lift-off on (:func:`flight_limits`): the spin-up from rest before it is shaded and runs off the bottom of
+    the axis, so that differences of a few rad/s between the arms (the 6-input scheme yaws with them) stay readable."""
     schema = LogSchema.from_columns(frame.columns)
     arms = schema.arms
     joints = schema.joints(1)  # every arm has the vehicle's joints, in its order
