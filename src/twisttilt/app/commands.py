@@ -264,4 +264,5 @@ def sysid_fit_summary(outcome) -> str:
     lines += [f"skipped: {s}" for s in outcome.skipped]
     lines.append(f"wrote {outcome.vehicle_path}")
     lines += [f"wrote {p}" for p in outcome.report_paths]
+    lines += [f"wrote {p}" for p in outcome.plot_paths]
     return "\n".join(lines)

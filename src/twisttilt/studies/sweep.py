@@ -52,6 +52,7 @@ from twisttilt.studies.engine import METRIC_COLUMNS, dask_client, flight_row, ru
 from twisttilt.studies.store import STORE_FILE, RunStore, interrupted
 from twisttilt.vehicle import Vehicle, load_vehicle
 from twisttilt.vehicle.variations import (
+    PARAMETERS,
     Variation,
     check_variations,
     draw_variations,
@@ -282,16 +283,37 @@ def _fly_and_write(store: RunStore, task: SweepTask, *, scheduler: str | None, w
 # ---------------------------------------------------------------------------------------------- plots
 
 
+def ecdf_points(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (x, F) ``(n + 1,)`` of the empirical CDF of the finite ``values`` as a post-step curve that starts at
+    F = 0 at the smallest value (empty arrays for no finite value)."""
+    v = np.sort(np.asarray(values, dtype=float)[np.isfinite(values)])
+    if not len(v):
+        return v, v
+    return np.concatenate([[v[0]], v]), np.arange(len(v) + 1) / len(v)
+
+
 def _ecdf(ax, values: np.ndarray, label: str) -> None:
-    v = np.sort(values[np.isfinite(values)])
-    if len(v):
-        ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=label)
+    x, f = ecdf_points(values)
+    if len(x):
+        ax.step(x, f, where="post", label=label)
+
+
+def variation_axis(v: Variation) -> tuple[float, float, str]:
+    """Return (offset, scale, label) that show a sweep column in the unit of its ``--vary`` spec: ``(x − offset) ·
+    scale``; a factor as % off nominal, an absolute offset in the spec's unit (``com_x=±5mm`` → mm, not m)."""
+    if v.relative:
+        return 1.0, 100.0, f"{v.name}: change from nominal (%)  [{v.spec}]"
+    units = PARAMETERS[v.name].units
+    unit = next((u for u in sorted(units, key=len, reverse=True) if v.spec.rstrip().endswith(u)),
+                PARAMETERS[v.name].si_unit)
+    return 0.0, 1.0 / units.get(unit, 1.0), f"{v.name} offset ({unit})  [{v.spec}]"
 
 
 def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_dir: Path, *,
                      title: str = "") -> tuple[Path, ...]:
     """Write ``metrics.png``, ``ecdf.png`` and ``scatter.png`` of a sweep table into ``out_dir``; return them."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from twisttilt.analysis.plots import save_figure
 
@@ -307,6 +329,7 @@ def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_d
         ax.hist(v[np.isfinite(v)], bins=min(30, max(5, len(v) // 5)), color="C0", alpha=0.8)
         ax.set_xlabel(f"RMS {name} error ({shown})")
         ax.set_ylabel("runs")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # a count of runs: no fractional ticks
     fig.suptitle(f"{title}: RMS tracking error per DOF ({status})")
     paths = [out_dir / "metrics.png"]
     save_figure(fig, paths[0])
@@ -334,13 +357,14 @@ def save_sweep_plots(table: pd.DataFrame, variations: Sequence[Variation], out_d
                 ax.text(0.5, 0.5, "no --vary parameter", ha="center", va="center", transform=ax.transAxes)
                 continue
             v = variations[j]
-            ax.scatter(ok[v.column], ok[col], s=10, color="C0", label="completed")
+            off, scale, xlabel = variation_axis(v)
+            ax.scatter((ok[v.column] - off) * scale, ok[col], s=10, color="C0", label="completed")
             if len(failed):
                 top = np.nanmax(ok[col]) if len(ok) else 1.0
-                ax.scatter(failed[v.column], np.full(len(failed), top), marker="x", color="C3",
+                ax.scatter((failed[v.column] - off) * scale, np.full(len(failed), top), marker="x", color="C3",
                            label="failed (drawn at the top)")
                 ax.legend(fontsize=7)
-            ax.set_xlabel(f"{v.column}  ({v.spec})")
+            ax.set_xlabel(xlabel)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
     fig.suptitle(f"{title}: metrics against the varied parameters")

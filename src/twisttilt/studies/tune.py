@@ -389,6 +389,7 @@ def save_history(table: pd.DataFrame, path: Path, *, title: str = "", baseline: 
     """Write the optimisation history (objective per trial, best so far, trial 0 = ``baseline``) to ``path``;
     return it."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from twisttilt.analysis.plots import save_figure
 
@@ -411,6 +412,7 @@ def save_history(table: pd.DataFrame, path: Path, *, title: str = "", baseline: 
     ax.step(n, np.minimum.accumulate(v), where="post", color="C1", label="best so far")
     ax.axhline(base, color="k", ls="--", lw=1, label=f"{baseline} ({base:.3g})")
     ax.set_xlabel("trial")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # trials are numbered: no fractional ticks
     ax.set_ylabel("cost: RMS position (cm) + RMS attitude (°)")
     if len(good):
         ax.set_ylim(0.9 * good.min(), top * 1.02)

@@ -37,6 +37,7 @@ class FitOutcome:
     skipped: tuple[str, ...]
     truth: dict[str, float] | None
     report_paths: tuple[Path, ...]
+    plot_paths: tuple[Path, ...] = ()  # the fit figures beside the vehicle file (sysid.fit_plots)
 
 
 def _lookup(doc: dict, name: str) -> float | None:
@@ -72,13 +73,16 @@ def fit_bench(
     report_dir: str | Path | None = None,
     friction: bool = True,
     validation: bool = True,
+    plots: bool = True,
 ) -> FitOutcome:
     """Fit every bench file in ``bench_dir``, write the fitted vehicle to ``out``; return the outcome.
 
     With ``report_dir``: ``sysid.json`` (every parameter with stderr, fit quality, provenance and, when
     ``truth.toml`` is present, its error; the PWM→speed map and the spin-up/spin-down time constants per
     supply voltage) and ``sysid.md``, then the single-arm validation report of
-    :func:`twisttilt.sysid.validation.write_validation_report`.
+    :func:`twisttilt.sysid.validation.write_validation_report`. With ``plots``, the figure of every fit (its bench
+    data with the fitted model, :func:`twisttilt.sysid.fit_plots.write_fit_plots`) is written beside ``out`` as
+    ``<out stem>-fit-<name>.png``.
     """
     bench_dir = Path(bench_dir)
     if not bench_dir.is_dir():
@@ -140,6 +144,12 @@ def fit_bench(
     truth = truth_of(bench_dir, [p.name for p in params])  # before writing: a broken truth.toml leaves nothing
     vehicle = write_fitted_vehicle(base_path, params, out, name=f"{base_vehicle.name}-fitted")
 
+    plot_paths: tuple[Path, ...] = ()
+    if plots:
+        from twisttilt.sysid.fit_plots import write_fit_plots
+
+        plot_paths = write_fit_plots(bench_dir, params, vehicle=vehicle, esc=esc, out_dir=out.parent, stem=out.stem)
+
     reports: list[Path] = []
     if report_dir is not None:
         report_dir = Path(report_dir)
@@ -166,6 +176,7 @@ def fit_bench(
         skipped=tuple(skipped),
         truth=truth,
         report_paths=tuple(reports),
+        plot_paths=plot_paths,
     )
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import base64
 import functools
-import html
 import io
 import json
 import math
@@ -193,7 +192,9 @@ def validation_errors(vehicle: Vehicle, bench_dir: Path) -> dict[str, dict]:
 
 
 def validation_figure(runs: dict[str, dict], title: str):
-    """Return a figure: per run a column with α and β (reference dashed, bench, simulation) and the error (deg)."""
+    """Return a figure: per run a column with α and β and the error sim − bench (deg). The bench data are drawn thick
+    and light, the simulation thin, dashed and on top, the reference dotted black: all three stay visible where
+    they agree."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -208,14 +209,17 @@ def validation_figure(runs: dict[str, dict], title: str):
         t = r["time_s"]
         for i, j in enumerate(JOINTS):
             ax = axes[i, c]
-            ax.plot(t, np.degrees(r[f"{j}_ref_rad"]), "k--", lw=1.0, label="reference")
-            ax.plot(t, np.degrees(r[f"{j}_bench_rad"]), lw=1.6, color="tab:orange", label="bench")
-            ax.plot(t, np.degrees(r[f"{j}_sim_rad"]), lw=1.0, color="tab:blue", label="simulation (fitted)")
+            ax.plot(t, np.degrees(r[f"{j}_ref_rad"]), color="k", ls=":", lw=1.0, zorder=4, label="reference")
+            ax.plot(t, np.degrees(r[f"{j}_bench_rad"]), lw=3.2, color="tab:orange", alpha=0.7, zorder=2,
+                    label="bench")
+            ax.plot(t, np.degrees(r[f"{j}_sim_rad"]), lw=1.1, ls="--", color="tab:blue", zorder=3,
+                    label="simulation (fitted)")
             ax.set_ylabel(f"{j} (deg)")
             ax.grid(alpha=0.3)
         ax = axes[-1, c]
-        for j in JOINTS:
-            ax.plot(t, np.degrees(r[f"{j}_sim_rad"] - r[f"{j}_bench_rad"]), lw=0.9, label=f"{j}")
+        for k, j in enumerate(JOINTS):  # the first joint thick below, the next ones thin and translucent on top
+            ax.plot(t, np.degrees(r[f"{j}_sim_rad"] - r[f"{j}_bench_rad"]), lw=1.6 if k == 0 else 0.7,
+                    alpha=1.0 if k == 0 else 0.75, zorder=2 + k, label=f"{j}")
         ax.set_ylabel("sim − bench (deg)")
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
@@ -236,7 +240,7 @@ def write_validation_report(fitted_vehicle: Vehicle, bench_dir: Path, out_dir: P
     """
     import matplotlib.pyplot as plt
 
-    from twisttilt.analysis.report import html_page
+    from twisttilt.analysis.report import relative_path, render
 
     runs = validation_errors(fitted_vehicle, bench_dir)
     out_dir = Path(out_dir)
@@ -245,7 +249,7 @@ def write_validation_report(fitted_vehicle: Vehicle, bench_dir: Path, out_dir: P
     resolution = {j: 2 * math.pi / motors[j].encoder_counts_per_rev for j in JOINTS}
     doc = {
         "vehicle": fitted_vehicle.name,
-        "bench_dir": str(bench_dir),
+        "bench_dir": relative_path(bench_dir, out_dir),
         "encoder_resolution_rad": resolution,
         "runs": {
             label: {
@@ -273,33 +277,17 @@ def write_validation_report(fitted_vehicle: Vehicle, bench_dir: Path, out_dir: P
     png = buf.getvalue()
     write_atomic(out_dir / "validation.png", png)
 
-    rows = []
-    for r in doc["runs"].values():
-        for j, e in r["errors"].items():
-            rows.append(
-                f"<tr><td>{html.escape(r['file'])}</td><td>{100 * r['propeller_speed_fraction']:.0f} %</td>"
-                f"<td>{html.escape(j)}</td><td>{e['rms_error_deg']:.3f}</td><td>{e['max_error_deg']:.3f}</td>"
-                f"<td>{e['rms_error_rad'] / resolution[j]:.2f}</td></tr>"
-            )
+    rows = [
+        {"file": r["file"], "propeller": f"{100 * r['propeller_speed_fraction']:.0f} %", "joint": j,
+         "rms_deg": f"{e['rms_error_deg']:.3f}", "max_deg": f"{e['max_error_deg']:.3f}",
+         "rms_counts": f"{e['rms_error_rad'] / resolution[j]:.2f}"}
+        for r in doc["runs"].values() for j, e in r["errors"].items()
+    ]
     uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
-    body = "\n".join(
-        [
-            f"<h1>{html.escape(title)}</h1>",
-            f"<p>Bench data: <code>{html.escape(str(bench_dir))}</code>. Each run is simulated on the multibody "
-            "single-arm bench with the fitted vehicle, with the bench file's references and propeller speed "
-            "(dissertation section 4.3.3, Figs. 4.8 and 4.9), and compared with the encoder readings.</p>",
-            '<table id="errors"><thead><tr><th>file</th><th>propeller</th><th>joint</th><th>RMS error (deg)</th>'
-            "<th>max error (deg)</th><th>RMS error (encoder counts)</th></tr></thead><tbody>",
-            *rows,
-            "</tbody></table>",
-            f'<figure><img src="{uri}" alt="simulation overlaid on bench data" data-file="validation.png"/>'
-            "<figcaption>Reference dashed, bench data and simulation with the fitted vehicle; bottom row: "
-            'simulation − bench (<a href="validation.png">validation.png</a>, errors in '
-            '<a href="validation.json">validation.json</a>)</figcaption></figure>',
-        ]
-    )
+    page = render("validation.html.j2", title=title, bench_dir=relative_path(bench_dir, out_dir), rows=rows,
+                  uri=uri)
     path = out_dir / "validation.html"
-    write_atomic(path, html_page(title, body))
+    write_atomic(path, page)
     return path
 
 
