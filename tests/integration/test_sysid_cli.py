@@ -125,3 +125,33 @@ def test_bad_bench_file_is_reported_with_file_line_column(tmp_path, capsys, roun
     err = capsys.readouterr().err
     assert f"{bench / 'thrust.csv'}, line 8, column 'scale'" in err, err
     assert not (tmp_path / "v.toml").exists()
+
+
+def test_fit_writes_a_figure_of_every_fit_beside_the_vehicle(round_trip):
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    from twisttilt.sysid import fit_plots
+    from twisttilt.sysid.formats import THRUST
+
+    bench, out, _, printed = round_trip
+    names = ("thrust", "drag", "gearmotor", "inductance", "encoder", "esc-steps", "esc-map")
+    for name in names:
+        path = out.parent / f"{out.stem}-fit-{name}.png"
+        assert mpimg.imread(path).shape[0] > 200, path
+        assert f"wrote {path}" in printed
+    # thrust vs ω²: the data points and the fit line, whose slope is the fitted C_p
+    from twisttilt.sysid.pipeline import fit_bench
+
+    outcome = fit_bench(bench, out=out.parent / "again.toml", friction=False, validation=False, plots=False)
+    c_p = next(p for p in outcome.parameters if p.name.endswith("thrust_coefficient_N_s2"))
+    fig = fit_plots.thrust_figure(THRUST.files(bench)[0], c_p)
+    ax = fig.axes[0]
+    x, y = ax.lines[0].get_xdata(), ax.lines[0].get_ydata()
+    assert np.allclose(np.diff(y) / np.diff(x), c_p.value)
+    assert len(ax.collections[0].get_offsets()) == len(THRUST.read(THRUST.files(bench)[0]).columns["omega"])
+    # the ESC steps: the model is simulated over each file's duty and follows the measured speed
+    recs = fit_plots.esc_records_simulated(sorted(bench.glob("esc_*.csv")), outcome.vehicle, outcome.esc)
+    assert len(recs) == 3
+    for rec, model in recs:
+        assert np.median(np.abs(model - rec.omega_rad_s)) < 10.0  # rad/s, on speeds up to ~500
