@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean
+.PHONY: demo test test-fast lint bench clean browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +18,17 @@ demo: $(STAMP)
 	$(BIN)/twisttilt fly --out runs/demo --overwrite
 	$(BIN)/twisttilt compare --scenario composite-40s --out runs/demo-compare
 
-test: $(STAMP)
+# The slow tier opens a report in headless Chromium (tests/integration/test_report_browser.py): install the Debian
+# package where we may (root, or sudo without a password); otherwise carry on, and that test skips saying why.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) || echo "browser: apt-get could not install chromium; the browser test will skip"; \
+	  elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null && command -v apt-get >/dev/null 2>&1; then \
+	    (sudo -n apt-get update -qq && sudo -n apt-get install -y -qq chromium >/dev/null) || echo "browser: apt-get could not install chromium; the browser test will skip"; \
+	  else echo "browser: no chromium and no way to install it here (Debian: apt-get install chromium); the browser test will skip"; fi; }
+
+test: $(STAMP) browser
 	$(BIN)/ruff check src tests bench examples
 	$(BIN)/python -m pytest
 
