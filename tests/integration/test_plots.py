@@ -250,3 +250,21 @@ def test_validation_shows_the_bench_trace_beside_the_simulation():
     assert near(img, pixel(fig, ax, 1.15, 0.0), BLUE, radius=2)
     both = pixel(fig, ax, 3.0, 30.0)  # where they agree: the dashed simulation on top of the thick bench trace
     assert near(img, both, bench_colour, radius=3) and near(img, both, BLUE, radius=3)
+
+
+def test_loop_figure_shows_both_of_two_coinciding_axes():
+    from twisttilt.analysis.loop_plots import loop_figure, open_loop_response
+    from twisttilt.control.margins import margins_table
+    from twisttilt.control.schemes import Scheme
+    from twisttilt.vehicle import load_vehicle
+
+    rows = tuple(r for r in margins_table(load_vehicle("twist-tilt-quad"), schemes=(Scheme.TWELVE_INPUT,))
+                 if r.axis in ("x", "y"))
+    fig = loop_figure(rows, "test")
+    mag = fig.axes[0]
+    w, L = open_loop_response(rows[0])
+    k = int(np.argmin(np.abs(w - 1.0)))  # 1 rad/s: x and y have the same |L| there
+    assert abs(np.abs(L[k]) - np.abs(open_loop_response(rows[1])[1][k])) < 1e-9 * np.abs(L[k])
+    img = png(fig)
+    at = pixel(fig, mag, float(w[k]), float(20 * np.log10(np.abs(L[k]))))
+    assert near(img, at, to_rgb("C0"), radius=3) and near(img, at, to_rgb("C1"), radius=3)

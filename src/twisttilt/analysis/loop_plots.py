@@ -11,6 +11,10 @@ from twisttilt.analysis.plots import save_figure
 from twisttilt.control.margins import AxisMargins, frequency_grid
 
 AXIS_COLOURS = {"x": "C0", "y": "C1", "z": "C2", "roll": "C3", "pitch": "C4", "yaw": "C5"}
+# x and y (roll and pitch) have the same loop on a symmetric vehicle: the first is drawn thick, the second thin and
+# dashed on top of it, so that both stay visible where they coincide.
+AXIS_STYLES = {"x": ("-", 2.8), "y": ("--", 1.1), "z": ("-", 1.5), "roll": ("-", 2.8), "pitch": ("--", 1.1),
+               "yaw": ("-", 1.5)}
 
 
 def open_loop_response(row: AxisMargins, *, n: int = 1500) -> tuple[np.ndarray, np.ndarray]:
@@ -23,7 +27,7 @@ def open_loop_response(row: AxisMargins, *, n: int = 1500) -> tuple[np.ndarray, 
 
 def loop_figure(rows: tuple[AxisMargins, ...], title: str = ""):
     """Return a figure: per scheme, |L| (dB) and ∠L (deg) against ω (rad/s) with each axis' crossover marked, and
-    the Nyquist plot near −1 (unit circle dashed)."""
+    the Nyquist plot near −1 (unit circle dashed); axes with the same loop stay apart by :data:`AXIS_STYLES`."""
     import matplotlib.pyplot as plt
 
     schemes = list(dict.fromkeys(str(r.scheme) for r in rows))
@@ -33,9 +37,10 @@ def loop_figure(rows: tuple[AxisMargins, ...], title: str = ""):
         for r in (r for r in rows if str(r.scheme) == scheme):
             w, L = open_loop_response(r)
             c = AXIS_COLOURS.get(r.axis, "k")
+            ls, lw = AXIS_STYLES.get(r.axis, ("-", 1.2))
             m = r.margins
             label = f"{r.axis}: PM {m.phase_margin_deg:.1f}°, σ {m.growth_rate_1_s:+.3f}/s"
-            mag_ax.semilogx(w, 20 * np.log10(np.abs(L)), color=c, lw=1.2, label=label)
+            mag_ax.semilogx(w, 20 * np.log10(np.abs(L)), color=c, ls=ls, lw=lw, label=label)
             phase = np.degrees(np.unwrap(np.angle(L)))
             # the branch that puts the phase near −180° at crossover (so a margin reads off the plot)
             if np.isfinite(m.crossover_rad_s):
@@ -43,8 +48,8 @@ def loop_figure(rows: tuple[AxisMargins, ...], title: str = ""):
                 phase = phase - 360.0 * np.round((p_c + 180.0 - m.phase_margin_deg) / 360.0)
                 mag_ax.axvline(m.crossover_rad_s, color=c, lw=0.6, ls=":")
                 ph_ax.axvline(m.crossover_rad_s, color=c, lw=0.6, ls=":")
-            ph_ax.semilogx(w, phase, color=c, lw=1.2)
-            ny_ax.plot(L.real, L.imag, color=c, lw=1.2)
+            ph_ax.semilogx(w, phase, color=c, ls=ls, lw=lw)
+            ny_ax.plot(L.real, L.imag, color=c, ls=ls, lw=lw)
             ny_ax.plot(L.real, -L.imag, color=c, lw=0.6, alpha=0.4)
         mag_ax.axhline(0, color="k", lw=0.8)
         ph_ax.axhline(-180, color="k", lw=0.8)
