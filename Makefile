@@ -16,7 +16,9 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/twisttilt fly --out runs/demo --overwrite
-	$(BIN)/twisttilt compare --scenario composite-40s --out runs/demo-compare
+	# compare flies 3 seeds per scheme by default (6 multibody runs, ~40 s of CPU); the demo flies 2, which still
+	# gives each cell a mean ± std and each Δ its spread verdict, in about two thirds of the time
+	$(BIN)/twisttilt compare --scenario composite-40s --seeds 2 --out runs/demo-compare
 
 # The slow tier opens a report in headless Chromium (tests/integration/test_report_browser.py): install the Debian
 # package where we may (root, or sudo without a password); otherwise carry on, and that test skips saying why.
