@@ -488,3 +488,19 @@ def test_one_seed_leaves_the_verdict_out_and_the_header_names_no_absolute_path(t
 
     rel = Path(os.path.relpath(short_toml, outcome.out_dir)).as_posix()
     assert f"<dt>scenario file</dt><dd>{rel}</dd>" in outcome.html_path.read_text()
+
+
+def test_every_block_a_flight_writes_has_its_units_in_the_metric_metadata(two_seed_compare):
+    from twisttilt.analysis.metrics import CONFIG_BLOCKS, KEY_UNITS, METRIC_BLOCKS
+    from twisttilt.analysis.report import block_paths
+
+    outcome, _ = two_seed_compare
+    paths = block_paths(outcome.metrics)
+    assert paths
+    for path in paths:
+        assert path[-1] in METRIC_BLOCKS or path[-1] in CONFIG_BLOCKS or path[0] in CONFIG_BLOCKS, path
+        run = outcome.metrics["12-input"][0]
+        block = run
+        for part in path:
+            block = block[part] if isinstance(block, dict) else next(p for p in block if p["name"] == part)
+        assert set(block) <= set(KEY_UNITS) | {"relative", "floor_m", "floor_deg", "min_dwell_s"}, (path, block)

@@ -51,7 +51,8 @@ if TYPE_CHECKING:
 
 DEFAULT_SCHEMES = ("12-input", "6-input")
 DEFAULT_COMPARE_SEEDS = 3
-"""Seeds ``compare`` flies per scheme by default: enough for a mean ± std and a Δ-against-spread verdict."""
+"""Seeds the ``compare`` command flies per scheme by default: enough for a mean ± std and a Δ-against-spread verdict
+(the library's :func:`run_compare` flies what it is given, one seed by default)."""
 BENCH_LABEL = "bench"
 COMPARE_FILES = ("report.html", "report.md", "tracking.png", "compare.json")
 RUN_FILES = ("log.parquet", "metrics.json", "run.json")
@@ -167,7 +168,7 @@ def runs_in(scen: Scenario, *, seeds: int, schemes: Sequence[str] = DEFAULT_SCHE
 
 
 def run_compare(
-    *, scenario: str | Path | Scenario, seeds: int = DEFAULT_COMPARE_SEEDS, out: Path, fidelity: str = "design",
+    *, scenario: str | Path | Scenario, seeds: int = 1, out: Path, fidelity: str = "design",
     vehicle: str | Path | Vehicle = "twist-tilt-quad", schemes: Sequence[str] = DEFAULT_SCHEMES,
     progress: bool | tqdm | None = None, charge: ChargeSection | str | None = None,
     metrics_fn: Callable[[RunResult], dict] = metrics_document, physics_hz: int | None = None,
