@@ -47,8 +47,8 @@ window.addEventListener('load', function () {
   }
   var imgs = Array.prototype.slice.call(document.images);
   var details = Array.prototype.slice.call(document.querySelectorAll('details'));
-  var out = {boxes: boxes.length, empty_boxes: boxes.filter(function (r) { return r.width <= 0 || r.height <= 0; }).length,
-             overlaps: overlaps,
+  var empty = boxes.filter(function (r) { return r.width <= 0 || r.height <= 0; }).length;
+  var out = {boxes: boxes.length, empty_boxes: empty, overlaps: overlaps,
              images: imgs.map(function (im) { return [im.getAttribute('data-file'), im.naturalWidth]; }),
              details: details.length, details_open: details.filter(function (d) { return d.open; }).length,
              page_height: document.documentElement.scrollHeight};
