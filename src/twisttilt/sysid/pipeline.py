@@ -40,6 +40,7 @@ class FitOutcome:
     skipped: tuple[str, ...]
     truth: dict[str, float] | None
     report_paths: tuple[Path, ...]
+    plot_paths: tuple[Path, ...] = ()  # the fit figures beside the vehicle file (sysid.fit_plots)
 
 
 def _lookup(doc: dict, name: str) -> float | None:
@@ -76,14 +77,17 @@ def fit_bench(
     friction: bool = True,
     validation: bool = True,
     progress: bool = False,
+    plots: bool = True,
 ) -> FitOutcome:
     """Fit every bench file in ``bench_dir``, write the fitted vehicle to ``out``; return the outcome.
 
     With ``report_dir``: ``sysid.json`` (every parameter with stderr, fit quality, provenance and, when
     ``truth.toml`` is present, its error; the PWM→speed map and the spin-up/spin-down time constants per
     supply voltage) and ``sysid.md``, then the single-arm validation report of
-    :func:`twisttilt.sysid.validation.write_validation_report`. ``progress`` draws a bar of the fitting steps on
-    stderr (:func:`~twisttilt.studies.engine.progress_bar`).
+    :func:`twisttilt.sysid.validation.write_validation_report`. With ``plots``, the figure of every fit (its bench
+    data with the fitted model, :func:`twisttilt.sysid.fit_plots.write_fit_plots`) is written beside ``out`` as
+    ``<out stem>-fit-<name>.png``. ``progress`` draws a bar of the fitting steps on stderr
+    (:func:`~twisttilt.studies.engine.progress_bar`).
     """
     from twisttilt.studies.engine import progress_bar
     from twisttilt.vehicle import load_vehicle
@@ -99,7 +103,7 @@ def fit_bench(
     with progress_bar(_STEPS, desc="sysid fit", unit="step", enabled=progress) as bar:
         return _fit_bench(bench_dir, out=out, text=text, base_path=base_path, targets=targets,
                           base_vehicle=base_vehicle, report_dir=report_dir, friction=friction, validation=validation,
-                          step=lambda name: (bar.set_postfix_str(name), bar.update(1)))
+                          plots=plots, step=lambda name: (bar.set_postfix_str(name), bar.update(1)))
 
 
 _STEPS = 9
@@ -108,7 +112,7 @@ and the validation report."""
 
 
 def _fit_bench(bench_dir: Path, *, out, text: str, base_path: Path, targets: SysidTargets, base_vehicle: Vehicle,
-               report_dir, friction: bool, validation: bool, step) -> FitOutcome:
+               report_dir, friction: bool, validation: bool, plots: bool, step) -> FitOutcome:
     """:func:`fit_bench`'s work on a checked folder and base vehicle; ``step(name)`` is called after each of the
     :data:`_STEPS` steps."""
     params: list[FittedParameter] = []
@@ -187,6 +191,12 @@ def _fit_bench(bench_dir: Path, *, out, text: str, base_path: Path, targets: Sys
     vehicle = write_fitted_vehicle(base_path, params, out, name=f"{base_vehicle.name}-fitted")
     step("vehicle file")
 
+    plot_paths: tuple[Path, ...] = ()
+    if plots:
+        from twisttilt.sysid.fit_plots import write_fit_plots
+
+        plot_paths = write_fit_plots(bench_dir, params, vehicle=vehicle, esc=esc, out_dir=out.parent, stem=out.stem)
+
     reports: list[Path] = []
     if report_dir is not None:
         report_dir = Path(report_dir)
@@ -214,6 +224,7 @@ def _fit_bench(bench_dir: Path, *, out, text: str, base_path: Path, targets: Sys
         skipped=tuple(skipped),
         truth=truth,
         report_paths=tuple(reports),
+        plot_paths=plot_paths,
     )
 
 
