@@ -141,7 +141,8 @@ def test_fit_writes_a_figure_of_every_fit_beside_the_vehicle(round_trip):
     from twisttilt.sysid.formats import THRUST
 
     bench, out, _, printed = round_trip
-    names = ("thrust", "drag", "gearmotor", "inductance", "encoder", "esc-steps", "esc-map")
+    names = ("thrust", "drag", *(f"{kind}-{joint}" for kind in ("gearmotor", "inductance", "encoder")
+                                 for joint in ("alpha", "beta")), "esc-steps", "esc-map")  # a figure per joint motor
     for name in names:
         path = out.parent / f"{out.stem}-fit-{name}.png"
         assert mpimg.imread(path).shape[0] > 200, path

@@ -226,14 +226,28 @@ def write_fit_plots(bench_dir: str | Path, params: Sequence[FittedParameter], *,
     for name, fmt, suffix, figure in (
         ("thrust", THRUST, "thrust_coefficient_N_s2", thrust_figure),
         ("drag", DRAG, "drag_coefficient_N_m_s2", drag_figure),
-        ("gearmotor", GEARMOTOR, "torque_constant_N_m_A", gearmotor_figure),
-        ("inductance", INDUCTANCE, "inductance_H", inductance_figure),
-        ("encoder", ENCODER, "encoder_counts_per_rev", encoder_figure),
     ):
         p = _param(params, suffix)
         files = fmt.files(bench_dir)
         if p is not None and files:
             put(name, figure(files[0], p))
+    # The gearmotor experiments once per joint motor (α and β are two motors): <stem>-fit-gearmotor-alpha.png …,
+    # or <stem>-fit-gearmotor.png where the joints share one.
+    motors: dict[str, list[str]] = {}
+    for joint in vehicle.arms[0].joints:
+        if joint.motor is not None:
+            motors.setdefault(joint.motor.name, []).append(joint.name)
+    by_name = {q.name: q for q in params}
+    for name, fmt, suffix, figure in (
+        ("gearmotor", GEARMOTOR, "torque_constant_N_m_A", gearmotor_figure),
+        ("inductance", INDUCTANCE, "inductance_H", inductance_figure),
+        ("encoder", ENCODER, "encoder_counts_per_rev", encoder_figure),
+    ):
+        for motor, joints in motors.items():
+            p = by_name.get(f"motors.{motor}.{suffix}")
+            path, _ = fmt.motor_file(bench_dir, tuple(joints))
+            if p is not None and path is not None:
+                put(name if len(motors) == 1 else f"{name}-{'-'.join(joints)}", figure(path, p))
     esc_files = ESC.files(bench_dir)
     if esc is not None and esc_files:
         put("esc-steps", esc_steps_figure(esc_records_simulated(esc_files, vehicle, esc)))
