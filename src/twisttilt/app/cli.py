@@ -212,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing: a file (chmod 600) with the 32-byte key as 64 hex digits; unsigned or "
                           "badly signed messages are refused and counted")
+    run.add_argument("--failsafes", default=None, metavar="NAME|FILE",
+                     help="the MAVLink endpoint's failsafe bounds: lab (the enclosure; default), open-sim (the "
+                          "simulator's open scenarios) or a .toml file")
     run.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
     run.add_argument("--priority", type=_positive_int, default=None, metavar="N",
                      help="run under SCHED_FIFO at priority N (1-99; needs CAP_SYS_NICE): ms less jitter under load")
@@ -221,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     simv.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     simv.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     simv.add_argument("--seed", type=_non_negative_int, default=0, help="the sensor noise stream")
-    simv.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this host only)")
+    simv.add_argument("--bind", "--host", dest="host", default="127.0.0.1", metavar="ADDR",
+                      help="address to listen on (default 127.0.0.1: this host only; another warns)")
     simv.add_argument("--port", type=_non_negative_int, default=14600, help="UDP port (0: any free one)")
     simv.add_argument("--stats", type=Path, default=None, metavar="FILE", help="write its statistics (JSON) here")
     simv.add_argument("--priority", type=_positive_int, default=None, metavar="N",
@@ -369,7 +373,8 @@ def _run(args: argparse.Namespace, command: str) -> int:
         ro = run_command(scenario=args.scenario, controller=args.controller, fidelity=args.fidelity,
                          vehicle=args.vehicle, seed=args.seed, out=out, gains=args.gains, duration_s=args.duration,
                          link=args.link, priority=args.priority, mavlink=args.mavlink,
-                         announce=lambda line: print(line, flush=True), signing_key=args.signing_key)
+                         announce=lambda line: print(line, flush=True), signing_key=args.signing_key,
+                         failsafes=args.failsafes, warn=lambda line: print(line, file=sys.stderr, flush=True))
         m, t = ro.metrics, ro.flight.timing
         status = "stopped by a signal" if ro.flight.stopped else "completed" if m["completed"] else (
             f"FAILED: {m['failure']}")
@@ -389,7 +394,8 @@ def _run(args: argparse.Namespace, command: str) -> int:
         st = sim_vehicle_command(scenario=args.scenario, fidelity=args.fidelity, vehicle=args.vehicle, seed=args.seed,
                                  host=args.host, port=args.port, stats_out=args.stats,
                                  announce=lambda line: print(line, flush=True), priority=args.priority,
-                                 duration_s=args.duration, pose_outages=args.pose_outage)
+                                 duration_s=args.duration, pose_outages=args.pose_outage,
+                                 warn=lambda line: print(line, file=sys.stderr, flush=True))
         if not st.get("served"):
             print("no runtime said HELLO", file=sys.stderr)
             return EXIT_RUN_FAILED

@@ -69,7 +69,7 @@ def run_command(
     duration_s: float | None = None,
     link: str | None = None, paced: bool = True, stop: threading.Event | None = None,
     link_timeout_s: float = 5.0, priority: int | None = None, mavlink: str | None = None, announce=None,
-    signing_key: Path | None = None,
+    signing_key: Path | None = None, failsafes: str | Path | None = None, warn=None,
 ) -> RunOutcome:
     """Fly ``scenario`` in real time and write :data:`REALTIME_OUTPUT_FILES` to ``out``.
 
@@ -77,9 +77,10 @@ def run_command(
     ``fidelity`` in this process. ``mavlink``: ``HOST:PORT`` to serve the MAVLink endpoint on
     (:mod:`twisttilt.link.mavlink`); the reference then comes from it (arm, take-off, offboard set-points, land)
     and the scenario is only the world (start pose, platform, enclosure); ``duration_s`` bounds the run (default
-    300 s). ``stop`` (default: a new event set by SIGINT/SIGTERM) ends the run early; the
-    rows flown are written all the same. Bad input raises :class:`~twisttilt.errors.InputError` before anything
-    is written.
+    300 s); ``failsafes``: the endpoint's failsafe file (:mod:`twisttilt.link.failsafes`, default ``lab``).
+    ``warn`` gets a warning line when the endpoint listens beyond this host. ``stop`` (default: a new event set by
+    SIGINT/SIGTERM) ends the run early; the rows flown are written all the same. Bad input raises
+    :class:`~twisttilt.errors.InputError` before anything is written.
     """
     veh = load_vehicle(vehicle)
     scen = load_scenario(scenario)
@@ -94,6 +95,13 @@ def run_command(
                          f"{scen.name!r}")
     if signing_key is not None and mavlink is None:
         raise InputError("--signing-key signs the MAVLink endpoint: give --mavlink HOST:PORT too")
+    if failsafes is not None and mavlink is None:
+        raise InputError("--failsafes sets the MAVLink endpoint's failsafes: give --mavlink HOST:PORT too")
+    safety = None
+    if mavlink is not None:
+        from twisttilt.link.failsafes import DEFAULT_FAILSAFES, read_failsafes
+
+        safety = read_failsafes(failsafes if failsafes is not None else DEFAULT_FAILSAFES)
     max_ticks = truncated(scen, duration_s, config.control_hz)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,13 +113,15 @@ def run_command(
 
         host, port = parse_endpoint(mavlink, option="--mavlink", bind=True)
         key = read_signing_key(signing_key) if signing_key is not None else None
+        if warn is not None and not is_loopback(host):
+            warn(beyond_loopback_warning("--mavlink", host, signed=key is not None))
         max_ticks = round((duration_s or 300.0) * config.control_hz) + 1
         try:
             mav = MavlinkEndpoint(veh, scheme=str(config.scheme), dt_s=config.rates.control_dt_s,
                                        gains=config.gains, home_W_m=np.array(scen.initial[:3], dtype=float),
                                        home_yaw_rad=float(scen.initial[5]), slew_m_s=float(scen.slew_rate[0]),
                                        slew_yaw_rad_s=float(scen.slew_rate[5]),
-                                  config=EndpointConfig(host=host, port=port, signing_key=key))
+                                  config=EndpointConfig(**safety.limits, host=host, port=port, signing_key=key))
         except OSError as e:
             raise InputError(f"--mavlink {mavlink}: cannot listen there ({e.strerror or e})") from None
         ref, controller_obj = mav.reference, mav.controller
@@ -184,9 +194,28 @@ def run_command(
                               "bad": st.bad, "acks": [list(a) for a in st.acks], "sent": st.sent,
                               "refused_setpoints": st.refused_setpoints, "refused_params": st.refused_params,
                               "events": [e.as_dict() for e in mav.events], "parameters": mav.params.values,
-                              "signing": mav.config.signing_key is not None, "refused": signing_counts(mav)}
+                              "signing": mav.config.signing_key is not None, "refused": signing_counts(mav),
+                              "failsafes": safety.as_dict()}
     write_atomic(out / "run.json", json.dumps(run_doc, indent=2) + "\n")
     return RunOutcome(out_dir=out, flight=flight, metrics=metrics, link_stats=stats, wall_s=wall)
+
+
+def is_loopback(host: str) -> bool:
+    """True when ``host`` (an address or a name) is a loopback address: only this machine can reach it."""
+    import ipaddress
+    import socket
+
+    try:
+        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):
+        return False
+
+
+def beyond_loopback_warning(option: str, host: str, *, signed: bool) -> str:
+    """Return the warning printed when ``option`` binds ``host``, which is not a loopback address."""
+    tail = ("" if signed else "; nothing authenticates them: fly the real vehicle with --signing-key on the MAVLink "
+            "endpoint and on a network only the lab reaches")
+    return (f"warning: {option} {host} is not a loopback address: hosts on the network can reach this port{tail}")
 
 
 def _outage(item: str) -> tuple[float, float]:
@@ -223,7 +252,7 @@ def _quantiles(a: np.ndarray) -> dict[str, float] | None:
 def sim_vehicle_command(*, scenario: str = "hover", fidelity: str = "multibody", vehicle: str = "twist-tilt-quad",
                         seed: int = 0, host: str = "127.0.0.1", port: int = 14600, stats_out: Path | None = None,
                         hello_timeout_s: float | None = 60.0, announce=print, priority: int | None = None,
-                        duration_s: float | None = None, pose_outages: str = "") -> dict:
+                        duration_s: float | None = None, pose_outages: str = "", warn=None) -> dict:
     """Serve one flight of ``scenario`` as a simulated vehicle on UDP ``host:port`` (:mod:`twisttilt.link.sim_vehicle`);
     ``announce`` gets the line ``listening on HOST:PORT`` once bound (port 0: a free one). Return (and with
     ``stats_out`` write) its statistics: late commands, command latency, its own timing."""
@@ -235,6 +264,8 @@ def sim_vehicle_command(*, scenario: str = "hover", fidelity: str = "multibody",
         raise InputError(f"sim-vehicle: scenario {scen.name!r} is a single-arm bench run; it serves flights")
     config = RunConfig(fidelity=fidelity, seed=seed)
     outages = [_outage(item) for item in pose_outages.split(",") if item]
+    if warn is not None and not is_loopback(host):
+        warn(beyond_loopback_warning("--bind", host, signed=False))
     try:
         sim = SimVehicle(veh, scen, config, SimVehicleConfig(host=host, port=port, hello_timeout_s=hello_timeout_s,
                                                              duration_s=duration_s, pose_outages=tuple(outages)))
