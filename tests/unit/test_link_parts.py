@@ -122,7 +122,8 @@ def test_the_offboard_client_sends_the_reference_in_ned_and_frd():
     mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     pos, att = setpoint_messages(mav, 1234, np.array([0.5, 0.5, 1.0]), np.radians([0.0, 0.0, 45.0]))
     assert (pos.x, pos.y, pos.z) == (0.5, -0.5, -1.0) and pos.yaw == pytest.approx(-np.pi / 4)
-    assert pos.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and pos.type_mask == POSITION_YAW_MASK == 0b100111111000  # no FORCE_SET (bit 9)
+    assert pos.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    assert pos.type_mask == POSITION_YAW_MASK == 0b100111111000  # position and yaw; no FORCE_SET (bit 9)
     np.testing.assert_allclose(att.q, [np.cos(np.pi / 8), 0.0, 0.0, -np.sin(np.pi / 8)], atol=1e-7)
     assert att.type_mask == ATTITUDE_MASK and att.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
     # through the wire and back as the endpoint reads it: the same W position and angles
