@@ -147,3 +147,38 @@ def test_a_silent_ground_station_lands_the_vehicle_and_a_flood_at_the_mavlink_po
     assert in_order(kinds, ("armed", "takeoff_complete", "link_lost_landing", "landed")), kinds
     assert doc["mavlink"]["bad"] > 1000 and doc["failure"] is None
     assert os.path.exists(out / "log.parquet")
+
+
+def test_a_flight_termination_stops_the_motors_within_two_ticks(tmp_path):
+    import pandas as pd
+
+    from twisttilt.link.mavlink import TERMINATION_TICKS
+
+    out = tmp_path / "run"
+    run = _popen("run", "--scenario", "hover", "--mavlink", "127.0.0.1:0", "--duration", "40", "--gains",
+                 "default", "--out", str(out))
+    try:
+        c = Client(_port(run, "mavlink endpoint on 127.0.0.1:"))
+        _takeoff(c, 0.15)
+        for _ in c.pump(1.0):
+            pass
+        assert c.command(A.MAV_CMD_DO_FLIGHTTERMINATION, 1) == A.MAV_RESULT_ACCEPTED
+        c.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED, 3,
+               "a disarmed HEARTBEAT after the termination")
+        c.wait_text("motors stopped")
+        for _ in c.pump(1.0):
+            pass
+    finally:
+        doc = _finish(run, out)
+    event = next(e for e in doc["mavlink"]["events"] if e["kind"] == "flight_termination")
+    frame = pd.read_parquet(out / "log.parquet")
+    omega_cmd = frame[[f"omega_cmd_rad_s_{i}" for i in range(1, 5)]].to_numpy()
+    t = frame["time_s"].to_numpy()
+    read = int(np.argmin(np.abs(t - event["t_s"])))  # the tick whose end read the command
+    assert (omega_cmd[read] > 100).all()  # still flying on that tick
+    # from the next tick on every rotor is commanded to 0: within TERMINATION_TICKS of the command's arrival
+    assert not omega_cmd[read + 1:].any() and TERMINATION_TICKS == 2
+    omega = frame[[f"omega_rad_s_{i}" for i in range(1, 5)]].to_numpy()
+    spun_down = t[read + 1:][np.all(omega[read + 1:] < 0.1 * omega[read], axis=1)]
+    print(f"rotors below 10 % {spun_down[0] - t[read]:.3f} s after the tick that read the termination")
+    assert frame["z_m"].iloc[-1] < 0.03  # fell onto the platform
