@@ -75,10 +75,10 @@ def test_att_pos_mocap_gives_velocity_and_rate_by_differences():
         msgs = []
         for t in (0.5, 0.5 + dt):
             p, _, R, _ = truth(t)
-            msgs.append(mav.att_pos_mocap_encode(int(round(t * 1e6)), list(q_ned_frd(R)), *ned_from_w(p)))
+            msgs.append(mav.att_pos_mocap_encode(round(t * 1e6), list(q_ned_frd(R)), *ned_from_w(p)))
         _send(s, src.address, msgs)
     m = src.poll()
-    p, v, R, w = truth(0.5 + dt)
+    p, _, R, w = truth(0.5 + dt)
     np.testing.assert_allclose(m.p_WB_m[0], p, atol=1e-6)
     np.testing.assert_allclose(m.R_WB[0], R, atol=1e-6)
     # a finite difference over 10 ms: the velocity's change over it is ~1e-4 m/s here, float32 positions 1e-5
