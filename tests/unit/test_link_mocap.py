@@ -115,3 +115,130 @@ def test_decode_pose_refuses_other_messages():
 
     with pytest.raises(PoseRefused, match="not a pose message"):
         decode_pose(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+
+
+# ------------------------------------------------------------------------------------------------ Crazyflie
+def test_the_crazyflie_quaternion_compression_round_trips_and_matches_known_words():
+    from twisttilt.link.crazyflie import quat_compress, quat_decompress
+
+    assert int(quat_compress(np.array([0.0, 0.0, 0.0, 1.0]))) == 3 << 30  # identity: w largest, the rest 0
+    h = np.sqrt(0.5)
+    assert int(quat_compress(np.array([h, 0.0, 0.0, h]))) == 511  # x largest (first of a tie), w = 1/√2 low
+    # −q is q: sent with the largest made positive (the zeros then carry sign bits, as the firmware's do)
+    np.testing.assert_array_equal(quat_decompress(quat_compress(np.array([0.0, 0.0, 0.0, -1.0]))), [0, 0, 0, 1])
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(500, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    back = quat_decompress(quat_compress(q))
+    sign = np.sign(np.sum(back * q, axis=1, keepdims=True))
+    assert np.abs(back - sign * q).max() < 3e-3  # 9 bits over 1/√2: 1.4e-3 per small component
+    np.testing.assert_array_equal(quat_decompress(quat_compress(q[3])), back[3])  # batch = single
+
+
+def _board_block(p_WB, v_WB, R_WB, w_B, mount_B):
+    """One board's log block as the firmware would fill it: its own point's pose, quantised (mm, mm/s, mrad/s)."""
+    from twisttilt.link.crazyflie import quat_compress
+    from twisttilt.rotations import mat2quat_wxyz
+
+    p = p_WB + R_WB @ mount_B
+    v = v_WB + R_WB @ np.cross(w_B, mount_B)
+    w, x, y, z = mat2quat_wxyz(R_WB)
+    out = {f"stateEstimateZ.{k}": round(1000 * val) for k, val in zip(("x", "y", "z"), p, strict=True)}
+    out |= {f"stateEstimateZ.{k}": round(1000 * val) for k, val in zip(("vx", "vy", "vz"), v, strict=True)}
+    out["stateEstimateZ.quat"] = int(quat_compress(np.array([x, y, z, w])))
+    out |= {"stateEstimateZ.rateRoll": round(1000 * w_B[0]), "stateEstimateZ.ratePitch": round(-1000 * w_B[1]),
+            "stateEstimateZ.rateYaw": round(1000 * w_B[2])}
+    return out
+
+
+class _FakeCflib:
+    """Stand-ins for cflib's objects: links that open, log blocks that record their variables and callbacks."""
+
+    def __init__(self):
+        self.blocks, self.events = [], []
+        fake = self
+
+        class crtp:
+            @staticmethod
+            def init_drivers():
+                fake.events.append("init")
+
+        class Crazyflie:
+            def __init__(self, rw_cache=None):
+                self.log = type("Log", (), {"add_config": lambda _self, block: fake.events.append("add")})()
+
+        class SyncCrazyflie:
+            def __init__(self, uri, cf=None):
+                self.uri, self.cf = uri, cf
+
+            def open_link(self):
+                fake.events.append(f"open {self.uri}")
+
+            def close_link(self):
+                fake.events.append(f"close {self.uri}")
+
+        class Caller:
+            def __init__(self):
+                self.callbacks = []
+
+            def add_callback(self, cb):
+                self.callbacks.append(cb)
+
+            def call(self, *args):
+                for cb in self.callbacks:
+                    cb(*args)
+
+        class LogConfig:
+            def __init__(self, name, period_in_ms):
+                self.name, self.period_in_ms, self.variables = name, period_in_ms, []
+                self.data_received_cb = Caller()
+                fake.blocks.append(self)
+
+            def add_variable(self, name, fetch_as):
+                self.variables.append((name, fetch_as))
+
+            def start(self):
+                fake.events.append(f"start {self.name}")
+
+            def stop(self):
+                fake.events.append(f"stop {self.name}")
+
+        self.crtp, self.Crazyflie, self.SyncCrazyflie, self.LogConfig = crtp, Crazyflie, SyncCrazyflie, LogConfig
+
+
+def test_the_crazyflie_bridge_fuses_two_boards_blocks_into_the_body_pose():
+    from twisttilt.link.crazyflie import LOG_VARIABLES, MAX_LOG_BLOCK_BYTES, BoardFusion, connect, log_block_bytes
+
+    assert log_block_bytes() == 22 <= MAX_LOG_BLOCK_BYTES
+    fusion = BoardFusion()
+    mounts = np.array(fusion.params.mount_B_m)
+    assert mounts.shape == (2, 3)
+    cf = _FakeCflib()
+    stop = connect(["radio://0/80/2M/E7E7E7E701", "radio://0/80/2M/E7E7E7E702"], fusion, cflib=cf)
+    assert [b.period_in_ms for b in cf.blocks] == [10, 10]  # 100 Hz
+    assert all(b.variables == list(LOG_VARIABLES) for b in cf.blocks)
+    assert fusion.measurement(0) is None  # no board has sent yet
+    errors = []
+    for k in range(50):  # a generated 100 Hz stream of the known motion, both boards
+        t = 0.01 * k
+        p, v, R, w = truth(t)
+        for i, block in enumerate(cf.blocks):
+            block.data_received_cb.call(int(t * 1000), _board_block(p, v, R, w, mounts[i]), block)
+        meas, stale = fusion.measurement(k)
+        assert stale == 0
+        errors.append((np.abs(meas.p_WB_m[0] - p).max(), np.abs(meas.v_WB_m_s[0] - v).max(),
+                       np.degrees(np.arccos(np.clip((np.trace(meas.R_WB[0].T @ R) - 1) / 2, -1, 1))),
+                       np.abs(meas.w_WB_B_rad_s[0] - w).max()))
+    worst = np.max(errors, axis=0)
+    # quantisation: 0.5 mm, 0.5 mm/s, 0.5 mrad/s per value; the quaternion's 1.4e-3 (0.16°) times the 0.15 m arm
+    assert worst[0] < 1.5e-3 and worst[1] < 2e-3 and worst[2] < 0.3 and worst[3] < 1e-3, worst
+    # board 2 silent: board 1 alone (not stale); both silent: the measurement held, stale counting
+    p, v, R, w = truth(0.5)
+    cf.blocks[0].data_received_cb.call(500, _board_block(p, v, R, w, mounts[0]), cf.blocks[0])
+    meas, stale = fusion.measurement(50)
+    assert stale == 0 and np.abs(meas.p_WB_m[0] - p).max() < 2e-3
+    held, stale = fusion.measurement(51)
+    assert stale == 1 and np.array_equal(held.p_WB_m, meas.p_WB_m)
+    stop()
+    assert cf.events[0] == "init" and cf.events[-2:] == ["stop twisttilt1", "close radio://0/80/2M/E7E7E7E702"]
+    assert fusion.received == [51, 50]
