@@ -170,3 +170,54 @@ def test_a_flight_over_the_udp_link_matches_the_offline_flight(tmp_path):
     print(f"command latency p50/p99/max {lat['p50'] * 1e3:.3f}/{lat['p99'] * 1e3:.3f}/{lat['max'] * 1e3:.3f} ms; "
           f"pose age p50 {timing['pose_age_s']['p50'] * 1e3:.3f} ms; late commands {stats['late_commands']}; "
           f"rows equal to 1e-9: {good} of {len(frame)}")
+
+
+def test_run_flies_on_a_mocap_pose_stream(tmp_path):
+    """``run --mocap``: the controller's measurement is the MAVLink ODOMETRY stream (a generated pose, not the
+    simulator's sensors): the log's measured columns are the streamed pose, converted from NED/FRD."""
+    import socket
+    import threading
+
+    pytest.importorskip("pymavlink")
+    from twisttilt.link.frames import ned_from_w, q_ned_frd
+    from twisttilt.link.mocap import mavlink
+    from twisttilt.rotations import euler_zyx2mat
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "twisttilt", "run", "--scenario", "hover", "--mocap",
+                             "127.0.0.1:0", "--duration", "1.5", "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert line.startswith("mocap pose source on 127.0.0.1:"), (line, proc.stderr.read() if proc.poll() else "")
+    port = int(line.rsplit(":", 1)[1])
+    p_W, rpy = np.array([0.01, 0.02, 0.0]), np.array([0.0, 0.0, 0.05])  # on the platform, yawed 0.05 rad
+    stop = threading.Event()
+
+    def stream() -> None:
+        mav = mavlink.MAVLink(None, srcSystem=42, srcComponent=197)
+        q = list(q_ned_frd(euler_zyx2mat(rpy)))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            k = 0
+            while not stop.is_set():
+                msg = mav.odometry_encode(k * 10_000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                          *ned_from_w(p_W), q, 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
+                                          [float("nan")] * 21)
+                s.sendto(msg.pack(mav), ("127.0.0.1", port))
+                k += 1
+                time.sleep(0.01)
+
+    thread = threading.Thread(target=stream, daemon=True)
+    thread.start()
+    try:
+        proc.communicate(timeout=120)
+    finally:
+        stop.set()
+        thread.join()
+    doc = json.loads((out / "run.json").read_text())
+    assert doc["mocap"]["used"] > 50 and not doc["mocap"]["refused"]
+    frame = pd.read_parquet(out / "log.parquet")
+    fed = frame[frame["pose_age_s"] < 0.05]  # ticks after the first sample arrived
+    assert len(fed) > 0.8 * len(frame)
+    np.testing.assert_allclose(fed[["x_meas_m", "y_meas_m", "z_meas_m"]].to_numpy(), np.tile(p_W, (len(fed), 1)),
+                               atol=1e-7)
+    np.testing.assert_allclose(fed["yaw_meas_rad"].to_numpy(), 0.05, atol=1e-6)

@@ -212,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing: a file (chmod 600) with the 32-byte key as 64 hex digits; unsigned or "
                           "badly signed messages are refused and counted")
+    run.add_argument("--mocap", default=None, metavar="HOST:PORT",
+                     help="take the pose from MAVLink ODOMETRY / ATT_POS_MOCAP received there (a motion-capture "
+                          "bridge) instead of the vehicle's own sensors")
     run.add_argument("--failsafes", default=None, metavar="NAME|FILE",
                      help="the MAVLink endpoint's failsafe bounds: lab (the enclosure; default), open-sim (the "
                           "simulator's open scenarios) or a .toml file")
@@ -374,7 +377,8 @@ def _run(args: argparse.Namespace, command: str) -> int:
                          vehicle=args.vehicle, seed=args.seed, out=out, gains=args.gains, duration_s=args.duration,
                          link=args.link, priority=args.priority, mavlink=args.mavlink,
                          announce=lambda line: print(line, flush=True), signing_key=args.signing_key,
-                         failsafes=args.failsafes, warn=lambda line: print(line, file=sys.stderr, flush=True))
+                         failsafes=args.failsafes, warn=lambda line: print(line, file=sys.stderr, flush=True),
+                         mocap=args.mocap)
         m, t = ro.metrics, ro.flight.timing
         status = "stopped by a signal" if ro.flight.stopped else "completed" if m["completed"] else (
             f"FAILED: {m['failure']}")

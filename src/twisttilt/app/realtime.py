@@ -69,7 +69,7 @@ def run_command(
     duration_s: float | None = None,
     link: str | None = None, paced: bool = True, stop: threading.Event | None = None,
     link_timeout_s: float = 5.0, priority: int | None = None, mavlink: str | None = None, announce=None,
-    signing_key: Path | None = None, failsafes: str | Path | None = None, warn=None,
+    signing_key: Path | None = None, failsafes: str | Path | None = None, warn=None, mocap: str | None = None,
 ) -> RunOutcome:
     """Fly ``scenario`` in real time and write :data:`REALTIME_OUTPUT_FILES` to ``out``.
 
@@ -78,6 +78,8 @@ def run_command(
     (:mod:`twisttilt.link.mavlink`); the reference then comes from it (arm, take-off, offboard set-points, land)
     and the scenario is only the world (start pose, platform, enclosure); ``duration_s`` bounds the run (default
     300 s); ``failsafes``: the endpoint's failsafe file (:mod:`twisttilt.link.failsafes`, default ``lab``).
+    ``mocap``: ``HOST:PORT`` to receive the pose on as MAVLink ODOMETRY / ATT_POS_MOCAP
+    (:mod:`twisttilt.link.mocap`): the controller then flies on it instead of the plant's own sensors.
     ``warn`` gets a warning line when the endpoint listens beyond this host. ``stop`` (default: a new event set by
     SIGINT/SIGTERM) ends the run early; the rows flown are written all the same. Bad input raises
     :class:`~twisttilt.errors.InputError` before anything is written.
@@ -139,6 +141,20 @@ def run_command(
         plant = link_plant = VehicleLink(veh, endpoint, control_hz=config.control_hz,
                                          connect_timeout_s=link_timeout_s,
                                          stale_limit_ticks=3 * config.control_hz if mav is not None else 50)
+    source = None
+    if mocap is not None:
+        from twisttilt.link.mocap import MavlinkPoseSource, MocapPlant
+
+        m_host, m_port = parse_endpoint(mocap, option="--mocap", bind=True)
+        if warn is not None and not is_loopback(m_host):
+            warn(beyond_loopback_warning("--mocap", m_host, signed=True))
+        try:
+            source = MavlinkPoseSource(m_host, m_port)
+        except OSError as e:
+            raise InputError(f"--mocap {mocap}: cannot listen there ({e.strerror or e})") from None
+        plant = MocapPlant(plant, source)
+        if announce is not None:
+            announce(f"mocap pose source on {source.address[0]}:{source.address[1]}")
     stop = stop or threading.Event()
     realtime_priority(priority)
     started = datetime.now(UTC)
@@ -154,6 +170,8 @@ def run_command(
             link_plant.close()
         if mav is not None:
             mav.close()
+        if source is not None:
+            source.close()
     wall = time.perf_counter() - t0
     flight.log.write_parquet(out / "log.parquet")
     frame = flight.log.to_frame()
@@ -186,6 +204,10 @@ def run_command(
         "ticks": len(frame), "stopped": flight.stopped, "completed": flight.completed,
         "failure": metrics["failure"],
     }
+    if source is not None:
+        st = source.stats
+        run_doc["mocap"] = {"address": f"{source.address[0]}:{source.address[1]}", "used": st.used,
+                            "refused": st.refused, "bad": st.bad, "ignored": st.ignored}
     if mav is not None:
         from twisttilt.link.mavlink import signing_counts
 
