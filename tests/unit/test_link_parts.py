@@ -177,3 +177,14 @@ def test_binding_beyond_loopback_is_told():
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.20") and not is_loopback("no such host.invalid")
     assert "--signing-key" in beyond_loopback_warning("--mavlink", "0.0.0.0", signed=False)
     assert "--signing-key" not in beyond_loopback_warning("--mavlink", "0.0.0.0", signed=True)
+
+
+def test_run_refuses_a_bind_address_it_cannot_use(tmp_path):
+    from twisttilt.app.realtime import run_command
+
+    warned = []
+    with pytest.raises(InputError, match=r"--bind 192\.0\.2\.1: cannot bind the vehicle link there"):
+        run_command(scenario="hover", link="127.0.0.1:9", bind="192.0.2.1", out=tmp_path / "r", warn=warned.append)
+    assert warned and "not a loopback address" in warned[0]
+    with pytest.raises(InputError, match="--bind is the vehicle link's address"):
+        run_command(scenario="hover", bind="0.0.0.0", out=tmp_path / "r")

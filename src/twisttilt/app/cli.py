@@ -212,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing: a file (chmod 600) with the 32-byte key as 64 hex digits; unsigned or "
                           "badly signed messages are refused and counted")
+    run.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                     help="address of the vehicle link's socket (default 127.0.0.1: this host only; another warns)")
     run.add_argument("--mocap", default=None, metavar="HOST:PORT",
                      help="take the pose from MAVLink ODOMETRY / ATT_POS_MOCAP received there (a motion-capture "
                           "bridge) instead of the vehicle's own sensors")
@@ -378,7 +380,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
                          link=args.link, priority=args.priority, mavlink=args.mavlink,
                          announce=lambda line: print(line, flush=True), signing_key=args.signing_key,
                          failsafes=args.failsafes, warn=lambda line: print(line, file=sys.stderr, flush=True),
-                         mocap=args.mocap)
+                         mocap=args.mocap, bind=args.bind)
         m, t = ro.metrics, ro.flight.timing
         status = "stopped by a signal" if ro.flight.stopped else "completed" if m["completed"] else (
             f"FAILED: {m['failure']}")

@@ -70,6 +70,7 @@ def run_command(
     link: str | None = None, paced: bool = True, stop: threading.Event | None = None,
     link_timeout_s: float = 5.0, priority: int | None = None, mavlink: str | None = None, announce=None,
     signing_key: Path | None = None, failsafes: str | Path | None = None, warn=None, mocap: str | None = None,
+    bind: str = "127.0.0.1",
 ) -> RunOutcome:
     """Fly ``scenario`` in real time and write :data:`REALTIME_OUTPUT_FILES` to ``out``.
 
@@ -80,8 +81,9 @@ def run_command(
     300 s); ``failsafes``: the endpoint's failsafe file (:mod:`twisttilt.link.failsafes`, default ``lab``).
     ``mocap``: ``HOST:PORT`` to receive the pose on as MAVLink ODOMETRY / ATT_POS_MOCAP
     (:mod:`twisttilt.link.mocap`): the controller then flies on it instead of the plant's own sensors.
-    ``warn`` gets a warning line when the endpoint listens beyond this host. ``stop`` (default: a new event set by
-    SIGINT/SIGTERM) ends the run early; the rows flown are written all the same. Bad input raises
+    ``bind``: the address the vehicle link's socket binds (a vehicle on another host needs this host's address on
+    that network). ``warn`` gets a warning line when a socket listens beyond this host. ``stop`` (default: a new
+    event set by SIGINT/SIGTERM) ends the run early; the rows flown are written all the same. Bad input raises
     :class:`~twisttilt.errors.InputError` before anything is written.
     """
     veh = load_vehicle(vehicle)
@@ -97,6 +99,8 @@ def run_command(
                          f"{scen.name!r}")
     if signing_key is not None and mavlink is None:
         raise InputError("--signing-key signs the MAVLink endpoint: give --mavlink HOST:PORT too")
+    if bind != "127.0.0.1" and link is None:
+        raise InputError("--bind is the vehicle link's address: give --link HOST:PORT too")
     if failsafes is not None and mavlink is None:
         raise InputError("--failsafes sets the MAVLink endpoint's failsafes: give --mavlink HOST:PORT too")
     safety = None
@@ -136,11 +140,19 @@ def run_command(
     else:
         from twisttilt.link.vehicle_link import VehicleLink
 
+        if warn is not None and not is_loopback(bind):
+            warn(beyond_loopback_warning("--bind", bind, signed=False))
+
         # With the MAVLink endpoint its failsafe lands on a lost pose (hold, then land after pose_lost_s); the
         # link then declares the position lost only after 3 s, so the landing can finish.
-        plant = link_plant = VehicleLink(veh, endpoint, control_hz=config.control_hz,
-                                         connect_timeout_s=link_timeout_s,
-                                         stale_limit_ticks=3 * config.control_hz if mav is not None else 50)
+        try:
+            plant = link_plant = VehicleLink(veh, endpoint, control_hz=config.control_hz,
+                                             connect_timeout_s=link_timeout_s, bind_host=bind,
+                                             stale_limit_ticks=3 * config.control_hz if mav is not None else 50)
+        except OSError as e:
+            if mav is not None:
+                mav.close()
+            raise InputError(f"--bind {bind}: cannot bind the vehicle link there ({e.strerror or e})") from None
     source = None
     if mocap is not None:
         from twisttilt.link.mocap import MavlinkPoseSource, MocapPlant
