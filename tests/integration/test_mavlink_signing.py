@@ -84,3 +84,43 @@ def test_only_signed_messages_are_obeyed(tmp_path):
     doc = json.loads((out / "run.json").read_text())["mavlink"]
     assert doc["signing"] and doc["refused"] == {"unsigned": n_unsigned, "bad_signature": n_wrong}
     assert [a[1] for a in doc["acks"]] == [A.MAV_RESULT_ACCEPTED, A.MAV_RESULT_ACCEPTED]
+
+
+def test_mavproxy_signs_with_a_passphrase_key(tmp_path):
+    """docs/realtime.md's recipe: the key file is the SHA-256 of MAVProxy's passphrase; MAVProxy's console
+    ``signing key PASSPHRASE`` then flies the signed endpoint (its unsigned messages before it are refused)."""
+    import hashlib
+    import importlib.util
+    import time
+
+    if importlib.util.find_spec("MAVProxy") is None:
+        pytest.skip("MAVProxy is not installed (pip install 'twisttilt[clients]')")
+    from test_mavlink_clients import MavProxy
+
+    passphrase = "lab-passphrase-7"
+    key_file = tmp_path / "tt.key"
+    key_file.write_text(hashlib.sha256(passphrase.encode()).hexdigest() + "\n")
+    os.chmod(key_file, 0o600)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "twisttilt", "run", "--scenario", "hover", "--mavlink",
+                             "127.0.0.1:0", "--signing-key", str(key_file), "--duration", "60", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proxy = None
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("mavlink endpoint on 127.0.0.1:"), (line, proc.stderr.read() if proc.poll() else "")
+        proxy = MavProxy(int(line.rsplit(":", 1)[1]), tmp_path)
+        time.sleep(1.0)  # its first heartbeats go out unsigned
+        proxy.send(f"signing key {passphrase}")
+        proxy.expect(r"Detected vehicle 1:1", 60)
+        proxy.send("arm throttle")
+        proxy.expect(r"COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", 10)
+    finally:
+        if proxy is not None:
+            proxy.close()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    run = json.loads((out / "run.json").read_text())["mavlink"]
+    assert run["refused"]["bad_signature"] == 0 and run["refused"]["unsigned"] > 0
+    assert [400, 0] in run["acks"]  # MAV_CMD_COMPONENT_ARM_DISARM, ACCEPTED
