@@ -11,17 +11,20 @@ both logs are cut at the moment the reference first climbs above the take-off he
 reference there or above; offline it passes it at 1.75 s) and compared over the same 38.25 s. The network path
 adds the pose's latency over UDP (p50 1.4 ms, p99 1.5 ms measured under SCHED_FIFO) and the set-points' own lag
 (one 50 Hz sample at most, ≤ 4 mm of reference at 0.2 m/s): asserted, RMS position and attitude errors within 25 %
-of the offline fly's plus 2 mm and 0.05°. Measured: position 23.0 mm online against 21.7 mm offline, attitude 0.771°
-against 0.762°; the reference the endpoint flew matched the offline one within 4 mm and 0.2° (asserted 1 cm and
-0.5°). Without SCHED_FIFO on this shared 2-core machine the plant falls behind real time and the pose failsafe lands
+of the offline fly's plus 2 mm and 0.05°. Measured in four flights: position 22.7-23.0 mm online against 21.7 mm
+offline, attitude 0.771-0.785° against 0.762°; the reference the endpoint flew matched the offline one within 4 mm
+and 0.2° (asserted 1 cm and 0.5°) once the ground station ran under SCHED_FIFO too and sent each sample at its own
+time (at normal priority on a host loaded 16 deep, the client fell 0.1 s behind: a 2 cm gap). Without SCHED_FIFO on this shared 2-core machine the plant falls behind real time and the pose failsafe lands
 the vehicle, so the test runs its processes under SCHED_FIFO where it may (as a lab would).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib.util
 import json
+import os
 import queue
 import re
 import signal
@@ -136,6 +139,21 @@ def _mavsdk_telemetry(port: int, stop: threading.Event, out: dict) -> None:
         out["error"] = repr(e)
 
 
+@contextlib.contextmanager
+def _fifo_if_allowed(priority: int = 5):
+    """Run this thread under SCHED_FIFO (below the runtime's 10) where allowed; restore the policy after."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError):
+        before = None
+    try:
+        yield
+    finally:
+        if before is not None:
+            os.sched_setscheduler(0, *before)
+
+
 def _window(frame: pd.DataFrame, length_s: float) -> pd.DataFrame:
     """Return the rows from the first whose reference climbs above the take-off height, ``length_s`` long."""
     k0 = int(np.argmax(frame["z_ref_m"].to_numpy() > TAKEOFF_M + 1e-3))
@@ -177,7 +195,9 @@ def test_mavproxy_pymavlink_and_mavsdk_fly_composite_40s_over_loopback(tmp_path)
         # MAVSDK reads the telemetry while pymavlink flies
         sdk = threading.Thread(target=_mavsdk_telemetry, args=(port, stop, telemetry), daemon=True)
         sdk.start()
-        report = fly_scenario(f"127.0.0.1:{port}", "composite-40s", takeoff_m=TAKEOFF_M, rate_hz=50.0, arm=False)
+        with _fifo_if_allowed():  # the ground station too: its set-points' timing is part of the flight
+            report = fly_scenario(f"127.0.0.1:{port}", "composite-40s", takeoff_m=TAKEOFF_M, rate_hz=50.0,
+                                  arm=False)
         stop.set()
         sdk.join(timeout=20)
     finally:
@@ -206,7 +226,8 @@ def test_mavproxy_pymavlink_and_mavsdk_fly_composite_40s_over_loopback(tmp_path)
     assert (A.MAV_CMD_COMPONENT_ARM_DISARM, A.MAV_RESULT_ACCEPTED) in acks
     kinds = [e["kind"] for e in doc["mavlink"]["events"]]
     assert kinds[:2] == ["armed", "takeoff_complete"] and kinds[-2:] == ["landing", "landed"], kinds
-    assert report["setpoints"] == 2001 and doc["mavlink"]["refused_setpoints"] == 0
+    assert report["samples"] == 2001 and report["setpoints"] + report["skipped_samples"] == 2001
+    assert report["skipped_samples"] < 200 and doc["mavlink"]["refused_setpoints"] == 0
 
     # MAVSDK saw the flight: connected, armed then disarmed, the climb to 1 m (NED: down −1), the battery
     assert "error" not in telemetry, telemetry.get("error")
@@ -234,7 +255,8 @@ def test_mavproxy_pymavlink_and_mavsdk_fly_composite_40s_over_loopback(tmp_path)
     assert len(on) == len(off) == round(length * 100)
     rms_on, rms_off = tracking_metrics(on)["rms_error"], tracking_metrics(off)["rms_error"]
     print(f"RMS position {rms_on['position_m'] * 1e3:.1f} mm online, {rms_off['position_m'] * 1e3:.1f} mm offline; "
-          f"attitude {rms_on['attitude_deg']:.3f} deg online, {rms_off['attitude_deg']:.3f} deg offline")
+          f"attitude {rms_on['attitude_deg']:.3f} deg online, {rms_off['attitude_deg']:.3f} deg offline; "
+          f"{report['skipped_samples']} set-point samples skipped")
     assert rms_on["position_m"] <= 1.25 * rms_off["position_m"] + 0.002
     assert rms_on["attitude_deg"] <= 1.25 * rms_off["attitude_deg"] + 0.05
     for c, bound in (("x_ref_m", 0.01), ("y_ref_m", 0.01), ("z_ref_m", 0.01), ("roll_ref_rad", np.radians(0.5)),

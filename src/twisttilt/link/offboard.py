@@ -162,9 +162,11 @@ def fly_scenario(address: str, scenario: str = "composite-40s", *, takeoff_m: fl
     Steps: wait for a HEARTBEAT, read the parameters, arm (``arm``; False: another ground station arms, this one
     waits for the armed HEARTBEAT), take off to ``takeoff_m`` and wait for OFFBOARD, stream the reference for the
     scenario's duration at ``rate_hz`` (one SET_POSITION_TARGET_LOCAL_NED and one SET_ATTITUDE_TARGET per sample),
-    land and wait for the disarmed HEARTBEAT. Returns the report: ``parameters``, ``commands`` ([command, result]
-    per command sent), ``acks`` (every COMMAND_ACK received), ``setpoints`` (samples sent), ``stream_s`` (its wall
-    time), ``rate_hz``, ``late_setpoints`` (samples sent more than one period late), ``texts`` (STATUSTEXTs).
+    land and wait for the disarmed HEARTBEAT. Each sample goes out at its time on this host's monotonic clock; one
+    whose time has passed is skipped (the next sent is the one of the time it goes out). Returns the report:
+    ``parameters``, ``commands`` ([command, result] per command sent), ``acks`` (every COMMAND_ACK received),
+    ``samples`` (the reference's), ``setpoints`` (samples sent), ``skipped_samples``, ``stream_s`` (the stream's
+    wall time), ``rate_hz``, ``texts`` (STATUSTEXTs).
     ``on_setpoint(k, t_s)`` is called after each sample is sent. A missing ACK or state raises TimeoutError.
     """
     A = mavlink
@@ -185,19 +187,26 @@ def fly_scenario(address: str, scenario: str = "composite-40s", *, takeoff_m: fl
     p_ref = traj.p_W_m.copy()
     p_ref[:, 2] = np.maximum(p_ref[:, 2], takeoff_m)
     n = len(traj.t_s)
-    late = 0
+    late = sent = 0
     t0 = time.monotonic()
-    for k in range(n):
+    k = 0
+    while k < n:
         due = t0 + k * dt
         for _ in gs.pump(max(0.0, due - time.monotonic())):
             pass
-        if time.monotonic() - due > dt:
-            late += 1
+        # the sample of the time it goes out: a ground station held up (a loaded host) skips samples instead of
+        # falling behind the scenario's clock
+        now_k = min(n - 1, int((time.monotonic() - t0) / dt))
+        if now_k > k:
+            late += now_k - k
+            k = now_k
         ms = int(traj.t_s[k] * 1000)
         for msg in setpoint_messages(gs.gen, ms, p_ref[k], traj.rpy_rad[k]):
             gs.send(msg)
+        sent += 1
         if on_setpoint is not None:
             on_setpoint(k, float(traj.t_s[k]))
+        k += 1
     stream_s = time.monotonic() - t0
     if gs.command(A.MAV_CMD_NAV_LAND) != A.MAV_RESULT_ACCEPTED:
         raise RuntimeError(f"landing refused: {gs.texts[-1:]}")
@@ -205,8 +214,9 @@ def fly_scenario(address: str, scenario: str = "composite-40s", *, takeoff_m: fl
             "a disarmed HEARTBEAT after landing")
     gs.drain()
     return {"address": address, "scenario": scen.name, "takeoff_m": takeoff_m, "parameters": params,
-            "commands": [list(c) for c in gs.commands], "acks": [list(a) for a in gs.acks], "setpoints": n,
-            "stream_s": stream_s, "rate_hz": rate_hz, "late_setpoints": late, "texts": list(gs.texts)}
+            "commands": [list(c) for c in gs.commands], "acks": [list(a) for a in gs.acks], "samples": n,
+            "setpoints": sent, "stream_s": stream_s, "rate_hz": rate_hz, "skipped_samples": late,
+            "texts": list(gs.texts)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -224,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.report is not None:
         args.report.write_text(text)
     bad = [c for c in report["commands"] if c[1] != mavlink.MAV_RESULT_ACCEPTED]
-    print(f"flew {report['scenario']}: {report['setpoints']} set-points in {report['stream_s']:.1f} s, "
+    print(f"flew {report['scenario']}: {report['setpoints']} set-points ({report['skipped_samples']} samples skipped) "
+          f"in {report['stream_s']:.1f} s, "
           f"{len(report['commands'])} commands, {len(bad)} not accepted", flush=True)
     return 0 if not bad else 1
 
