@@ -14,8 +14,9 @@ adds the pose's latency over UDP (p50 1.4 ms, p99 1.5 ms measured under SCHED_FI
 of the offline fly's plus 2 mm and 0.05°. Measured in four flights: position 22.7-23.0 mm online against 21.7 mm
 offline, attitude 0.771-0.785° against 0.762°; the reference the endpoint flew matched the offline one within 4 mm
 and 0.2° (asserted 1 cm and 0.5°) once the ground station ran under SCHED_FIFO too and sent each sample at its own
-time (at normal priority on a host loaded 16 deep, the client fell 0.1 s behind: a 2 cm gap). Without SCHED_FIFO on this shared 2-core machine the plant falls behind real time and the pose failsafe lands
-the vehicle, so the test runs its processes under SCHED_FIFO where it may (as a lab would).
+time (at normal priority on a host loaded 16 deep, the client fell 0.1 s behind: a 2 cm gap). Without SCHED_FIFO
+on this shared 2-core machine the plant falls behind real time and the pose failsafe lands the vehicle, so the test
+runs its processes under SCHED_FIFO where it may (as a lab would).
 """
 
 from __future__ import annotations
