@@ -29,6 +29,8 @@ nav:
       - System identification: sysid.md
       - Sweeps and tuning: studies.md
       - Real time and MAVLink: realtime.md
+      - Charge and the ESC supply side: charge.md
+      - The two joint gearmotors: joint-motors.md
       - Results: results.md
       - Performance: performance.md
       - Code layout: layout.md
