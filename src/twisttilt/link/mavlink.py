@@ -5,10 +5,10 @@ drains its UDP socket without blocking, answers what came, and sends the telemet
 thread, no locks; its work is in the tick's ``busy_s``. It binds ``127.0.0.1:14551`` by default and sends to
 every address that has sent it a datagram (a ground station connects with ``udpout:127.0.0.1:14551``).
 
-Frames (:mod:`twisttilt.link.frames`): the log's W is z up and B x forward, z up; MAVLink's local frame is NED and
-its body frame FRD (docs/conventions.md). Both pairs differ by a half turn about x: ``p_NED = (x, −y, −z)``, ``R_NED_FRD = Rx(π) R_WB
-Rx(π)`` (so yaw_NED = −yaw_W), body rates ``(ω_x, −ω_y, −ω_z)``. HOME_POSITION is the start pose (local only:
-latitude, longitude and altitude 0).
+Frames (:mod:`twisttilt.link.frames`, docs/conventions.md): the log's W is z up and B x forward, z up; MAVLink's
+local frame is NED and its body frame FRD. Both pairs differ by a half turn about x: ``p_NED = (x, −y, −z)``,
+``R_NED_FRD = Rx(π) R_WB Rx(π)`` (so yaw_NED = −yaw_W), body rates ``(ω_x, −ω_y, −ω_z)``. HOME_POSITION is the start
+pose (local only: latitude, longitude and altitude 0).
 
 Messages (system 1, component 1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC):
 
