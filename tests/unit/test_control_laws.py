@@ -195,3 +195,62 @@ def test_rate_filter_is_a_first_order_low_pass_and_absent_without_one(model):
                              rate_filtered_rad_s=np.full(3, 7.0))
     np.testing.assert_array_equal(e0, w)
     np.testing.assert_allclose(u0, np.cross(w, model.inertia_B_kg_m2 @ w) - G.attitude.kd * w, rtol=1e-14, atol=1e-15)
+
+
+def _rigid_body_accel(model, R_WB, w_B, u_tau):
+    """Ω̇ of the controller's rigid body under u_τ and gravity (Euler's equation about B, I Ω̇ = u + τ_g − Ω × IΩ)."""
+    g_B = R_WB.T @ np.array([0.0, 0.0, -model.gravity_m_s2])
+    tau_g = model.mass_kg * np.cross(model.com_B_m, g_B)
+    I = model.inertia_B_kg_m2
+    return np.linalg.solve(I, u_tau + tau_g - np.cross(w_B, I @ w_B))
+
+
+@pytest.mark.parametrize("offset_masses", [False, True])
+def test_acceleration_feed_forward_turns_a_body_on_its_reference_with_the_reference(vehicle, offset_masses):
+    # On the reference (R = R_d, Ω = Ω_d) every error is zero, so the body's angular acceleration under the law's
+    # torque must be the reference's own Ω̇_d (Lee et al. 2010): by Euler's equation, no law term hand-copied.
+    model = controller_model(vehicle, offset_masses=offset_masses)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        R = Rotation.random(random_state=rng).as_matrix()
+        w, dw = rng.normal(size=3), rng.normal(size=3) * 2.0
+        u, _, _ = attitude_law(R, w, R, w, np.zeros(3), gains=G.attitude, model=model, dt_s=0.01,
+                               dw_ref_B_rad_s2=dw)
+        np.testing.assert_allclose(_rigid_body_accel(model, R, w, u), dw, atol=1e-12)
+        u0, _, _ = attitude_law(R, w, R, w, np.zeros(3), gains=G.attitude, model=model, dt_s=0.01)
+        np.testing.assert_allclose(_rigid_body_accel(model, R, w, u0), 0.0, atol=1e-12)  # eq. 5.2: no term
+
+
+def test_acceleration_feed_forward_off_the_reference_is_the_reference_acceleration_seen_in_the_body(model):
+    # Off the reference the added torque is I (RᵀR_d Ω̇_d − Ω × RᵀR_d Ω_d), the body-frame acceleration of the
+    # reference; checked against a finite difference of the reference rate seen in the body, Rᵀ R_d(t) Ω_d(t),
+    # for a body turning at Ω, to second order.
+    rng = np.random.default_rng(8)
+    R_d0 = Rotation.random(random_state=rng).as_matrix()
+    R0 = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix() @ R_d0
+    w, w_d, dw_d = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    h = 1e-5
+
+    def seen(t):
+        R = R0 @ Rotation.from_rotvec(w * t).as_matrix()
+        R_d = R_d0 @ Rotation.from_rotvec(w_d * t + 0.5 * dw_d * t * t).as_matrix()
+        return R.T @ R_d @ (w_d + dw_d * t)
+
+    a_B = (seen(h) - seen(-h)) / (2 * h)
+    with_ff, _, _ = attitude_law(R0, w, R_d0, w_d, np.zeros(3), gains=G.attitude, model=model, dt_s=0.01,
+                                 dw_ref_B_rad_s2=dw_d)
+    without, _, _ = attitude_law(R0, w, R_d0, w_d, np.zeros(3), gains=G.attitude, model=model, dt_s=0.01)
+    np.testing.assert_allclose(with_ff - without, model.inertia_B_kg_m2 @ a_B, rtol=1e-6, atol=1e-9)
+
+
+def test_acceleration_feed_forward_batch_equals_loop(model):
+    rng = np.random.default_rng(9)
+    R = Rotation.random(6, random_state=rng).as_matrix()
+    R_d = Rotation.random(6, random_state=rng).as_matrix()
+    w, w_d, dw_d = (rng.normal(size=(6, 3)) for _ in range(3))
+    batch, _, _ = attitude_law(R, w, R_d, w_d, np.zeros((6, 3)), gains=G.attitude, model=model, dt_s=0.01,
+                               dw_ref_B_rad_s2=dw_d)
+    for k in range(6):
+        one, _, _ = attitude_law(R[k], w[k], R_d[k], w_d[k], np.zeros(3), gains=G.attitude, model=model, dt_s=0.01,
+                                 dw_ref_B_rad_s2=dw_d[k])
+        np.testing.assert_array_equal(batch[k], one)

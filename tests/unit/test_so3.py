@@ -310,3 +310,38 @@ def test_phases_of_so3_setpoints_are_named_by_their_rotation():
                      "3: turn 180.0° about (-1.0, 0.0, 0.0)_B"]
     sweep = [p.name for p in scenario_phases(load_scenario("orientation-sweep"))]
     assert sweep[3] == "3: attitude → q(1.0, 0.0, 0.0, 0.0)"
+
+
+class _Spy:
+    """A controller that records the angular acceleration each reference carries and commands hover."""
+
+    def __init__(self, inner):
+        self.inner, self.dw = inner, []
+
+    def initial_memory(self, batch_shape=()):
+        return self.inner.initial_memory(batch_shape)
+
+    def step(self, measurement, reference, memory):
+        self.dw.append(None if reference.dw_B_rad_s2 is None else reference.dw_B_rad_s2.copy())
+        return self.inner.step(measurement, reference, memory)
+
+
+@pytest.mark.parametrize("so3", [True, False])
+def test_the_loop_feeds_the_so3_reference_acceleration_forward_and_not_slewed_euler_rates(tmp_path, vehicle, so3):
+    from twisttilt.sim.loop import RunConfig, fly, scheme_controller
+
+    turn = ("rotate_axis_B = [1.0, 0.0, 0.0]\nrotate_deg = 20.0\n" if so3 else "roll_deg = 20.0\n")
+    slew = SLEW if so3 else "[slew]\nroll_rad_s = 0.5\n"
+    path = tmp_path / "turn.toml"
+    path.write_text(f'schema = 1\nname = "turn"\nduration_s = 2.0\n{slew}[[setpoints]]\nt_s = 0.5\n{turn}')
+    sc = load_scenario(str(path))
+    assert sc.attitude_on_so3 is so3
+    spy = _Spy(scheme_controller(vehicle, RunConfig()))
+    fly(vehicle, sc, RunConfig(), controller=spy)
+    ref = reference_trajectory(sc, dt_s=DT)
+    if not so3:
+        assert all(dw is None for dw in spy.dw)  # eq. 5.2 as the dissertation flies it
+        return
+    dw = np.concatenate(spy.dw)
+    np.testing.assert_array_equal(dw, ref.dw_B_rad_s2[: len(dw)])  # the generator's own s̈ â, tick for tick
+    assert np.abs(dw[:, 0]).max() == pytest.approx(0.8) and np.abs(dw[:, 1:]).max() == 0.0

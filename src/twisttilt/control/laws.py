@@ -199,7 +199,7 @@ def attitude_error(R_WB: np.ndarray, R_ref_WB: np.ndarray) -> np.ndarray:
 def attitude_law(
     R_WB: np.ndarray, w_WB_B_rad_s: np.ndarray, R_ref_WB: np.ndarray, w_ref_B_rad_s: np.ndarray,
     integral_rad_s: np.ndarray, *, gains: PID3, model: ControllerModel, dt_s: float,
-    rate_filtered_rad_s: np.ndarray | None = None,
+    rate_filtered_rad_s: np.ndarray | None = None, dw_ref_B_rad_s2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return (u_τ in B ``(..., 3)`` N·m, new integrator ``(..., 3)`` rad·s, new filtered rate error ``(..., 3)``
     rad/s) of eq. 5.2.
@@ -208,6 +208,11 @@ def attitude_law(
     controller's model (zero when it puts the centre of mass at B). ē_Ω is e_Ω low-passed per axis
     (``ē_k = a ē_{k−1} + (1 − a) e_k``, ``a`` of :meth:`PID3.rate_filter_weight`; ``rate_filtered_rad_s`` is
     ē_{k−1}, zeros when None); without a filter (every ``rate_filter_s`` 0) ē_Ω is e_Ω itself.
+
+    ``dw_ref_B_rad_s2`` ``(..., 3)`` (the reference's body angular acceleration Ω̇_d, in the reference frame) adds
+    Lee, Leok & McClamroch's (CDC 2010, eq. 11) feed-forward ``+ I (RᵀR_d Ω̇_d − Ω × RᵀR_d Ω_d)``: the torque that
+    turns the body along the reference when it is on it (e_R = e_Ω = 0 then gives I Ω̇ = I Ω̇_d exactly). None (the
+    dissertation's eq. 5.2, and references whose rates step, e.g. slewed Euler angles): no such term.
     """
     M = np.swapaxes(R_ref_WB, -1, -2) @ R_WB  # R_dᵀ R; its transpose RᵀR_d maps Ω_d into the current body frame
     e_R = _half_vee_antisym(M)
@@ -225,4 +230,10 @@ def attitude_law(
         e_w = e_w * (1.0 - a) if rate_filtered_rad_s is None else a * rate_filtered_rad_s + (1.0 - a) * e_w
     h, tau_g, e_R, integral, e_w = _same_shape(h, tau_g, e_R, integral, e_w)
     u_tau = pid_torque(h, tau_g, gains.kp, e_R, gains.ki, integral, gains.kd, e_w)  # h − τ_g − K_R e_R − … (eq. 5.2)
+    if dw_ref_B_rad_s2 is not None:
+        # RᵀR_d Ω̇_d − Ω × RᵀR_d Ω_d: the reference's acceleration seen in the body frame (Lee et al. 2010, eq. 11).
+        dw_ref_W = (R_ref_WB @ np.asarray(dw_ref_B_rad_s2, dtype=float)[..., None])[..., 0]
+        w_ref_here = np.einsum("...j,...ji->...i", w_ref_W, R_WB)
+        a_B = np.einsum("...j,...ji->...i", dw_ref_W, R_WB) - cross3(*_same_shape(w_WB_B_rad_s, w_ref_here))
+        u_tau = u_tau + np.einsum("...j,ij->...i", a_B, model.inertia_B_kg_m2)
     return u_tau, integral, e_w

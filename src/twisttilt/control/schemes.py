@@ -47,6 +47,8 @@ class Reference:
 
     ``R_WB`` ``(..., 3, 3)`` and ``w_B_rad_s`` ``(..., 3)``, optional, are the attitude and body rate those angles
     and rates give (:func:`reference_attitude`), when the caller has them for the whole trajectory at once.
+    ``dw_B_rad_s2`` ``(..., 3)`` rad/s², optional, is the reference's body angular acceleration: given, the attitude
+    law feeds it forward (:func:`~twisttilt.control.laws.attitude_law`); None, the dissertation's law.
     """
 
     p_W_m: np.ndarray
@@ -55,6 +57,7 @@ class Reference:
     rpy_rate_rad_s: np.ndarray
     R_WB: np.ndarray | None = None
     w_B_rad_s: np.ndarray | None = None
+    dw_B_rad_s2: np.ndarray | None = None
 
 
 def reference_attitude(rpy_rad: np.ndarray, rpy_rate_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -155,6 +158,7 @@ def controller_step(
     u_tau, att_int, rate_f = attitude_law(
         meas.R_WB, meas.w_WB_B_rad_s, R_ref, w_ref_B, memory.attitude_integral_rad_s,
         gains=g.attitude, model=params.model, dt_s=params.dt_s, rate_filtered_rad_s=memory.rate_error_filtered_rad_s,
+        dw_ref_B_rad_s2=ref.dw_B_rad_s2,
     )
     U = np.concatenate([u_F, u_tau], axis=-1)
     if params.qp is not None and params.allocator == "qp":

@@ -240,6 +240,9 @@ def fly_plant(
     watch = scenario.kind == "flight"  # a bench run has no flight reference to track
     # (K, 1, …) views: row k is the (1, …) reference of one vehicle without a copy, repeated for n vehicles.
     P, V, A, AR, RR, WR = (a[:, None] for a in (ref.p_W_m, ref.v_W_m_s, ref.rpy_rad, ref.rpy_rate_rad_s, R_ref, w_ref))
+    # The angular acceleration is fed forward where the reference is the SO(3) generator's own, smooth profile
+    # (issue 12); slewed Euler angles step their rates, whose difference is a one-tick impulse, and fly eq. 5.2.
+    DW = ref.dw_B_rad_s2[:, None] if scenario.attitude_on_so3 else None
     scale = np.ones(n) if force_scale is None else np.asarray(force_scale, dtype=float).reshape(n)
     memory = controller.initial_memory((n,))
     n_arms, n_joints = len(arms), max((len(arm.joints) for arm in arms), default=0)
@@ -277,9 +280,10 @@ def fly_plant(
         # One reference row per vehicle, contiguous, as the laws would have computed R and Ω from (n, 3) angles
         # (a view at n = 1; np.broadcast_to would cost ~8 µs a call here).
         if n == 1:
-            reference = Reference(P[k], V[k], A[k], AR[k], RR[k], WR[k])
+            reference = Reference(P[k], V[k], A[k], AR[k], RR[k], WR[k], None if DW is None else DW[k])
         else:
-            reference = Reference(*(a[k].repeat(n, axis=0) for a in (P, V, A, AR, RR, WR)))
+            reference = Reference(*(a[k].repeat(n, axis=0) for a in (P, V, A, AR, RR, WR)),
+                                  None if DW is None else DW[k].repeat(n, axis=0))
         cmd, memory = controller.step(meas, reference, memory)
         plant.actuate(cmd)
         truth = plant.true_state()
