@@ -6,7 +6,7 @@ Flies each built-in all-attitude scenario with each controller (12-input with th
 constrained allocator, 6-input) and seeds 0 … seeds−1, every default multibody effect on, and writes one
 ``OUT/<scenario>--<controller>--<seed>.json`` (the run's metrics.json plus wall time) per run, then prints the
 table: geodesic attitude error RMS / max (deg) and position error RMS / max (mm) after lift-off, mean over seeds,
-and how each run ended.
+and how each run ended; `--per-seed` prints one row per run in centimetres with whether it met issue 12's goal.
 """
 
 from __future__ import annotations
@@ -62,6 +62,46 @@ def table(docs: list[dict]) -> str:
     return "\n".join(rows)
 
 
+GOAL = {"attitude_rms_deg": 3.0, "attitude_max_deg": 10.0, "position_rms_m": 0.05, "position_max_m": 0.15}
+"""Issue 12's accuracy goal after lift-off: geodesic attitude error RMS / max and position error RMS / max."""
+
+
+def meets_goal(doc: dict) -> bool:
+    """Return whether a run completed within :data:`GOAL` after lift-off."""
+    a = doc["after_liftoff"]
+    if not doc["completed"] or a["rms_error"]["attitude_deg"] is None:
+        return False
+    return (a["rms_error"]["attitude_deg"] <= GOAL["attitude_rms_deg"]
+            and a["max_error"]["attitude_deg"] <= GOAL["attitude_max_deg"]
+            and a["rms_error"]["position_m"] <= GOAL["position_rms_m"]
+            and a["max_error"]["position_m"] <= GOAL["position_max_m"])
+
+
+def seed_table(docs: list[dict]) -> str:
+    """Return the Markdown table of every run: one row per scenario × controller × seed, errors after lift-off
+    (attitude in degrees, position in centimetres) and whether the run met :data:`GOAL`."""
+    rows = ["| scenario | controller | seed | ended | attitude RMS (°) | attitude max (°) | position RMS (cm) "
+            "| position max (cm) | goal |", "|---|---|---:|---|---:|---:|---:|---:|---|"]
+
+    def order(d):
+        return (SCENARIOS.index(d["scenario"]) if d["scenario"] in SCENARIOS else 99,
+                f"{d['controller']}/{d['allocator']}", d["seed"])
+
+    for d in sorted(docs, key=order):
+        a = d["after_liftoff"]
+
+        def num(block, key, scale, a=a):
+            v = a[block][key]
+            return "–" if v is None else f"{scale * v:.2f}"
+
+        ended = "completed" if d["completed"] else f"{d['failure_kind']} at {d['failure'].split('at t = ')[-1][:7]}"
+        rows.append(f"| {d['scenario']} | {d['controller']}/{d['allocator']} | {d['seed']} | {ended} | "
+                    f"{num('rms_error', 'attitude_deg', 1)} | {num('max_error', 'attitude_deg', 1)} | "
+                    f"{num('rms_error', 'position_m', 100)} | {num('max_error', 'position_m', 100)} | "
+                    f"{'met' if meets_goal(d) else 'not met'} |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", type=Path)
@@ -70,6 +110,7 @@ def main() -> None:
     p.add_argument("--scenarios", default=",".join(SCENARIOS))
     p.add_argument("--controllers", default=",".join(CONTROLLERS))
     p.add_argument("--table-only", action="store_true", help="print the table of the runs already in OUT")
+    p.add_argument("--per-seed", action="store_true", help="print one row per run (cm) with the goal met or not")
     a = p.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     if not a.table_only:
@@ -79,7 +120,8 @@ def main() -> None:
             for doc in pool.map(one, jobs):
                 print(f"{doc['scenario']} {doc['controller']}/{doc['allocator']} seed {doc['seed']}: "
                       f"{'completed' if doc['completed'] else doc['failure']} ({doc['wall_s']:.0f} s wall)", flush=True)
-    print(table([json.loads(f.read_text()) for f in sorted(a.out.glob("*.json"))]))
+    docs = [json.loads(f.read_text()) for f in sorted(a.out.glob("*.json"))]
+    print(seed_table(docs) if a.per_seed else table(docs))
 
 
 if __name__ == "__main__":

@@ -62,8 +62,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from twisttilt import kernels
 from twisttilt.control.allocation import AllocationModel, AllocationResult, allocation_model
-from twisttilt.kinematics import ik_xy
+from twisttilt.kinematics import LOCK_EPS_RAD, ZERO_EPS_RAD2_S2, ik_xy
 from twisttilt.models.actuators import gearmotor_no_load_speed
 from twisttilt.vehicle.params import Vehicle
 
@@ -383,7 +384,13 @@ def _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_p
                     H_d[r, 3 * a + i, 3 * a + j] += eps * lam * acc
 
 
-def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel, degraded: bool) -> list:
+_SOLVE_FIELDS = (0, 1, 2, 3, 8, 9, 10, 11, 12)
+"""The :func:`_layout` fields the exact solve reads: prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z."""
+
+
+def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel, degraded: bool,
+           which: tuple[int, ...] | None = None) -> list:
+    """Return the :func:`_layout` fields of the QPs of ``U2`` ``(m, 6)`` (``which``: only those, in that order)."""
     base = model.base
     n = base.n_arms
     m = U2.shape[0]
@@ -396,7 +403,10 @@ def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocatio
         model.a_max_x, model.a_min_x, model.motion_weight,
         model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS, degraded,
     )
-    return _fields(buf, m, n, degraded)
+    if which is None:
+        return _fields(buf, m, n, degraded)
+    spans = _layout(m, n, degraded)[1]
+    return [buf[spans[k][0] : spans[k][1]].reshape(spans[k][2]) for k in which]
 
 
 def _dense(rows: np.ndarray) -> np.ndarray:
@@ -476,25 +486,25 @@ def allocate_12_qp(
     batch = U.shape[:-1]
     U2 = U.reshape(-1, 6)
     m = U2.shape[0]
-    prev, step_lo, step_hi, x0, _, _, _, _, A_z, lo_z, hi_z, H_z, f_z, _, _, _ = _build(U2, prev_joint_rad, model,
-                                                                                        False)
+    prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model, False, _SOLVE_FIELDS)
     sense = model.sense
-    z = np.zeros((m, 6))
-    x_d = np.zeros((m, 3 * n))
-    lam_rows = np.zeros((m, _ROWS * n))
-    solve_time = np.zeros(m)
-    iters = np.zeros(m, dtype=np.int64)
+    # The solver's per-row outputs in one buffer (fewer allocations: each costs ~0.5 µs at batch shape ()).
+    nr = _ROWS * n
+    out = np.zeros((m, 6 + 3 * n + nr + 2))
+    z, x_d, lam_rows = out[:, :6], out[:, 6 : 6 + 3 * n], out[:, 6 + 3 * n : 6 + 3 * n + nr]
+    solve_time, iters_f = out[:, -2], out[:, -1]
     degraded = np.zeros(m, dtype=bool)
     solve = daqp.solve
     for k in range(m):
         zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
         solve_time[k] = info["setup_time"] + info["solve_time"]
-        iters[k] = info["iterations"]
+        iters_f[k] = info["iterations"]
         if flag == 1:
             z[k] = zk
             lam_rows[k] = info["lam"]
         else:
             degraded[k] = True
+    iters = iters_f.astype(np.int64)
     rewinding = np.zeros((m, n), dtype=bool)
     if degraded.any():
         # W q = U is infeasible within the limits: the soft-wrench QP (torque before force), built for these rows.
@@ -509,34 +519,93 @@ def allocate_12_qp(
                 x_d[k] = xk
                 lam_rows[k] = info["lam"]
         _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model, solve)
-    q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB,
-                                   model.unloaded_w2)
-    joint, _, clamped = ik_xy(q_A, prev, base.limits)
-    homing = _home_alpha_near_lock(joint, unloaded, model) if model.lock_homing_cos > 0 else np.zeros((m, n), bool)
-    joint_c, omega, q_B, residual, given_up, rate_clamped, saturated = _finish(
-        joint, clamped, step_lo, step_hi, q_qp, base.arms.R_BA, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2,
-        base.W, U2, degraded, model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
+    lim = base.limits
+    fl, bl = _post(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB, model.unloaded_w2,
+                   prev, lim.lower_rad, lim.upper_rad, lim.cand_lower_rad, lim.cand_upper_rad, lim.full_range,
+                   ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
+                   step_lo, step_hi, base.arms.R_BA, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W, U2,
+                   model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
+    # Views of the two output buffers of _post, in its order (one boxed array each: see _fields).
+    joint_c, omega, q_B, q_qp, residual = (fl[:, a:b].reshape(sh) for a, b, sh in _post_spans(m, n, batch))
+    given_up, rate_clamped, unloaded, homing, saturated, active = (bl[:, a:b].reshape(sh)
+                                                                   for a, b, sh in _post_flag_spans(m, n, batch))
     zeros = np.zeros(batch)
     return QPAllocationResult(
-        joint_rad=joint_c.reshape(*batch, n, 2),
-        omega_rad_s=omega.reshape(*batch, n),
-        q_B=q_B.reshape(*batch, n, 3) if thrust_vectors else None,
-        saturated=saturated.reshape(batch),
-        singular=np.zeros(batch, dtype=bool),
-        phi_rad=zeros,
-        theta_rad=zeros.copy(),
-        q_qp_B=q_qp.reshape(*batch, n, 3),
-        wrench_residual=residual.reshape(*batch, 6),
-        solve_time_s=solve_time.reshape(batch),
-        iterations=iters.reshape(batch),
-        active_limits=(np.abs(lam_rows) > _LAM_TOL).reshape(*batch, n, _ROWS),
-        rate_clamped=rate_clamped.reshape(*batch, n),
-        unloaded=unloaded.reshape(*batch, n),
-        rewinding=rewinding.reshape(*batch, n),
-        homing=homing.reshape(*batch, n),
-        degraded=degraded.reshape(batch),
-        given_up=given_up.reshape(*batch, 6),
+        joint_rad=joint_c, omega_rad_s=omega, q_B=q_B if thrust_vectors else None, saturated=saturated,
+        singular=np.zeros(batch, dtype=bool), phi_rad=zeros, theta_rad=zeros.copy(), q_qp_B=q_qp,
+        wrench_residual=residual, solve_time_s=solve_time.reshape(batch), iterations=iters.reshape(batch),
+        active_limits=active, rate_clamped=rate_clamped, unloaded=unloaded, rewinding=rewinding.reshape(*batch, n),
+        homing=homing, degraded=degraded.reshape(batch), given_up=given_up,
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _post_spans(m: int, n: int, batch: tuple[int, ...]) -> tuple[tuple[int, int, tuple[int, ...]], ...]:
+    """Return the (start, stop, shape) column spans of :func:`_post`'s float buffer: joint, ω, q_B, q_qp, residual."""
+    return _spans(((n, 2), (n,), (n, 3), (n, 3), (6,)), batch)
+
+
+@functools.lru_cache(maxsize=64)
+def _post_flag_spans(m: int, n: int, batch: tuple[int, ...]) -> tuple[tuple[int, int, tuple[int, ...]], ...]:
+    """Return the spans of :func:`_post`'s bool buffer: given_up, rate_clamped, unloaded, homing, saturated,
+    active limits."""
+    return _spans(((6,), (n,), (n,), (n,), (), (n, _ROWS)), batch)
+
+
+def _spans(shapes, batch):
+    out, o = [], 0
+    for sh in shapes:
+        size = math.prod(sh)
+        out.append((o, o + size, (*batch, *sh)))
+        o += size
+    return tuple(out)
+
+
+@numba.njit(cache=True)
+def _post(x0, z, x_d, degraded, rewinding, N, s, R_AB, unloaded_w2, prev, lower, upper, cand_lower, cand_upper,
+          full_range, zero_eps, lock_eps, home, step, lock_cos, step_lo, step_hi, R_BA, w2_min, w2_max, W, U,
+          give_up_tol, lam_rows, lam_tol, clip_tol):
+    """Everything after the solves in one compiled call (:func:`allocate_12_qp`): the IK targets
+    (:func:`_targets`), the IK (:func:`twisttilt.kinematics.ik_xy`'s kernels), α homing near gimbal lock
+    (:func:`_home_kernel`, when ``lock_cos`` > 0) and the rate clamp, ω and flags (:func:`_finish`).
+
+    Returns (floats ``(m, 9n + 6)``: joints, ω, q_B, q_qp, residual; bools ``(m, 6 + 3n + 1 + 5n)``:
+    given_up, rate_clamped, unloaded, homing, saturated, active limits), the layouts of :func:`_post_spans` and
+    :func:`_post_flag_spans`.
+    """
+    m, n = prev.shape[0], prev.shape[1]
+    q_qp, q_A, unloaded = _targets(x0, z, x_d, degraded, rewinding, N, s, R_AB, unloaded_w2)
+    P, half = kernels.ik_clip_prev(prev, lower, upper)
+    num, den, r = kernels.ik_planes(q_A, np.tan(half), lock_eps)
+    joint, _, clamped = kernels.ik_branches(P, np.arctan2(num, den), r, lower, upper, cand_lower, cand_upper,
+                                            full_range, zero_eps)
+    if lock_cos > 0:
+        homing = _home_kernel(joint, unloaded, home, step, lock_cos)
+    else:
+        homing = np.zeros((m, n), dtype=np.bool_)
+    joint_c, omega, q_B, residual, given_up, rate_clamped, saturated = _finish(
+        joint, clamped, step_lo, step_hi, q_qp, R_BA, w2_min, w2_max, W, U, degraded, give_up_tol, lam_rows,
+        lam_tol, clip_tol)
+    fl = np.empty((m, 9 * n + 6))
+    bl = np.empty((m, 6 + 3 * n + 1 + _ROWS * n), dtype=np.bool_)
+    for r_ in range(m):
+        for a in range(n):
+            fl[r_, 2 * a] = joint_c[r_, a, 0]
+            fl[r_, 2 * a + 1] = joint_c[r_, a, 1]
+            fl[r_, 2 * n + a] = omega[r_, a]
+            for i in range(3):
+                fl[r_, 3 * n + 3 * a + i] = q_B[r_, a, i]
+                fl[r_, 6 * n + 3 * a + i] = q_qp[r_, a, i]
+            bl[r_, 6 + a] = rate_clamped[r_, a]
+            bl[r_, 6 + n + a] = unloaded[r_, a]
+            bl[r_, 6 + 2 * n + a] = homing[r_, a]
+        for k in range(6):
+            fl[r_, 9 * n + k] = residual[r_, k]
+            bl[r_, k] = given_up[r_, k]
+        bl[r_, 6 + 3 * n] = saturated[r_]
+        for k in range(_ROWS * n):
+            bl[r_, 7 + 3 * n + k] = abs(lam_rows[r_, k]) > lam_tol
+    return fl, bl
 
 
 def _home_alpha_near_lock(joint: np.ndarray, unloaded: np.ndarray, model: QPAllocationModel) -> np.ndarray:
