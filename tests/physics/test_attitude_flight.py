@@ -1,8 +1,16 @@
-"""All-attitude flight on the multibody model (issue 12), slow tier and lean: one 34 s fast roll flip per allocator.
+"""All-attitude flight on the multibody model (issue 12), slow tier: the fast roll flip per allocator, and issue
+12's accuracy goal on the manoeuvres that meet it.
 
 The run status is honest: the pseudo-inverse allocator loses the vehicle once the flip passes 180° (its arms sit
 on their ±180° joint limits), and the run says so as a structured failure at that time instead of diverging later
 or "completing"; the constrained allocator flies the same flip to the end with tracking held.
+
+The goal (issue 12): every effect on, after lift-off, geodesic attitude error RMS ≤ 3° and max ≤ 10°, position
+error RMS ≤ 5 cm and max ≤ 15 cm. Measured with ``bench/attitude_runs.py`` (3 seeds, both schemes, both 12-input
+allocators), the constrained allocator meets it on the 180° roll at 0.5 rad/s and at 0.1 rad/s and on the 90°
+pitch hold; the slow tier asserts the two shorter ones for every seed the bench flies (the 82 s slow roll is
+left to the bench). The 360° pitch and every inverted or 360° manoeuvre of the 6-input scheme and of the
+pseudo-inverse do not meet it (docs/attitude.md).
 """
 
 from __future__ import annotations
@@ -13,7 +21,7 @@ import numpy as np
 import pytest
 
 import twisttilt
-from twisttilt.analysis.metrics import attitude_errors
+from twisttilt.analysis.metrics import attitude_errors, geodesic_metrics, liftoff_time
 from twisttilt.models.signals import FailureKind
 from twisttilt.scenarios import load_scenario, rotation_moves
 from twisttilt.sim.loop import RunConfig, fly
@@ -48,3 +56,26 @@ def test_fast_roll_flip_loses_tracking_with_pinv_and_holds_it_with_qp():
     upside_down = np.degrees(2 * np.arccos(np.clip(np.abs(frame["qw"].to_numpy()), 0, 1))).max()
     assert upside_down > 175.0
     assert (frame["alloc_solve_time_s"] > 0).all()
+
+
+GOAL = {"attitude_rms_deg": 3.0, "attitude_max_deg": 10.0, "position_rms_m": 0.05, "position_max_m": 0.15}
+"""Issue 12's accuracy goal after lift-off (the issue's numbers, not fitted to the runs)."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("name", ["flip-roll-180-fast", "hold-pitch-90"])
+def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(name, seed):
+    vehicle = twisttilt.load_vehicle("twist-tilt-quad")
+    run = fly(vehicle, load_scenario(name), RunConfig(fidelity="multibody", allocator="qp", seed=seed))
+    assert run.completed, run.failure
+    frame = run.log.to_frame()
+    t_up = liftoff_time(frame)
+    assert t_up is not None and t_up < 3.0  # it lifted off the platform, climbing to 1 m
+    m = geodesic_metrics(frame[frame["time_s"] >= t_up])
+    rms, peak = m["rms_error"], m["max_error"]
+    assert rms["attitude_deg"] <= GOAL["attitude_rms_deg"] and peak["attitude_deg"] <= GOAL["attitude_max_deg"]
+    assert rms["position_m"] <= GOAL["position_rms_m"] and peak["position_m"] <= GOAL["position_max_m"]
+    # The manoeuvre was flown, not skipped: the vehicle reached the reference's largest turn from level.
+    tilt = np.degrees(2 * np.arccos(np.clip(np.abs(frame["qw"].to_numpy()), 0, 1))).max()
+    assert tilt > (175.0 if name.startswith("flip") else 85.0)

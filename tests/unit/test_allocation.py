@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 import twisttilt
 from twisttilt.control.allocation import (
+    LOCK_HOLD_COS,
     AllocationResult,
     _arrays,
     allocate_6,
@@ -270,15 +271,17 @@ def test_allocate_6_blend_is_continuous_along_a_slow_sweep(vehicle, theta):
     """As u_F turns through φ = π/2 (a slow pitch-over, 0.05° per 100 Hz call) with the previous joints fed back,
     every joint moves at most what its gearmotor reaches in one period, also where arms 1 and 3 pass their gimbal
     lock (θ = 0: thrust along their α axes, where the IK's α would swing by 140° within 1°); the wrench is exact
-    on every call that no limit shaped, and close on the few that the joint steps did."""
+    on every call that no limit shaped, and close on those that the joint steps did. Within LOCK_HOLD_COS of a
+    lock α's step fades to zero (held at the lock): those calls, and only those, may miss the wrench a little."""
     step = joint_rate_limits(vehicle) * 0.01
     model = allocation_model(vehicle, joint_step_rad=step)
     phis = np.radians(np.arange(40.0, 140.0, 0.05))
     prev = np.zeros((4, 2))
-    joints, saturated, errors = [], [], []
+    joints, saturated, errors, in_band = [], [], [], []
     for p in phis:
         U = np.concatenate([30.0 * _spherical(p, theta), [0.05, 0.1, -0.05]])
         res = allocate_6(U, prev, model=model)
+        in_band.append(np.abs(np.cos(prev[:, 1])).min() < LOCK_HOLD_COS)
         prev = res.joint_rad
         joints.append(prev)
         saturated.append(bool(res.saturated))
@@ -287,7 +290,8 @@ def test_allocate_6_blend_is_continuous_along_a_slow_sweep(vehicle, theta):
     assert np.all(dj <= step * (1 + 1e-12))
     saturated, errors = np.array(saturated), np.array(errors)
     assert errors[~saturated].max() < 1e-12 * 30.0 * 100
-    assert saturated.mean() < 0.05
+    assert not (saturated & ~np.array(in_band)).any()  # no call outside an arm's lock band is shaped
+    assert saturated.mean() < (0.25 if theta in (0.0, np.pi / 2) else 0.05)  # the ±10° band of 100° swept
     assert errors[:, :3].max() < 0.005 * 30.0 and errors[:, 3:].max() < 0.1
 
 
@@ -452,3 +456,31 @@ def test_model_accepts_arm_arrays(vehicle, arms):
     assert _arrays(m) is m.arms and _arrays(arms) is arms
     with pytest.raises(TypeError):
         _arrays("twist-tilt-quad")
+
+
+def test_allocate_6_blend_holds_alpha_at_an_arms_gimbal_lock(vehicle):
+    """Arms 1 and 3 in gimbal lock (thrust along their α axes: u_F along x_B, φ = π/2, θ = 0): a small sideways
+    turn of u_F would swing the IK's α far; the blend holds α there (its step scaled by |cos β| / LOCK_HOLD_COS),
+    moves β within one period's step, and the speeds keep the thrust the wrench asks along the direction reached.
+    Away from every lock (θ = π/4) nothing is held: the joints are the rate-limited IK's, as before."""
+    step = joint_rate_limits(vehicle) * 0.01
+    model = allocation_model(vehicle, joint_step_rad=step)
+    U0 = np.array([30.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # φ = π/2, θ = 0: n = x_B
+    prev = allocate_6(U0, None, model=allocation_model(vehicle)).joint_rad  # the arms exactly along n
+    locked = np.abs(np.cos(prev[:, 1])) < 1e-9
+    assert locked.tolist() == [True, False, True, False]
+    U = np.concatenate([30.0 * _spherical(np.pi / 2 + 0.02, 0.3), [0.0, 0.0, 0.0]])  # 1.1° down, 17° sideways
+    free = allocate_6(U, prev, model=allocation_model(vehicle))  # no joint-step model: the IK's α
+    res = allocate_6(U, prev, model=model)
+    assert np.abs(free.joint_rad[locked, 0] - prev[locked, 0]).min() > 0.5  # the IK alone swings α by > 29°
+    np.testing.assert_allclose(res.joint_rad[locked, 0], prev[locked, 0], atol=1e-12)  # held
+    assert np.all(np.abs(res.joint_rad - prev) <= step * (1 + 1e-12))
+    assert res.saturated  # the held α shaped the answer, and says so
+    # Off every lock the hold does nothing: the same steps as the rate limit alone would give.
+    prev45 = allocate_6(np.concatenate([30.0 * _spherical(np.pi / 2, np.pi / 4), np.zeros(3)]), None,
+                        model=allocation_model(vehicle)).joint_rad
+    assert np.abs(np.cos(prev45[:, 1])).min() > LOCK_HOLD_COS
+    U45 = np.concatenate([30.0 * _spherical(np.pi / 2 + 0.01, np.pi / 4 + 0.01), np.zeros(3)])
+    want = allocate_6(U45, prev45, model=allocation_model(vehicle)).joint_rad
+    got = allocate_6(U45, prev45, model=model).joint_rad
+    np.testing.assert_allclose(got, prev45 + np.clip(want - prev45, -step, step), atol=1e-12)

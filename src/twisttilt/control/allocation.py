@@ -45,6 +45,10 @@ SINGULAR_BLEND_DEG = (5.0, 25.0)
 alone inside ``inner``. Chosen, not from the dissertation (which avoided φ = π/2): ``inner`` well outside the
 0.81° band where ``singular`` fires on the damped solve, ``outer`` beyond chapter 6's largest tilt (25°) from
 the singularity's side, i.e. φ ≥ 65°, so the chapter 6 flights never blend."""
+LOCK_HOLD_COS = float(np.sin(np.radians(10.0)))
+"""6-input blend: within this |cos β| of an arm's gimbal lock (10°) its α step is scaled by |cos β| / this, down
+to 0 (α held) at the lock; the speed is the thrust projected on the direction reached (:func:`allocate_6`)."""
+_HOLD_TOL_RAD = 1e-9  # 6-input blend: a held α step that turns the thrust by less is not reported as saturated
 _Z = np.array([0.0, 0.0, 1.0])
 _CLIP_TOL = 1e-9  # relative to ω²_max: a squared speed clipped by less is not reported as saturated
 
@@ -347,9 +351,18 @@ def _blend_toward_12(U2, near, phi, n_A, omega2, joint, omega, clamped, clipped,
         # Near an arm's gimbal lock (its thrust along the α axis, arms 1 and 3 at φ = π/2, θ = 0) the IK's α
         # swings far for a small turn of q: each joint moves at most what its loop tracks in one period, and
         # the speed gives the thrust q projected on the direction reached, ω² = t·q (as the QP allocator).
+        # At the lock itself α does not move the thrust, and just off it the IK's α follows the sign of a tiny
+        # sideways residual (it swung through ±180° in a 90° pitch hold, 15° of attitude error as β left the
+        # lock): within LOCK_HOLD_COS of the lock α's step fades to zero; the direction then misses q by at most
+        # |cos β| times the step not taken, which the speed's projection below and the next period absorb.
         wanted = j_b - prev_rows
-        step = np.minimum(np.maximum(wanted, -model.joint_step_rad), model.joint_step_rad)
-        c_b = c_b | np.any(step != wanted, axis=-1)
+        held = wanted.copy()
+        held[..., 0] *= np.minimum(np.abs(np.cos(prev_rows[..., 1])) / LOCK_HOLD_COS, 1.0)
+        step = np.minimum(np.maximum(held, -model.joint_step_rad), model.joint_step_rad)
+        # Flagged where the step not taken moves the thrust: any β not taken, α's scaled by |cos β| (at the lock
+        # itself α's step does not change the direction, so holding it there shapes nothing).
+        missed = np.abs(wanted - step)
+        c_b = c_b | (missed[..., 1] > 0) | (np.abs(np.cos(prev_rows[..., 1])) * missed[..., 0] > _HOLD_TOL_RAD)
         j_b = prev_rows + step
         w2_b = np.maximum(np.einsum("...k,...k->...", thrust_direction(j_b), q_A), 0.0)
         w_b = np.sqrt(w2_b)
