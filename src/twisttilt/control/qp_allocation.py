@@ -495,6 +495,7 @@ def allocate_12_qp(
     solve_time, iters_f = out[:, -2], out[:, -1]
     degraded = np.zeros(m, dtype=bool)
     solve = daqp.solve
+    any_degraded = False
     for k in range(m):
         zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
         solve_time[k] = info["setup_time"] + info["solve_time"]
@@ -503,10 +504,10 @@ def allocate_12_qp(
             z[k] = zk
             lam_rows[k] = info["lam"]
         else:
-            degraded[k] = True
+            degraded[k] = any_degraded = True
     iters = iters_f.astype(np.int64)
     rewinding = np.zeros((m, n), dtype=bool)
-    if degraded.any():
+    if any_degraded:
         # W q = U is infeasible within the limits: the soft-wrench QP (torque before force), built for these rows.
         idx = np.flatnonzero(degraded)
         _, _, _, _, _, _, lower, upper, _, _, _, _, _, G, H_d, f_d = _build(U2[idx], prev[idx], model, True)
@@ -525,10 +526,18 @@ def allocate_12_qp(
                    ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
                    step_lo, step_hi, base.arms.R_BA, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W, U2,
                    model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
-    # Views of the two output buffers of _post, in its order (one boxed array each: see _fields).
-    joint_c, omega, q_B, q_qp, residual = (fl[:, a:b].reshape(sh) for a, b, sh in _post_spans(m, n, batch))
-    given_up, rate_clamped, unloaded, homing, saturated, active = (bl[:, a:b].reshape(sh)
-                                                                   for a, b, sh in _post_flag_spans(m, n, batch))
+    # Views of the two output buffers of _post, in its order (one boxed array each: see _fields); one vehicle
+    # (batch shape ()) slices its single row, whose 1-D fields need no reshape.
+    if batch == ():
+        f0, b0 = fl[0], bl[0]
+        joint_c, omega, q_B, q_qp, residual = (f0[a:b] if len(sh) < 2 else f0[a:b].reshape(sh)
+                                               for a, b, sh in _post_spans(m, n, batch))
+        given_up, rate_clamped, unloaded, homing, saturated, active = (
+            b0[a:b] if len(sh) == 1 else b0[a:b].reshape(sh) for a, b, sh in _post_flag_spans(m, n, batch))
+    else:
+        joint_c, omega, q_B, q_qp, residual = (fl[:, a:b].reshape(sh) for a, b, sh in _post_spans(m, n, batch))
+        given_up, rate_clamped, unloaded, homing, saturated, active = (
+            bl[:, a:b].reshape(sh) for a, b, sh in _post_flag_spans(m, n, batch))
     zeros = np.zeros(batch)
     return QPAllocationResult(
         joint_rad=joint_c, omega_rad_s=omega, q_B=q_B if thrust_vectors else None, saturated=saturated,
