@@ -32,6 +32,7 @@ nav:
       - Charge and the ESC supply side: charge.md
       - The two joint gearmotors: joint-motors.md
       - Results: results.md
+      - Flying every attitude: attitude.md
       - Performance: performance.md
       - Code layout: layout.md
   - File formats:

@@ -85,3 +85,18 @@ def test_light_entry_points_import_no_engine_or_plotting(code: str):
     probe = f"{code}; import sys; print(sorted(m for m in {heavy!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_the_layout_page_names_every_package_and_module():
+    """docs/layout.md (which the README's Layout section summarises) tells the tree's story: every package and
+    every module of src/twisttilt is named there, and the README names every package."""
+    root = SRC.parents[1]
+    page = (root / "docs" / "layout.md").read_text(encoding="utf-8")
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    for path in sorted(SRC.rglob("*.py")):
+        if path.name == "__init__.py" or "__pycache__" in path.parts:
+            continue
+        assert path.name in page, f"docs/layout.md does not name {path.relative_to(SRC)}"
+    for pkg in sorted(p for p in SRC.iterdir() if p.is_dir() and (p / "__init__.py").exists()):
+        assert f"{pkg.name}/" in page, f"docs/layout.md does not name the package {pkg.name}/"
+        assert f"`{pkg.name}/`" in readme, f"the README's Layout section does not name {pkg.name}/"
