@@ -65,3 +65,32 @@ def dialect() -> ModuleType:
     sys.modules[MODULE_NAME] = module
     spec.loader.exec_module(module)
     return module
+
+
+def reset_parser(mav) -> None:
+    """Drop ``mav``'s partial frame (pymavlink parses a byte stream; UDP delivers whole datagrams)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = sys.modules[type(mav).__module__].HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+def receive_datagrams(sock, mav, stats):
+    """Yield ``(messages, address)`` for each datagram waiting on the non-blocking ``sock``, parsed by ``mav`` (a
+    pymavlink ``MAVLink``). A datagram pymavlink cannot parse (it raises its own, struct and index errors on bad
+    bytes) yields no messages, and one that leaves a partial frame has it dropped (a datagram is whole: the next
+    one parses from its start); each counts once in ``stats.bad``."""
+    while True:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return
+        try:
+            messages = mav.parse_buffer(data) or []
+        except Exception:
+            stats.bad += 1
+            messages = []
+        if mav.buf_len():
+            stats.bad += 1
+            reset_parser(mav)
+        yield messages, addr

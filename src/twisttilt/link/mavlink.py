@@ -61,7 +61,7 @@ import numpy as np
 
 from twisttilt.control.laws import PID3, HighLevelGains
 from twisttilt.control.schemes import Reference, SchemeController, reference_attitude
-from twisttilt.link.dialect import dialect
+from twisttilt.link.dialect import dialect, receive_datagrams
 from twisttilt.link.frames import P_NED_W, R_wb_from_q, ned_from_w, q_ned_frd, w_from_ned
 from twisttilt.link.pacing import now_ns
 from twisttilt.link.runtime import ReferenceSample, TickState
@@ -372,19 +372,7 @@ class MavlinkEndpoint:
         if self.pending_gains:
             self.controller.set_gains(self.params.gains())
             self.pending_gains = False
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            try:
-                messages = self.mav.parse_buffer(data) or []
-            except Exception:  # pymavlink raises its own, struct and index errors on bad bytes
-                self.stats.bad += 1
-                messages = []
-            if self.mav.buf_len():  # a datagram is whole: a frame it began cannot go on in the next one
-                self.stats.bad += 1
-                self._reset_parser()
+        for messages, addr in receive_datagrams(self.sock, self.mav, self.stats):
             for msg in messages:
                 self._handle(msg, addr)
         self._modes()
@@ -480,14 +468,6 @@ class MavlinkEndpoint:
         self.reference.set_target(p)
         self.mode = Mode.LANDING
         self._event(kind, text, severity)
-
-    def _reset_parser(self) -> None:
-        """Drop a partial frame (pymavlink parses a byte stream; UDP delivers whole datagrams)."""
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
 
     def _modes(self) -> None:
         self._failsafes()

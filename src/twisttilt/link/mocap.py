@@ -30,6 +30,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
+from twisttilt.link.dialect import receive_datagrams
 from twisttilt.link.frames import R_wb_from_q, w_from_ned
 from twisttilt.link.pacing import NS, now_ns
 from twisttilt.models.signals import Measurement
@@ -122,16 +123,7 @@ class MavlinkPoseSource:
     def poll(self) -> Measurement | None:
         """Read every datagram waiting; return the measurement of the newest usable sample (None before one)
         ``(1, …)``: velocity and rate as sent, else finite differences against the sample before."""
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            try:
-                messages = self.mav.parse_buffer(data) or []
-            except Exception:  # pymavlink raises its own, struct and index errors on bad bytes
-                self.stats.bad += 1
-                continue
+        for messages, _ in receive_datagrams(self.sock, self.mav, self.stats):
             for msg in messages:
                 if msg.get_type() not in ("ODOMETRY", "ATT_POS_MOCAP"):
                     self.stats.bad += msg.get_type() == "BAD_DATA"
