@@ -44,6 +44,20 @@ def _plt():
     return plt
 
 
+def _points_and_line(x, y, *, points: str, line_x, line_y, fit: str, xlabel: str, ylabel: str, title: str):
+    """Return a figure of the bench points ``(x, y)`` (labelled ``points``) with the fitted model's line through
+    ``(line_x, line_y)`` (labelled ``fit``) drawn over them: the layout of every straight-line fit."""
+    fig, ax = _plt().subplots(figsize=(7, 4.2), constrained_layout=True)
+    ax.scatter(x, y, label=points, **DATA_POINTS)
+    ax.plot(line_x, line_y, label=fit, **MODEL)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return fig
+
+
 def thrust_figure(path: Path, c_p: FittedParameter):
     """Return the thrust fit: force (N) against ω² (rad²/s²) with F = C_p ω² + tare; the tare is the median of
     F − C_p ω² over the points (the fit's own intercept up to its outlier rejection)."""
@@ -52,17 +66,11 @@ def thrust_figure(path: Path, c_p: FittedParameter):
     g, ls, lp = t.constants["gravity"], t.constants["lever_arm_scale"], t.constants["lever_arm_propeller"]
     force = t.columns["scale"] * g * ls / lp
     tare = float(np.median(force - c_p.value * w**2))
-    fig, ax = _plt().subplots(figsize=(7, 4.2), constrained_layout=True)
-    ax.scatter(w**2, force, label=f"{path.name} ({len(w)} points)", **DATA_POINTS)
     x = np.linspace(0.0, float(np.max(w**2)) * 1.05, 50)
-    ax.plot(x, c_p.value * x + tare, label=f"fit: C_p = {c_p.value:.4g} N·s² ± {100 * c_p.relative_stderr:.2g} %",
-            **MODEL)
-    ax.set_xlabel("ω² (rad²/s²)")
-    ax.set_ylabel("thrust F (N)")
-    ax.set_title("Thrust on the fulcrum (eq. 4.1): F = C_p ω² + tare")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return fig
+    return _points_and_line(w**2, force, points=f"{path.name} ({len(w)} points)", line_x=x, line_y=c_p.value * x + tare,
+                            fit=f"fit: C_p = {c_p.value:.4g} N·s² ± {100 * c_p.relative_stderr:.2g} %",
+                            xlabel="ω² (rad²/s²)", ylabel="thrust F (N)",
+                            title="Thrust on the fulcrum (eq. 4.1): F = C_p ω² + tare")
 
 
 def drag_figure(path: Path, c_tau: FittedParameter):
@@ -70,17 +78,12 @@ def drag_figure(path: Path, c_tau: FittedParameter):
     t = DRAG.read(path)
     w = t.columns["omega"]
     torque = t.constants["motor_constant"] * (t.columns["current"] - t.constants["bias_current"])
-    fig, ax = _plt().subplots(figsize=(7, 4.2), constrained_layout=True)
-    ax.scatter(w**2, 1e3 * torque, label=f"{path.name} ({len(w)} points)", **DATA_POINTS)
     x = np.linspace(0.0, float(np.max(w**2)) * 1.05, 50)
-    ax.plot(x, 1e3 * c_tau.value * x,
-            label=f"fit: C_τ = {c_tau.value:.4g} N·m·s² ± {100 * c_tau.relative_stderr:.2g} %", **MODEL)
-    ax.set_xlabel("ω² (rad²/s²)")
-    ax.set_ylabel("drag moment K (I − I_bias) (mN·m)")
-    ax.set_title("Propeller drag from the α-motor current (eq. 4.19)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return fig
+    return _points_and_line(w**2, 1e3 * torque, points=f"{path.name} ({len(w)} points)", line_x=x,
+                            line_y=1e3 * c_tau.value * x,
+                            fit=f"fit: C_τ = {c_tau.value:.4g} N·m·s² ± {100 * c_tau.relative_stderr:.2g} %",
+                            xlabel="ω² (rad²/s²)", ylabel="drag moment K (I − I_bias) (mN·m)",
+                            title="Propeller drag from the α-motor current (eq. 4.19)")
 
 
 def gearmotor_figure(path: Path, k_t: FittedParameter):
@@ -97,17 +100,12 @@ def gearmotor_figure(path: Path, k_t: FittedParameter):
         y = v
         ylabel = "V (V)"
         offset = float(np.median(np.abs(y - slope * w)))
-    fig, ax = _plt().subplots(figsize=(7, 4.2), constrained_layout=True)
-    ax.scatter(w, y, label=f"{path.name} ({len(w)} points)", **DATA_POINTS)
     x = np.linspace(float(np.min(w)), float(np.max(w)), 101)
-    ax.plot(x, slope * x + offset * np.sign(x), label=f"fit: N·k_e = {slope:.4g} V·s/rad (k_t = {k_t.value:.4g} N·m/A)",
-            **MODEL)
-    ax.set_xlabel("output-shaft speed (rad/s)")
-    ax.set_ylabel(ylabel)
-    ax.set_title("Gearmotor constant from steady unloaded speeds")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return fig
+    return _points_and_line(w, y, points=f"{path.name} ({len(w)} points)", line_x=x,
+                            line_y=slope * x + offset * np.sign(x),
+                            fit=f"fit: N·k_e = {slope:.4g} V·s/rad (k_t = {k_t.value:.4g} N·m/A)",
+                            xlabel="output-shaft speed (rad/s)", ylabel=ylabel,
+                            title="Gearmotor constant from steady unloaded speeds")
 
 
 def inductance_figure(path: Path, inductance: FittedParameter):
@@ -140,16 +138,11 @@ def encoder_figure(path: Path, cpr: FittedParameter):
     """Return the encoder fit: counts against whole turns with the line of the fitted counts per revolution."""
     t = ENCODER.read(path)
     turns, counts = t.columns["turns"], t.columns["counts"]
-    fig, ax = _plt().subplots(figsize=(7, 4.2), constrained_layout=True)
-    ax.scatter(turns, counts, label=f"{path.name} ({len(turns)} readings)", **DATA_POINTS)
     x = np.linspace(min(0.0, float(np.min(turns))), float(np.max(turns)), 20)
-    ax.plot(x, cpr.value * x, label=f"fit: {cpr.value:.0f} counts/rev", **MODEL)
-    ax.set_xlabel("turns of the output shaft (rev)")
-    ax.set_ylabel("counts")
-    ax.set_title("Encoder counts per revolution")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return fig
+    return _points_and_line(turns, counts, points=f"{path.name} ({len(turns)} readings)", line_x=x,
+                            line_y=cpr.value * x, fit=f"fit: {cpr.value:.0f} counts/rev",
+                            xlabel="turns of the output shaft (rev)", ylabel="counts",
+                            title="Encoder counts per revolution")
 
 
 def esc_records_simulated(paths: Sequence[Path], vehicle: Vehicle, esc: fits.EscResult):
