@@ -209,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     cmp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     cmp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+    cmp.add_argument("--overwrite", action="store_true", help="replace an existing --out folder whole")
     cmp.add_argument("--gains", default=None, metavar="NAME",
                      help="gain preset for both schemes (default, dissertation = Table 5.1); default: default")
     cmp.add_argument("--gains-12", type=Path, default=None, metavar="FILE", help="gain file for the 12-input scheme")
@@ -258,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     exp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     exp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
+    exp.add_argument("--overwrite", action="store_true", help="replace an existing --out folder whole")
     exp.add_argument("--gains", default="dissertation", metavar="NAME",
                      help="gain preset both schemes fly: dissertation (Table 5.1, chapter 6) or default; "
                           "default: dissertation")
@@ -504,7 +506,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
         out = args.out or new_run_dir(Path("runs"), args.scenario, "compare")
         c = run_compare(scenario=args.scenario, seeds=args.seeds, out=out, fidelity=args.fidelity,
                         vehicle=args.vehicle, progress=True, charge=charge_section, gains=gains,
-                        allocators=tuple(a for a in args.allocators.split(",") if a))
+                        allocators=tuple(a for a in args.allocators.split(",") if a), overwrite=args.overwrite)
         print(f"{c.n_runs} runs, {'all completed' if c.completed else f'{c.failures} FAILED'}")
         print(f"wrote {c.html_path} and {c.md_path}")
         return EXIT_OK if c.completed else EXIT_RUN_FAILED
@@ -514,7 +516,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
 
         out = args.out or new_run_dir(Path("runs"), "experiments", args.fidelity)
         e = run_experiments(out=out, fidelity=args.fidelity, seeds=args.seeds, vehicle=args.vehicle,
-                            progress=True, charge=charge_section, gains=args.gains)
+                            progress=True, charge=charge_section, gains=args.gains, overwrite=args.overwrite)
         print(f"{len(e.reports)} scenario reports; index: {e.index_html}")
         return EXIT_OK if e.completed else EXIT_RUN_FAILED
     if args.command == "sweep":

@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,7 +39,7 @@ from twisttilt.app.commands import metrics_document
 from twisttilt.control.gains import GainFile, gains_for
 from twisttilt.control.schemes import Scheme
 from twisttilt.errors import InputError
-from twisttilt.files import write_atomic
+from twisttilt.files import atomic_folder, write_atomic
 from twisttilt.models import Fidelity
 from twisttilt.scenarios import Scenario, builtin_scenarios, load_scenario
 from twisttilt.sim.loop import ALLOCATORS, RunConfig, RunResult, fly
@@ -172,7 +172,7 @@ def run_compare(
     vehicle: str | Path | Vehicle = "twist-tilt-quad", schemes: Sequence[str] = DEFAULT_SCHEMES,
     progress: bool | tqdm | None = None, charge: ChargeSection | str | None = None,
     metrics_fn: Callable[[RunResult], dict] = metrics_document, physics_hz: int | None = None,
-    gains: Mapping[str, GainFile] | None = None, allocators: Sequence[str] = ("pinv",),
+    gains: Mapping[str, GainFile] | None = None, allocators: Sequence[str] = ("pinv",), overwrite: bool = False,
 ) -> CompareOutcome:
     """Fly ``scenario`` with every scheme for seeds 0 … seeds−1 and write the comparison report into ``out``.
 
@@ -188,6 +188,10 @@ def run_compare(
     preset, and the report says which gains each scheme flew. ``allocators`` (``"pinv"``, ``"qp"`` or both) are
     the 12-input wrench mappers to fly side by side (:class:`~twisttilt.sim.loop.RunConfig` ``allocator``): each
     is its own column of the report.
+
+    The files are written into a temporary folder that becomes ``out`` only when the report is complete
+    (:func:`~twisttilt.files.atomic_folder`): ``out`` must be new or empty, or is replaced whole with ``overwrite``;
+    an interrupted or failed comparison leaves ``out`` as it was.
     """
     seeds = _check_seeds(seeds)
     fidelity = _check_choice("fidelity", fidelity, Fidelity)
@@ -204,8 +208,8 @@ def run_compare(
     if unknown:
         raise InputError(f"gains given for scheme {unknown[0]!r}, which this comparison does not fly ({list(schemes)})")
     high_level = {s: gains_for(s, gains.get(s), flag=f"gains for {s}") for s in schemes}
-    out_dir = Path(out)
-    gains_note = {s: _describe(gains[s], out_dir) if s in gains else "default preset" for s in schemes}
+    final_dir = Path(out)
+    gains_note = {s: _describe(gains[s], final_dir) if s in gains else "default preset" for s in schemes}
     RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
     bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes, allocators=allocators),
                            desc=f"compare {scen.name}")
@@ -215,52 +219,57 @@ def run_compare(
     metrics: dict[str, list[dict]] = {label: [] for label in labels}
     run_dirs: dict[str, list[Path]] = {label: [] for label in labels}
     frames: dict[str, pd.DataFrame] = {}
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        for seed in range(seeds):
-            for label in labels:
-                scheme = schemes[0] if bench else scheme_of[label]
-                config = RunConfig(scheme=scheme, fidelity=fidelity, seed=seed, physics_hz=physics_hz,
-                                   gains=high_level[scheme], allocator="pinv" if bench else allocator_of[label])
-                run_dir = out_dir / "runs" / slug(label) / f"seed-{seed}"
-                doc, frame = _fly_one(veh, scen, config, run_dir, label=label, bench=bench, metrics_fn=metrics_fn)
-                metrics[label].append(doc)
-                run_dirs[label].append(run_dir)
-                if seed == 0:
-                    frames[label] = frame
-                if bar is not None:
-                    status = "" if doc["completed"] else " FAILED"
-                    bar.set_postfix_str(f"{scen.name} {label} seed {seed}{status}", refresh=False)
-                    bar.update(1)
-    finally:
-        if owned and bar is not None:
-            bar.close()
+    with atomic_folder(final_dir, error=InputError, overwrite=overwrite) as out_dir:
+        try:
+            for seed in range(seeds):
+                for label in labels:
+                    scheme = schemes[0] if bench else scheme_of[label]
+                    config = RunConfig(scheme=scheme, fidelity=fidelity, seed=seed, physics_hz=physics_hz,
+                                       gains=high_level[scheme], allocator="pinv" if bench else allocator_of[label])
+                    run_dir = out_dir / "runs" / slug(label) / f"seed-{seed}"
+                    doc, frame = _fly_one(veh, scen, config, run_dir, label=label, bench=bench,
+                                          metrics_fn=metrics_fn)
+                    metrics[label].append(doc)
+                    run_dirs[label].append(run_dir)
+                    if seed == 0:
+                        frames[label] = frame
+                    if bar is not None:
+                        status = "" if doc["completed"] else " FAILED"
+                        bar.set_postfix_str(f"{scen.name} {label} seed {seed}{status}", refresh=False)
+                        bar.update(1)
+        finally:
+            if owned and bar is not None:
+                bar.close()
 
-    extra = charge(frames) if callable(charge) else charge
-    what = " vs ".join(labels) if not bench else "single-arm bench"
-    presets = {gains[s].provenance.get("preset") for s in schemes if s in gains}
-    if bench or not gains:
-        own = ""
-    elif len(presets) == 1 and None not in presets and set(gains) == set(schemes):
-        own = f", gains preset {presets.pop()}"
-    else:
-        own = (", each at its own tuned gains" if set(gains) == set(schemes)
-               else ", tuned gains for " + ", ".join(sorted(gains)))
-    details = {"fidelity": fidelity, "vehicle": veh.name, "scenario file": relative_path(scen.source, out_dir),
-               "simulated": f"{scen.duration_s:g} s per run"}
-    if not bench:
-        details |= {f"gains ({s})": gains_note[s] for s in schemes}
-    html_path, md_path = write_report(
-        out_dir, title=f"{scen.name}: {what} ({fidelity} model{own})", scenario=scen.name, frames=frames,
-        metrics=metrics, extra_markdown=extra, description=scen.description, details=details,
-    )
-    wall = time.perf_counter() - t_start
-    summary = {"scenario": scen.name, "description": scen.description, "fidelity": fidelity, "vehicle": veh.name,
-               "seeds": seeds, "schemes": list(labels), "wall_time_s": wall, "metrics": metrics,
-               "gains": {s: dict(gains[s].provenance) | {"file": gains[s].path} if s in gains
-                         else {"preset": "default"} for s in schemes},
-               "runs": {k: [str(p.relative_to(out_dir)) for p in v] for k, v in run_dirs.items()}}
-    write_atomic(out_dir / "compare.json", json.dumps(summary, indent=2) + "\n")
+        extra = charge(frames) if callable(charge) else charge
+        what = " vs ".join(labels) if not bench else "single-arm bench"
+        presets = {gains[s].provenance.get("preset") for s in schemes if s in gains}
+        if bench or not gains:
+            own = ""
+        elif len(presets) == 1 and None not in presets and set(gains) == set(schemes):
+            own = f", gains preset {presets.pop()}"
+        else:
+            own = (", each at its own tuned gains" if set(gains) == set(schemes)
+                   else ", tuned gains for " + ", ".join(sorted(gains)))
+        details = {"fidelity": fidelity, "vehicle": veh.name, "scenario file": relative_path(scen.source, out_dir),
+                   "simulated": f"{scen.duration_s:g} s per run"}
+        if not bench:
+            details |= {f"gains ({s})": gains_note[s] for s in schemes}
+        html_path, md_path = write_report(
+            out_dir, title=f"{scen.name}: {what} ({fidelity} model{own})", scenario=scen.name, frames=frames,
+            metrics=metrics, extra_markdown=extra, description=scen.description, details=details,
+        )
+        wall = time.perf_counter() - t_start
+        summary = {"scenario": scen.name, "description": scen.description, "fidelity": fidelity, "vehicle": veh.name,
+                   "seeds": seeds, "schemes": list(labels), "wall_time_s": wall, "metrics": metrics,
+                   "gains": {s: dict(gains[s].provenance) | {"file": gains[s].path} if s in gains
+                             else {"preset": "default"} for s in schemes},
+                   "runs": {k: [str(p.relative_to(out_dir)) for p in v] for k, v in run_dirs.items()}}
+        write_atomic(out_dir / "compare.json", json.dumps(summary, indent=2) + "\n")
+    # The paths of the finished folder (the temporary one, beside it, had the same relative layout).
+    html_path, md_path = final_dir / html_path.name, final_dir / md_path.name
+    run_dirs = {k: [final_dir / p.relative_to(out_dir) for p in v] for k, v in run_dirs.items()}
+    out_dir = final_dir
     return CompareOutcome(out_dir=out_dir, html_path=html_path, md_path=md_path, scenario=scen.name,
                           description=scen.description, metrics=metrics, run_dirs=run_dirs, wall_s=wall)
 
@@ -343,7 +352,7 @@ def run_experiments(
     *, out: Path, scenarios: Sequence[str | Path] | None = None, fidelity: str = "design", seeds: int = 1,
     progress: bool | tqdm | None = True, vehicle: str | Path | Vehicle = "twist-tilt-quad",
     schemes: Sequence[str] = DEFAULT_SCHEMES, charge: ChargeSection | str | None = None,
-    physics_hz: int | None = None, gains: str = "dissertation",
+    physics_hz: int | None = None, gains: str = "dissertation", overwrite: bool = False,
 ) -> ExperimentsOutcome:
     """Run :func:`run_compare` for every scenario into ``out/<scenario>/`` and write ``out/index.{html,md}``.
 
@@ -351,7 +360,9 @@ def run_experiments(
 
     ``scenarios`` defaults to every built-in scenario, less the single-arm bench ones unless ``fidelity`` is
     multibody (listed as skipped in the index); an explicit single-arm scenario at design fidelity is an error.
-    Every scenario is loaded and checked before the first run. One progress bar counts all runs.
+    Every scenario is loaded and checked before the first run. One progress bar counts all runs. As
+    :func:`run_compare`, the folder becomes ``out`` only when the index is written (``overwrite`` replaces an
+    existing one whole).
     """
     seeds = _check_seeds(seeds)
     fidelity = _check_choice("fidelity", fidelity, Fidelity)
@@ -370,37 +381,46 @@ def run_experiments(
     total = sum(runs_in(s, seeds=seeds, schemes=schemes) for s in loaded)
     bar, owned = _progress(progress, total, desc="experiments")
 
-    reports: dict[str, CompareOutcome] = {}
-    folders: dict[str, str] = {}
-    try:
-        for scen in loaded:
-            folder, n = slug(scen.name), 1
-            while folder in folders.values():
-                n += 1
-                folder = f"{slug(scen.name)}-{n}"
-            key = scen.name if scen.name not in reports else folder
-            folders[key] = folder
-            reports[key] = run_compare(scenario=scen, seeds=seeds, out=out_dir / folder, fidelity=fidelity,
-                                       vehicle=veh, schemes=schemes, progress=bar, charge=charge,
-                                       physics_hz=physics_hz, gains=preset)
-    finally:
-        if owned and bar is not None:
-            bar.close()
+    final_dir = out_dir
+    with atomic_folder(final_dir, error=InputError, overwrite=overwrite) as out_dir:
+        reports: dict[str, CompareOutcome] = {}
+        folders: dict[str, str] = {}
+        try:
+            for scen in loaded:
+                folder, n = slug(scen.name), 1
+                while folder in folders.values():
+                    n += 1
+                    folder = f"{slug(scen.name)}-{n}"
+                key = scen.name if scen.name not in reports else folder
+                folders[key] = folder
+                reports[key] = run_compare(scenario=scen, seeds=seeds, out=out_dir / folder, fidelity=fidelity,
+                                           vehicle=veh, schemes=schemes, progress=bar, charge=charge,
+                                           physics_hz=physics_hz, gains=preset)
+        finally:
+            if owned and bar is not None:
+                bar.close()
 
-    entries = []
-    for key, r in reports.items():
-        failed = r.failures
-        runs = f"{r.n_runs - failed}/{r.n_runs} completed" + (f" — {failed} FAILED" if failed else "")
-        yes, decided = larger_than_spread_count(r.metrics)
-        diff = ("n/a (one scheme)" if len(r.metrics) < 2 else "n/a (1 seed)" if seeds < 2
-                else f"{yes} of {decided} metrics")
-        entries.append({"name": key, "description": r.description, "runs": runs, "differences": diff,
-                        "headline": headline_numbers(r.metrics),
-                        "html": f"{folders[key]}/{r.html_path.name}", "md": f"{folders[key]}/{r.md_path.name}"})
-    details = {"fidelity": fidelity, "seeds": str(seeds), "schemes": ", ".join(schemes), "vehicle": veh.name}
-    if skipped:
-        details["skipped"] = "; ".join(f"{k} ({v})" for k, v in skipped.items())
-    index_html, index_md = write_index(out_dir, title=f"twisttilt experiments ({fidelity} model)", entries=entries,
-                                       details=details)
+        entries = []
+        for key, r in reports.items():
+            failed = r.failures
+            runs = f"{r.n_runs - failed}/{r.n_runs} completed" + (f" — {failed} FAILED" if failed else "")
+            yes, decided = larger_than_spread_count(r.metrics)
+            diff = ("n/a (one scheme)" if len(r.metrics) < 2 else "n/a (1 seed)" if seeds < 2
+                    else f"{yes} of {decided} metrics")
+            entries.append({"name": key, "description": r.description, "runs": runs, "differences": diff,
+                            "headline": headline_numbers(r.metrics),
+                            "html": f"{folders[key]}/{r.html_path.name}", "md": f"{folders[key]}/{r.md_path.name}"})
+        details = {"fidelity": fidelity, "seeds": str(seeds), "schemes": ", ".join(schemes), "vehicle": veh.name}
+        if skipped:
+            details["skipped"] = "; ".join(f"{k} ({v})" for k, v in skipped.items())
+        index_html, index_md = write_index(out_dir, title=f"twisttilt experiments ({fidelity} model)", entries=entries,
+                                           details=details)
+    index_html, index_md = final_dir / index_html.name, final_dir / index_md.name
+    reports = {k: replace(r, out_dir=final_dir / r.out_dir.relative_to(out_dir),
+                          html_path=final_dir / r.html_path.relative_to(out_dir),
+                          md_path=final_dir / r.md_path.relative_to(out_dir),
+                          run_dirs={lab: [final_dir / p.relative_to(out_dir) for p in ps]
+                                    for lab, ps in r.run_dirs.items()}) for k, r in reports.items()}
+    out_dir = final_dir
     return ExperimentsOutcome(out_dir=out_dir, index_html=index_html, index_md=index_md, reports=reports,
                               skipped=skipped)
