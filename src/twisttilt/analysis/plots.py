@@ -39,7 +39,8 @@ SPIN_UP_SHADE = {"color": "0.85", "zorder": 0}
 
 
 def tracking_figure(frames: dict[str, pd.DataFrame], title: str = ""):
-    """Return a figure: x, y, z (m) on the left, roll, pitch, yaw (deg) on the right; the reference thin, dashed,
+    """Return a figure: x, y, z (cm, the unit of the terminal summary and the reports) on the left, roll, pitch, yaw
+    (deg) on the right; the reference thin, dashed,
     black and on top; and a last row of errors that do not fold: |p − p_ref| (cm) and the geodesic attitude error
     |log(R_refᵀR)| (deg).
 
@@ -54,10 +55,10 @@ def tracking_figure(frames: dict[str, pd.DataFrame], title: str = ""):
     widths = np.linspace(2.4, 1.2, max(2, len(frames)))
     for row, name in enumerate(("x", "y", "z")):
         ax = axes[row, 0]
-        ax.plot(first["time_s"], first[f"{name}_ref_m"], label="reference", **REFERENCE)
+        ax.plot(first["time_s"], 100.0 * first[f"{name}_ref_m"], label="reference", **REFERENCE)
         for k, (label, f) in enumerate(frames.items()):
-            ax.plot(f["time_s"], f[f"{name}_m"], lw=widths[k], label=label)
-        ax.set_ylabel(f"{name} (m)")
+            ax.plot(f["time_s"], 100.0 * f[f"{name}_m"], lw=widths[k], label=label)
+        ax.set_ylabel(f"{name} (cm)")
     for row, name in enumerate(("roll", "pitch", "yaw")):
         ax = axes[row, 1]
         ax.plot(first["time_s"], np.degrees(np.unwrap(first[f"{name}_ref_rad"].to_numpy(dtype=float))),
