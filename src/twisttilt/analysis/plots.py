@@ -40,8 +40,8 @@ SPIN_UP_SHADE = {"color": "0.85", "zorder": 0}
 
 def tracking_figure(frames: dict[str, pd.DataFrame], title: str = ""):
     """Return a figure: x, y, z (cm, the unit of the terminal summary and the reports) on the left, roll, pitch, yaw
-    (deg) on the right; the reference thin, dashed, black and on top; and a last row of errors that do not fold: |p − p_ref| (cm) and the geodesic attitude error
-    |log(R_refᵀR)| (deg).
+    (deg) on the right; the reference thin, dashed, black and on top; and a last row of errors that do not fold:
+    |p − p_ref| (cm) and the geodesic attitude error |log(R_refᵀR)| (deg).
 
     ``frames`` maps a label (e.g. the scheme) to a log frame; several runs overlay on the same axes. The Euler
     angles are a display only, unwrapped along time (a 360° flip climbs to 360° instead of jumping at ±180°); with
