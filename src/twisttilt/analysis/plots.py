@@ -150,9 +150,11 @@ def actuator_figure(frame: pd.DataFrame, title: str = ""):
             ax.grid(alpha=0.3)
         axes[-1, c].set_xlabel("time (s)")
     handles = [*axes[0, 0].get_legend_handles_labels()[0], *axes[-1, 0].get_legend_handles_labels()[0]]
-    fig.legend(handles=handles, loc="upper right", ncol=len(handles), fontsize=8, frameon=False)
-    fig.suptitle(title or "Actuators", x=0.02, ha="left")
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    # The title on the first line, the legend on its own line under it: side by side, a long title ran into it.
+    fig.suptitle(title or "Actuators", x=0.02, y=0.995, ha="left")
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.965), ncol=len(handles), fontsize=8,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.935))
     return fig
 
 
