@@ -226,6 +226,7 @@ def atomic_folder(final: Path, *, error: type[Exception], overwrite: bool = Fals
         raise error(f"{option} {str(final)!r}: expected the name of a new folder")
     if final.exists() and not final.is_dir():
         raise error(f"{option} {final}: it is a file; expected a new folder")
+    check_output_path(final, error=error, option=option, folder=True)
     if final.is_dir() and any(final.iterdir()) and not overwrite:
         raise error(f"{option} {final}: the folder already holds files; expected a new or empty folder "
                     "(--overwrite replaces it whole)")
@@ -255,3 +256,24 @@ def readable(path: str | Path, *, folder: bool = False) -> None:
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, (0o777 if folder else 0o666) & ~umask)
+
+
+def check_output_path(path: Path, *, error: type[Exception], option: str, folder: bool = False) -> Path:
+    """Return ``path`` after checking, before any work, that an output file (``folder``: an output folder) can be
+    written there: not an existing folder (``folder``: not an existing file), no existing file among its parents,
+    and a parent that exists or can be made and is writable. Refused as ``error`` naming ``option``."""
+    path = Path(path)
+    if str(path) in ("", "."):
+        raise error(f"{option} {str(path)!r}: expected the name of a {'folder' if folder else 'file'}")
+    if folder and path.exists() and not path.is_dir():
+        raise error(f"{option} {path}: it is a file; expected a folder")
+    if not folder and path.is_dir():
+        raise error(f"{option} {path}: it is a folder; expected a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise error(f"{option} {path}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise error(f"{option} {path}: cannot write in {parent}")
+            break
+    return path

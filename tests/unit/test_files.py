@@ -49,3 +49,22 @@ def test_value_source_accessor_records_provenance_and_names_the_key(tmp_path):
         r.whole(tbl, "b", "t.", unit="ticks")
     with pytest.raises(_Bad, match=r"key 't\.zz': unknown key"):
         r.only({**tbl, "zz": 1}, set(tbl), "t.")
+
+
+def test_check_output_path_refuses_what_cannot_be_written_before_any_work(tmp_path):
+    from twisttilt.errors import InputError
+    from twisttilt.files import check_output_path
+
+    a_file = tmp_path / "a.txt"
+    a_file.write_text("x")
+    (tmp_path / "folder").mkdir()
+    for path, folder, words in [(a_file / "x.toml", False, "is a file, not a folder"),
+                                (a_file / "deeper" / "x", True, "is a file, not a folder"),
+                                (tmp_path / "folder", False, "it is a folder"),
+                                (a_file, True, "it is a file"),
+                                ("", False, "expected the name")]:
+        with pytest.raises(InputError, match=words):
+            check_output_path(path, error=InputError, option="--out", folder=folder)
+    new = tmp_path / "new" / "v.toml"
+    assert check_output_path(new, error=InputError, option="--out") == new
+    assert not (tmp_path / "new").exists()  # checked, nothing made

@@ -16,7 +16,7 @@ from twisttilt.control.gains import GainFile, load_gains, resolve_gains
 from twisttilt.control.laws import DEFAULT_PRESET, PRESETS
 from twisttilt.control.schemes import Scheme
 from twisttilt.errors import InputError
-from twisttilt.files import atomic_folder, write_atomic
+from twisttilt.files import atomic_folder, check_output_path, write_atomic
 from twisttilt.models.effects import Effects
 from twisttilt.scenarios import builtin_scenarios, load_scenario
 from twisttilt.sim.bench import fly_bench
@@ -219,6 +219,8 @@ def run_margins(*, controller: str = "both", gains: str | Path | None = None, ou
     if controller not in ("both", *(s.value for s in Scheme)):
         raise InputError(f"--controller must be 12-input, 6-input or both, got {controller!r}")
     schemes = tuple(Scheme) if controller == "both" else (Scheme(controller),)
+    if out is not None:
+        check_output_path(out, error=InputError, option="--out", folder=True)
     v = load_vehicle(vehicle)
     name = DEFAULT_PRESET if gains is None else gains
     if isinstance(name, str) and name in PRESETS:
@@ -263,7 +265,12 @@ def sysid_synth(*, out: Path, seed: int = 0, noise_scale: float = 1.0, vehicle: 
     """Write a synthetic bench set (truth.toml + every section 4.2 file) to ``out``; return the SynthResult."""
     from twisttilt.sysid.synth import synth_bench
 
-    return synth_bench(out, vehicle=vehicle, seed=seed, noise_scale=noise_scale)
+    # Atomic: the folder appears complete or not at all (a used one is refused before anything is made).
+    final = Path(out)
+    with atomic_folder(final, error=InputError) as tmp:
+        r = synth_bench(tmp, vehicle=vehicle, seed=seed, noise_scale=noise_scale)
+    return replace(r, out_dir=final, truth_path=final / r.truth_path.name,
+                   files=tuple(final / p.relative_to(tmp) for p in r.files))
 
 
 def sysid_fit(*, bench_dir: Path, out: Path, base: str = "twist-tilt-quad", report: Path | None = None,
@@ -271,6 +278,9 @@ def sysid_fit(*, bench_dir: Path, out: Path, base: str = "twist-tilt-quad", repo
     """Fit every bench file in ``bench_dir`` and write the fitted vehicle to ``out``; return the FitOutcome."""
     from twisttilt.sysid.pipeline import fit_bench
 
+    check_output_path(out, error=InputError, option="--out")
+    if report is not None:
+        check_output_path(report, error=InputError, option="--report", folder=True)
     return fit_bench(bench_dir, out=out, base=base, report_dir=report, progress=progress)
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -21,7 +21,7 @@ import numpy as np
 from twisttilt.analysis.metrics import json_safe, run_metrics
 from twisttilt.control.gains import gains_for, resolve_gains
 from twisttilt.errors import InputError
-from twisttilt.files import write_atomic
+from twisttilt.files import atomic_folder, write_atomic
 from twisttilt.link.runtime import RealtimeConfig, RealtimeFlight, ScenarioReference, run_realtime, stop_on_signals
 from twisttilt.scenarios import Scenario, load_scenario, reference_trajectory
 from twisttilt.sim.loop import RunConfig, plant_for, scheme_controller
@@ -63,7 +63,7 @@ def truncated(scenario: Scenario, duration_s: float | None, control_hz: int) -> 
     return round(duration_s * control_hz) + 1
 
 
-def run_command(
+def _run_command_into(
     *, scenario: str = "hover", controller: str = "12-input", fidelity: str = "multibody",
     vehicle: str = "twist-tilt-quad", seed: int = 0, out: Path, gains: str | Path | None = None,
     duration_s: float | None = None,
@@ -110,7 +110,6 @@ def run_command(
         safety = read_failsafes(failsafes if failsafes is not None else DEFAULT_FAILSAFES)
     max_ticks = truncated(scen, duration_s, config.control_hz)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ref = ScenarioReference(reference_trajectory(scen, dt_s=config.rates.control_dt_s), length=max_ticks)
     controller_obj = scheme_controller(veh, config)
     mav = None
@@ -232,6 +231,17 @@ def run_command(
                               "failsafes": safety.as_dict()}
     write_atomic(out / "run.json", json.dumps(run_doc, indent=2) + "\n")
     return RunOutcome(out_dir=out, flight=flight, metrics=metrics, link_stats=stats, wall_s=wall)
+
+
+def run_command(*, out: Path, overwrite: bool = False, **options) -> RunOutcome:
+    """Fly a scenario in real time (:func:`_run_command_into` names every option) and write
+    :data:`REALTIME_OUTPUT_FILES` into ``out``, atomically: the files go into a temporary folder that becomes ``out``
+    when the flight has stopped (at its end, or on SIGINT/SIGTERM) and every file is written; ``out`` must be new or
+    empty (``overwrite``: replaced whole), which is checked before anything is set up."""
+    final = Path(out)
+    with atomic_folder(final, error=InputError, overwrite=overwrite) as tmp:
+        outcome = _run_command_into(out=tmp, **options)
+    return replace(outcome, out_dir=final)
 
 
 def is_loopback(host: str) -> bool:
