@@ -31,6 +31,8 @@ from twisttilt.sysid.result import BenchDataError
 
 MAX_CSV_BYTES = 100_000_000
 """Largest bench data file read (the 500 Hz single-arm runs of section 4.3 are a few MB)."""
+MAX_LINE_CHARS = 100_000
+"""Longest line of a bench data file (a header or a row of numbers is well under a few hundred characters)."""
 _HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*\[([^\]]*)\]\s*$")
 _CONSTANT = re.compile(r"^#\s*([A-Za-z_][A-Za-z0-9_]*)\s*\[([^\]]*)\]\s*=\s*(\S+)\s*$")
 
@@ -127,7 +129,13 @@ def read_bench_table(
                 const_units[m.group(1)] = m.group(2).strip()
                 const_lines[m.group(1)] = lineno
             continue
-        cells = next(csv.reader([raw], skipinitialspace=True))
+        if len(raw) > MAX_LINE_CHARS:
+            raise BenchDataError(path, f"the line is {len(raw):,} characters long; a bench data line holds a few "
+                                       f"numbers (at most {MAX_LINE_CHARS:,} characters)", line=lineno)
+        try:
+            cells = next(csv.reader([raw], skipinitialspace=True))
+        except csv.Error as e:
+            raise BenchDataError(path, f"not a CSV line ({e})", line=lineno) from None
         if header is None:
             header, header_line = cells, lineno
         else:
