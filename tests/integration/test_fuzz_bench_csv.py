@@ -3,8 +3,8 @@ by cell the way a spreadsheet, a hand edit or a bad export does it — numbers t
 infinite or huge cells, a cell too few or too many, a line deleted or doubled, another unit in the header (grams
 under ``[kg]``'s place, rpm for rad/s), a renamed column, a file cut in the middle, empty, with a byte-order mark,
 CRLF line ends, NUL bytes or a 2 MB line — and read and fitted as ``sysid fit`` does. The contract: the fit
-succeeds, or raises bad input (:class:`~twisttilt.errors.InputError`: a malformed file, or a fit the data cannot determine)
-whose one-line message names the file. Anything else is a bug.
+succeeds, or raises bad input (:class:`~twisttilt.errors.InputError`: a malformed file, or a fit the data cannot
+determine) whose one-line message names the file. Anything else is a bug.
 
 The fast tier runs a seeded sample; the slow tier every mutation, and a sample through ``twisttilt sysid fit``.
 """
@@ -16,6 +16,7 @@ import shutil
 
 import pytest
 
+from terminal import terminal_lines
 from twisttilt.app.cli import main
 from twisttilt.errors import InputError
 from twisttilt.sysid import fits
@@ -140,6 +141,6 @@ def test_mutated_bench_files_through_sysid_fit_exit_2_with_one_line_and_write_no
         assert code in (0, 2), (name, label, code, err)
         assert "Traceback" not in err and "internal error" not in err, (name, label, err)
         if code == 2:
-            lines = [line for line in err.strip().splitlines() if not line.startswith("twisttilt: warning")]
+            lines = [line for line in terminal_lines(err) if not line.startswith("twisttilt: warning")]
             assert len(lines) == 1 and str(folder) in lines[0], (name, label, err)
             assert not out.exists(), (name, label)

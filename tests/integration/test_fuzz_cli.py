@@ -17,6 +17,7 @@ import signal
 
 import pytest
 
+from terminal import terminal_lines
 from twisttilt.app.cli import build_parser, main
 
 SHORT = ('schema = 1\nname = "short"\ndescription = "test"\nduration_s = 0.5\n[slew]\nposition_m_s = 0.2\n'
@@ -162,7 +163,7 @@ def _check(command, option, value, world, tmp_path, capsys):
     assert code in (0, 1, 2), (argv, code, err)
     assert "Traceback" not in err, (argv, err)
     if code == 2:
-        lines = [line for line in err.strip().splitlines() if not line.startswith("twisttilt: warning")]
+        lines = [line for line in terminal_lines(err) if not line.startswith("twisttilt: warning")]
         assert len(lines) == 1, (argv, err)
         assert not out.exists(), (argv, "wrote its output folder though refused")
         assert set(os.listdir(world)) == before, (argv, "wrote beside the inputs though refused")

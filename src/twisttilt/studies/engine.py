@@ -9,6 +9,7 @@ fails its task the same way; nothing is dropped.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import time
@@ -133,9 +134,21 @@ def dask_client(scheduler: str | None = None, *, workers: int = 2, announce: boo
 def progress_bar(total: int, *, desc: str, unit: str = "run", enabled: bool = True, **options: Any):
     """Return the progress bar every twisttilt command draws (one style): a tqdm bar on stderr of ``total``
     ``unit``s, labelled ``desc``; a no-op bar when not ``enabled``. ``options`` go to tqdm (e.g. ``file``)."""
+    return _bar_class()(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, **options)
+
+
+@functools.cache
+def _bar_class():
+    """tqdm's bar, erased when the ``with`` block it serves raises: an error then stays the one line on stderr."""
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, **options)
+    class Bar(tqdm):
+        def __exit__(self, exc_type, exc_value, traceback):
+            if exc_type is not None:
+                self.leave = False
+            return super().__exit__(exc_type, exc_value, traceback)
+
+    return Bar
 
 
 def run_tasks(fn: Callable[..., dict], args: Sequence[tuple], *, client: Any | None = None,
