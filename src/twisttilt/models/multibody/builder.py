@@ -167,6 +167,12 @@ class MultibodyOptions:
     initial_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where B starts
     # one massless welded body per scenario payload, at its position in B (m); its mass is set at the event
     payload_positions_m: tuple[tuple[float, float, float], ...] = ()
+    # Hardware effects (twisttilt.models.hardware): a compliant hinge at each arm root, (radius of the root from B
+    # m, stiffness N·m/rad, damping N·m·s/rad), None: rigid; each joint's gearhead dead band (full width rad, per
+    # joint of the chain), None: none; the joint wires' range ± rad about zero, None: no wires (or slip rings).
+    frame_flex: tuple[float, float, float] | None = None
+    backlash_rad: tuple[float, ...] | None = None
+    wire_range_rad: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.timestep_s) and self.timestep_s > 0):
@@ -209,6 +215,10 @@ class ModelIndex:
     spin: np.ndarray  # (n_arms,) +1 ccw, -1 cw
     thrust_coefficient_N_s2: np.ndarray  # (n_arms,) C_p, for set_thrust_from_spin
     payload_bodies: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # (n_payloads,)
+    # hardware effects: each arm root's flex hinge (n_arms,) and each joint's backlash hinge (n_arms, n_joints)
+    # qpos addresses, -1 where absent
+    flex_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    play_qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.intp))
 
     @property
     def n_arms(self) -> int:
@@ -396,15 +406,31 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
             )
             jname = _name(arm.name, joint.name)
             motor = joint.motor
+            if k == 0 and options.frame_flex is not None:
+                # The arm root's compliance: a hinge about the arm's tangential axis (y of the arm frame, whose x
+                # is radial) at the root, before the first joint; a spring about zero (springref 0).
+                root_r, stiffness, damping = options.frame_flex
+                child.add_joint(name=_name(arm.name, "flex"), type=_HINGE, axis=[0.0, 1.0, 0.0],
+                                pos=[-(arm.distance_m - root_r), 0.0, 0.0], limited=mujoco.mjtLimited.mjLIMITED_FALSE,
+                                stiffness=stiffness, damping=damping, armature=0.0)
+            lower, upper = joint.lower_rad, joint.upper_rad
+            if options.wire_range_rad is not None:
+                lower, upper = max(lower, -options.wire_range_rad), min(upper, options.wire_range_rad)
             child.add_joint(
                 name=jname, type=_HINGE, axis=list(_UNIT_AXES[joint.axis]),
-                limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[joint.lower_rad, joint.upper_rad],
+                limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[lower, upper],
                 armature=0.0 if motor is None else motor.armature_kg_m2,
                 damping=motor.viscous_N_m_s_rad if (motor is not None and options.friction) else 0.0,
                 frictionloss=motor.coulomb_N_m if (motor is not None and options.friction) else 0.0,
             )
             if motor is not None:
                 _add_gearmotor(spec, jname, motor, options)
+            if options.backlash_rad is not None and options.backlash_rad[k] > 0:
+                # The gearhead's dead band: the output turns freely within ±b/2 of the motor side (the hinge above,
+                # which carries the motor, its armature, friction and encoder) and is driven at the stops.
+                half_play = 0.5 * options.backlash_rad[k]
+                child.add_joint(name=_name(jname, "play"), type=_HINGE, axis=list(_UNIT_AXES[joint.axis]),
+                                limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[-half_play, half_play], armature=0.0)
             parent = child
         if not arm.joints:  # a fixed arm: a massless jointless mount at the rotor centre carries the rotor
             parent = frame.add_body(name=_name(arm.name, "mount"), pos=p.tolist(),
@@ -520,6 +546,14 @@ def model_index(
         tact[i] = _id(model, O.mjOBJ_ACTUATOR, _name(arm.name, "thrust"))
         tsite[i] = _id(model, O.mjOBJ_SITE, _name(arm.name, "rotor"))
         pbody[i] = _id(model, O.mjOBJ_BODY, _name(arm.name, "propeller"))
+    flex = -np.ones(n, dtype=np.intp)
+    play = -np.ones((n, nj), dtype=np.intp)
+    for i, arm in enumerate(arms):
+        f = _id(model, O.mjOBJ_JOINT, _name(arm.name, "flex"))
+        flex[i] = model.jnt_qposadr[f] if f >= 0 else -1
+        for k, joint in enumerate(arm.joints):
+            g = _id(model, O.mjOBJ_JOINT, _name(_name(arm.name, joint.name), "play"))
+            play[i, k] = model.jnt_qposadr[g] if g >= 0 else -1
     root = _id(model, O.mjOBJ_JOINT, "root")
     free_qpos = free_qvel = None
     if root >= 0:
@@ -556,6 +590,7 @@ def model_index(
         thrust_coefficient_N_s2=np.array([a.rotor.thrust_coefficient_N_s2 for a in arms]),
         payload_bodies=np.array([_id(model, O.mjOBJ_BODY, f"payload{k + 1}")
                                  for k in range(len(options.payload_positions_m))], dtype=np.intp),
+        flex_qpos=flex, play_qpos=play,
     )
 
 

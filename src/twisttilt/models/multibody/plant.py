@@ -30,6 +30,7 @@ from twisttilt import kernels as ll
 from twisttilt.clock import LOW_LEVEL_HZ, Rates
 from twisttilt.kinematics import thrust_vectors_B
 from twisttilt.models import actuators as act
+from twisttilt.models import hardware as hwm
 from twisttilt.models.effects import Effects
 from twisttilt.models.environment import Payload, PlantEnvironment, drag_force_W, environment_log, wind_history
 from twisttilt.models.multibody.builder import (
@@ -168,12 +169,24 @@ class MultibodyPlant:
         # The ESC map scaled to the measured supply voltage (section 6.7 asks for it; issue 13), else the map at the
         # nominal voltage it was made at, as the dissertation's vehicle flew.
         self.supply_compensation = bool(supply_compensation)
+        # The hardware's flaws (section 6.7): their parameters from the vehicle's hardware set (the shipped one when
+        # the vehicle is "ideal" but an effect is switched on by hand).
+        hw = None
+        if effects.hardware:
+            name = getattr(vehicles[0], "hardware", "ideal")
+            hw = hwm.load_hardware(name if name != "ideal" else "dissertation-2022")
+        self.hw = hw
+        n_chain = max((len(a.joints) for a in vehicles[0].arms), default=0)
         options = MultibodyOptions(
             timestep_s=rates.physics_dt_s, offset_masses=effects.offset_masses, friction=effects.friction,
             inductance=effects.inductance and not effects.ideal_actuators,
             spinning_propellers=effects.gyroscopic and not effects.ideal_actuators,
             platform=platform, enclosure=enclosure, single_arm=single_arm, integrator=integrator,
             payload_positions_m=tuple(p.position_B_m for p in environment.payloads) if environment else (),
+            frame_flex=((hw.flex_root_radius_m, hw.flex_stiffness_N_m_rad, hw.flex_damping_N_m_s_rad)
+                        if effects.frame_flex and not single_arm else None),
+            backlash_rad=(tuple(hw.backlash_rad[min(k, 1)] for k in range(n_chain)) if effects.backlash else None),
+            wire_range_rad=(hw.wire_range_rad if effects.joint_wires and not hw.slip_rings else None),
         )
         self._compile_batch(options, poses, threads=threads)
         self._bind_state()
@@ -187,6 +200,79 @@ class MultibodyPlant:
         self._low_level_state(arms_of, nominal_vehicle, derivative_filter_s)
         self._sensors(seeds, noise_scale)
         self._environment(environment, seeds, duration_s)
+        self._hardware(seeds, poses)
+
+    def _hardware(self, seeds: Sequence[int], poses: np.ndarray) -> None:
+        """Set up the hardware effects' per-vehicle draws (zero offsets, rotor and ESC spread, snags, the pose link)
+        from each vehicle's :func:`~twisttilt.models.hardware.hardware_rng`, and the tether and floor geometry."""
+        e, hw, n, na, nj = self.effects, self.hw, self.n, self.n_arms, self.n_joints
+        self.zero_offset_rad = np.zeros((n, na, nj))
+        self.thrust_spread = np.ones((n, na))
+        self.esc_gain = np.ones((n, na))
+        self._snags = self._transport = self._tether = None
+        self._ground = self._hardware_forces = False
+        self._frame_com_m = np.array([v.body.com_m for v in self.vehicles], dtype=float)
+        if hw is None:
+            return
+        rngs = [hwm.hardware_rng(s) for s in seeds]
+        # The draws in a fixed order per vehicle, whichever effects are on, so one effect's ablation leaves the
+        # others' draws unchanged.
+        for i, g in enumerate(rngs):
+            offsets = hwm.draw_zero_offsets(g, hw.zero_offset_std_rad[:nj] + (0.0,) * max(nj - 2, 0), na)
+            thrust = hwm.draw_spread(g, hw.thrust_coefficient_std, na)
+            gain = hwm.draw_spread(g, hw.esc_gain_std, na)
+            if e.zero_offsets:
+                self.zero_offset_rad[i] = offsets
+            if e.rotor_spread:
+                self.thrust_spread[i], self.esc_gain[i] = thrust, gain
+        if e.rotor_spread:
+            self._arm_par[..., ll.A_C_P] = self.C_p * self.thrust_spread
+        self.floor_z_m = poses[:, 2] - hw.floor_below_start_m
+        free = self._free is not None
+        if e.joint_wires and not hw.slip_rings and hw.snag_rate_per_s > 0:
+            self._snags = hwm.SnagProcess([np.random.default_rng(g.integers(2**63)) for g in rngs], na * nj,
+                                          rate_per_s=hw.snag_rate_per_s, torque_N_m=hw.snag_torque_N_m,
+                                          duration_s=hw.snag_duration_s)
+        if e.pose_transport and free:
+            self._transport = hwm.PoseTransport(
+                [np.random.default_rng(g.integers(2**63)) for g in rngs], 18, rate_hz=self.sensor_params.rate_hz,
+                latency_s=hw.wifi_latency_s, jitter_s=hw.wifi_jitter_s,
+                loss_enter_probability=hw.loss_enter_probability,
+                loss_leave_probability=hw.loss_leave_probability, max_delay_ticks=hw.max_delay_ticks)
+        if e.tether and free and hw.tether_cables > 0:
+            attach = hwm.tether_attach_points_B(hw, [a.azimuth_rad for a in self.arms])
+            p, _, R, _ = self._truth()
+            self._truth_now = None
+            self._tether = (attach, p[:, None, :] + attach @ R.swapaxes(-1, -2))
+        if e.ground_effect and free:
+            self._ground = True
+            self._rotor_B_m = np.array([a.p_BA_m for a in self.arms])  # (n_arms, 3) rotor centres in B
+            self._rotor_radius_m = np.array([0.5 * a.rotor.diameter_m for a in self.arms])
+        self._hardware_forces = self._tether is not None
+
+    def hardware_forces_W(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the tether's total force ``(n, 3)`` N in W and its moment about B ``(n, 3)`` N·m in W at the
+        present state (zeros without the tether effect)."""
+        out_F, out_M = np.zeros((self.n, 3)), np.zeros((self.n, 3))
+        if self._tether is None:
+            return out_F, out_M
+        attach_B, rest_W = self._tether
+        g = self.batch.state[:, self._free]
+        R = quat_wxyz2mat(g[:, None, 3:7] / np.linalg.norm(g[:, 3:7], axis=-1)[:, None, None])[:, 0]
+        arm_W = attach_B @ R.swapaxes(-1, -2)  # (n, k, 3)
+        F = hwm.tether_force_W(g[:, None, :3] + arm_W, rest_W, self.floor_z_m, hw=self.hw,
+                               gravity_m_s2=self.vehicle.gravity_m_s2)
+        return F.sum(1), np.cross(arm_W, F).sum(1)
+
+    def ground_effect_gain(self) -> np.ndarray:
+        """Return each rotor's ground-effect thrust gain ``(n, n_arms)`` at the present state (ones without it)."""
+        if not self._ground:
+            return np.ones((self.n, self.n_arms))
+        g = self.batch.state[:, self._free]
+        R = quat_wxyz2mat(g[:, None, 3:7] / np.linalg.norm(g[:, 3:7], axis=-1)[:, None, None])[:, 0]
+        z = g[:, None, 2] + np.einsum("nj,aj->na", R[:, 2, :], self._rotor_B_m)  # rotor centres' heights in W
+        return hwm.ground_effect_gain(z - self.floor_z_m[:, None], self._rotor_radius_m,
+                                      min_height_rotor_radii=self.hw.ground_min_height_rotor_radii)
 
     def _environment(self, environment: PlantEnvironment | None, seeds: Sequence[int], duration_s: float) -> None:
         """Set up the scenario's payloads (attached at their ``t_s``) and wind (drag at B every 500 Hz tick)."""
@@ -453,6 +539,7 @@ class MultibodyPlant:
         if np.any(esc[..., ll.E_NOMINAL_V] <= 0):
             raise ValueError(f"nominal supply must be > 0, got {self.esc_nominal_V}")
         self._esc_par = esc
+        self._arm_par = arm
         su = self.supply
         supply = np.stack([su.empty_V, su.nominal_V, su.internal_resistance_ohm, su.capacity_Ah], -1)
         mode = ((ll.MODE_ENCODER if e.encoder_quantization else 0) | (ll.MODE_FRICTION if e.friction else 0)
@@ -540,6 +627,11 @@ class MultibodyPlant:
                     self.failures[i] = Failure(self.time_s, FailureKind.SENSORS_SILENT,
                                                value=int(info.stale_ticks[i]), limit=MAX_STALE_TICKS)
         self.last_measurement = meas
+        if self._transport is not None:
+            # LabVIEW + Wi-Fi to the MyRIO: the fused pose as a packed sample, delayed, perhaps lost, held
+            packed = np.concatenate([meas.p_WB_m, meas.v_WB_m_s, meas.R_WB.reshape(self.n, 9), meas.w_WB_B_rad_s], -1)
+            got = self._transport.step(packed)
+            return Measurement(got[:, :3], got[:, 3:6], got[:, 6:15].reshape(self.n, 3, 3), got[:, 15:18])
         return meas
 
     def true_state(self) -> Measurement:
@@ -562,12 +654,17 @@ class MultibodyPlant:
         """Hand new joint-angle ``(n, n_arms, n_joints)`` and rotor-speed ``(n, n_arms)`` references to the loops."""
         # In place: the low level's arguments hold these arrays.
         self.joint_ref[...] = np.reshape(joint_rad, self.joint_ref.shape)
+        if self.effects.zero_offsets:
+            # the joints' hand-set zeros: the encoder reads zero where the joint is at −δ, so it flies at ref + δ
+            self.joint_ref += self.zero_offset_rad
         self.omega_cmd[...] = np.reshape(omega_rad_s, self.omega_cmd.shape)
         if self.supply_compensation:
             # duty = V_ss(ω) / V_measured: the supply voltage the 500 Hz low level last measured (the terminal
             # voltage, which sags with a battery), in place of the nominal voltage the map was made at (section 6.7).
             self._esc_par[..., ll.E_NOMINAL_V] = self.terminal_V[:, None]
         ll.esc_duty(self.omega_cmd, self._esc_par, self.duty)  # act.esc_duty_for_speed, compiled
+        if self.effects.rotor_spread:
+            self.duty *= self.esc_gain  # each ESC's own PWM→speed gain
 
     def set_open_loop_volts(self, volts_V: np.ndarray) -> None:
         """Drive joints open loop: ``(n, n_arms, n_joints)`` volts (PWM-quantised as the H-bridge applies them),
@@ -587,7 +684,27 @@ class MultibodyPlant:
                 self.attach_payload(*self._pending.pop(0))
             if self.wind is not None:
                 self._apply_drag(force_W_N)
+            if self._hardware_forces:
+                F, M = self.hardware_forces_W()
+                if self.wind is None:
+                    self.xfrc_applied[:, ix.frame_body, :3] = force_W_N
+                    self.xfrc_applied[:, ix.frame_body, 3:] = 0.0
+                # xfrc_applied acts at the frame's centre of mass c: the moment about B less (R c) × F
+                g = self.batch.state[:, self._free]
+                com_W = np.einsum("nij,nj->ni", quat_wxyz2mat(
+                    g[:, None, 3:7] / np.linalg.norm(g[:, 3:7], axis=-1)[:, None, None])[:, 0], self._frame_com_m)
+                self.xfrc_applied[:, ix.frame_body, :3] += F
+                self.xfrc_applied[:, ix.frame_body, 3:] += M - np.cross(com_W, F)
+            if self._ground:
+                self._arm_par[..., ll.A_C_P] = self.C_p * self.thrust_spread * self.ground_effect_gain()
             self._low_level()
+            if self._snags is not None:
+                tau = self._snags.torques(self.time_s)
+                cols = self._joint_cols[3]
+                if self._stribeck or self.effects.ideal_actuators:
+                    self.batch.state[:, cols] += tau  # the kernel wrote the friction excess (or the servo bias)
+                else:
+                    self.batch.state[:, cols] = tau
             try:
                 self.batch.step(ids, nstep=self.physics_per_low)
             except mujoco.batch.SimulationError as e:
@@ -657,7 +774,11 @@ class MultibodyPlant:
 
     def actuator_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Return (joint angles ``(n, n_arms, n_joints)`` rad, rotor speeds ``(n, n_arms)`` rad/s) reached."""
-        return self.qpos[:, self.index.joint_qpos], self.rotor_speeds()
+        q = self.qpos[:, self.index.joint_qpos]
+        play = self.index.play_qpos
+        if play.size and (play >= 0).any():
+            q = q + np.where(play >= 0, self.qpos[:, np.maximum(play, 0)], 0.0)  # the output side of the gearheads
+        return q, self.rotor_speeds()
 
     def applied_wrench_B(self, joint_rad: np.ndarray | None = None, omega_rad_s: np.ndarray | None = None
                          ) -> np.ndarray:
