@@ -124,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f"multibody effects to switch off, comma-separated: {', '.join(Effects.names())}")
     fly.add_argument("--on", default="", metavar="EFFECT,...",
                      help="multibody effects to switch on (battery and ideal_actuators are off by default)")
+    fly.add_argument("--hardware", default=None, choices=("ideal", "dissertation-2022"),
+                     help="multibody: the hardware flaws of section 6.7 off (ideal) or on (dissertation-2022) before "
+                          "--off/--on; default: the vehicle file's hardware key")
     fly.add_argument("--gains", default=None, metavar="NAME|FILE",
                      help="gain preset (default, dissertation = Table 5.1) or gain file (twisttilt tune writes one); "
                           "default: default")
@@ -192,6 +195,13 @@ def build_parser() -> argparse.ArgumentParser:
                           "default: dissertation")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    rea = sub.add_parser("realism", help="chapter 6's oscillation table: ideal vs dissertation-2022 hardware (issue 17)")
+    rea.add_argument("--seeds", type=_non_negative_int, default=1, help="seeds per scenario, flown as one batch")
+    rea.add_argument("--scheme", default=None, choices=SCHEMES, help="one scheme (default: both)")
+    rea.add_argument("--ablate", action="store_true", help="add a column per hardware effect switched off (slow)")
+    rea.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
+                     help="MuJoCo integrator (implicitfast: about 3× faster)")
 
     run = sub.add_parser("run", help="fly a scenario in real time (simulator paced to wall time, or a vehicle link)")
     run.add_argument("--scenario", default="hover", help="built-in name or a .toml file")
@@ -339,6 +349,15 @@ def _run(args: argparse.Namespace, command: str) -> int:
         for name, description in list_scenarios():
             print(f"{name:<16} {description}")
         return EXIT_OK
+    if args.command == "realism":
+        from twisttilt.app.realism import SCHEMES as REALISM_SCHEMES
+        from twisttilt.app.realism import columns, format_table
+
+        cols = columns(seeds=max(args.seeds, 1), schemes=(args.scheme,) if args.scheme else REALISM_SCHEMES,
+                       ablate=args.ablate, integrator=args.integrator,
+                       progress=lambda s: print(f"flying {s} …", file=sys.stderr, flush=True))
+        print(format_table(cols))
+        return EXIT_OK
     if args.command == "margins":
         from twisttilt.app.commands import run_margins
 
@@ -477,6 +496,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
         out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
         effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains, integrator=args.integrator,
         overwrite=args.overwrite, allocator=args.allocator, supply_compensation=not args.no_supply_compensation,
+        hardware=args.hardware,
     )
     m = outcome.metrics
     sim_s = float(outcome.result.log.columns["time_s"][-1]) if len(outcome.result.log) else 0.0

@@ -80,7 +80,7 @@ def run_fly(
     out: Path | None = None, vehicle: str = "twist-tilt-quad", runs_root: Path = Path("runs"),
     physics_hz: int | None = None, effects_off: tuple[str, ...] = (), effects_on: tuple[str, ...] = (),
     gains: str | Path | None = None, integrator: str = "RK4", allocator: str = "pinv", overwrite: bool = False,
-    supply_compensation: bool = True,
+    supply_compensation: bool = True, hardware: str | None = None,
 ) -> FlyOutcome:
     """Fly a scenario and write log.parquet, metrics.json, tracking.png, actuators.png and run.json.
 
@@ -88,7 +88,9 @@ def run_fly(
     (:mod:`twisttilt.control.gains`, e.g. written by ``twisttilt tune``) for the controller; None flies the
     scheme's default preset. ``allocator``: the 12-input wrench mapper, ``"pinv"`` or ``"qp"``.
     ``supply_compensation``: the multibody ESC map divided by the measured supply voltage (False: at its nominal
-    voltage, the dissertation's vehicle). Input errors (unknown scenario, bad vehicle or gain file, invalid
+    voltage, the dissertation's vehicle). ``hardware``: ``"ideal"`` or ``"dissertation-2022"`` switches the
+    hardware effects (section 6.7) off or on before ``effects_off`` / ``effects_on``; None takes the vehicle's
+    ``hardware`` key. Input errors (unknown scenario, bad vehicle or gain file, invalid
     option) raise :class:`~twisttilt.errors.InputError` before anything is written. A run that diverges still
     writes everything it logged. The files are written into a temporary folder beside ``out`` that becomes ``out``
     only when all are written (:func:`~twisttilt.files.atomic_folder`): ``out`` must be new or empty, or is
@@ -105,7 +107,11 @@ def run_fly(
     both = sorted(set(effects_off) & set(effects_on))
     if both:
         raise InputError(f"effect {both[0]!r} is both in --on and --off")
-    effects = replace(Effects(), **dict.fromkeys(effects_off, False), **dict.fromkeys(effects_on, True))
+    try:
+        base = Effects.for_hardware(veh.hardware if hardware is None else hardware)
+    except ValueError as exc:
+        raise InputError(f"--hardware: {exc}") from None
+    effects = replace(base, **dict.fromkeys(effects_off, False), **dict.fromkeys(effects_on, True))
     try:
         config = RunConfig(scheme=controller, fidelity=fidelity, seed=seed, physics_hz=physics_hz, effects=effects,
                            gains=high_level, integrator=integrator, allocator=allocator,

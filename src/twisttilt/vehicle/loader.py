@@ -195,7 +195,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     doc = read_toml(path, kind="vehicle", error=VehicleFileError)
     r = TableReader(path, error=VehicleFileError)
     r.only(doc, {"schema", "name", "description", "environment", "body", "offset_masses", "motors", "supply",
-                 "arm_types", "arms", "collision", "pose_sensors"}, "")
+                 "arm_types", "arms", "collision", "pose_sensors", "hardware"}, "")
     if doc.get("schema") != 1:
         raise r.fail("schema", f"expected 1, got {doc.get('schema')!r}")
     name = r.string(doc, "name", "")
@@ -267,6 +267,9 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
         except VehicleFileError as e:
             raise r.fail("pose_sensors", str(e)) from None
 
+    # The multibody plant's default hardware effects (twisttilt.models.hardware.HARDWARE_NAMES; kept in step there).
+    hardware = r.string(doc, "hardware", "", choices=("ideal", "dissertation-2022")) if "hardware" in doc else "ideal"
+
     types = r.table(doc, "arm_types", "")
     arms_raw = doc.get("arms")
     if not isinstance(arms_raw, list) or not arms_raw:
@@ -290,7 +293,7 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     try:
         return Vehicle(
             name=name, body=body, offset_masses=tuple(offset_masses), arms=tuple(arms), gravity_m_s2=gravity,
-            supply=supply, collision=collision, pose_sensors=pose_sensors, provenance=dict(r.provenance),
+            supply=supply, collision=collision, pose_sensors=pose_sensors, hardware=hardware, provenance=dict(r.provenance),
             source=str(path),
         )
     except VehicleError as e:

@@ -387,6 +387,9 @@ class Vehicle:
     supply: Supply | None = None
     collision: CollisionGeometry | None = None  # the multibody model needs it; the design model does not
     pose_sensors: PoseSensorSuite | None = None  # likewise (the file names its suite)
+    # which hardware the multibody plant models by default: "ideal" (none of section 6.7's flaws) or a hardware
+    # set of twisttilt.models.hardware ("dissertation-2022"); the vehicle file's key ``hardware``
+    hardware: str = "ideal"
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     source: str = field(default="<memory>", compare=False)
 

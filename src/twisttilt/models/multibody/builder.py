@@ -413,6 +413,7 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
                 child.add_joint(name=_name(arm.name, "flex"), type=_HINGE, axis=[0.0, 1.0, 0.0],
                                 pos=[-(arm.distance_m - root_r), 0.0, 0.0], limited=mujoco.mjtLimited.mjLIMITED_FALSE,
                                 stiffness=stiffness, damping=damping, armature=0.0)
+            play = options.backlash_rad is not None and options.backlash_rad[k] > 0
             lower, upper = joint.lower_rad, joint.upper_rad
             if options.wire_range_rad is not None:
                 lower, upper = max(lower, -options.wire_range_rad), min(upper, options.wire_range_rad)
@@ -421,16 +422,23 @@ def build_spec(vehicle: Vehicle, options: MultibodyOptions = MultibodyOptions())
                 limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[lower, upper],
                 armature=0.0 if motor is None else motor.armature_kg_m2,
                 damping=motor.viscous_N_m_s_rad if (motor is not None and options.friction) else 0.0,
-                frictionloss=motor.coulomb_N_m if (motor is not None and options.friction) else 0.0,
+                # with backlash the Coulomb friction (the joint's bearing) acts on the output side, below
+                frictionloss=motor.coulomb_N_m if (motor is not None and options.friction and not play) else 0.0,
             )
             if motor is not None:
                 _add_gearmotor(spec, jname, motor, options)
-            if options.backlash_rad is not None and options.backlash_rad[k] > 0:
-                # The gearhead's dead band: the output turns freely within ±b/2 of the motor side (the hinge above,
-                # which carries the motor, its armature, friction and encoder) and is driven at the stops.
+            if play:
+                # The gearhead's dead band: the output turns within ±b/2 of the motor side (the hinge above, which
+                # carries the motor, its armature, viscous friction and encoder) and is driven at the stops. The
+                # bearing's Coulomb friction acts on the output's own angle, motor side + play: a fixed tendon of the
+                # two hinges carries it, so it holds the output where the motor side leaves it.
                 half_play = 0.5 * options.backlash_rad[k]
                 child.add_joint(name=_name(jname, "play"), type=_HINGE, axis=list(_UNIT_AXES[joint.axis]),
                                 limited=mujoco.mjtLimited.mjLIMITED_TRUE, range=[-half_play, half_play], armature=0.0)
+                if motor is not None and options.friction:
+                    output = spec.add_tendon(name=_name(jname, "output"), frictionloss=motor.coulomb_N_m)
+                    output.wrap_joint(jname, 1.0)
+                    output.wrap_joint(_name(jname, "play"), 1.0)
             parent = child
         if not arm.joints:  # a fixed arm: a massless jointless mount at the rotor centre carries the rotor
             parent = frame.add_body(name=_name(arm.name, "mount"), pos=p.tolist(),

@@ -184,7 +184,7 @@ class MultibodyPlant:
             platform=platform, enclosure=enclosure, single_arm=single_arm, integrator=integrator,
             payload_positions_m=tuple(p.position_B_m for p in environment.payloads) if environment else (),
             frame_flex=((hw.flex_root_radius_m, hw.flex_stiffness_N_m_rad, hw.flex_damping_N_m_s_rad)
-                        if effects.frame_flex and not single_arm else None),
+                        if effects.frame_flex else None),
             backlash_rad=(tuple(hw.backlash_rad[min(k, 1)] for k in range(n_chain)) if effects.backlash else None),
             wire_range_rad=(hw.wire_range_rad if effects.joint_wires and not hw.slip_rings else None),
         )

@@ -1,0 +1,257 @@
+"""The hardware effects of section 6.7 (twisttilt.models.hardware, issue 17), each against the physics it must obey.
+
+* tether: the cables' static tension is the weight of their hanging length, λ g h each, plus the pull;
+* backlash: a slow bench sweep of β shows a dead band of the set width between the motor side and the output;
+* frame flexibility: a known load at the rotor bends the arm root by torque / stiffness;
+* pose transport: the delivered samples' latency, jitter, loss rate and burst length match the parameters, and the
+  receiver always holds the newest sample that has arrived;
+* ground effect: the thrust gain at known heights is Cheeseman–Bennett's 1 / (1 − (R/4z)²);
+* zero offsets: each joint settles at its drawn offset from the commanded angle;
+* joint wires: the wire range limits the compiled joints (not with slip rings); snags start at their rate;
+* rotor spread: the thrust coefficients and ESC duties carry the drawn factors.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from twisttilt.clock import Rates  # noqa: E402
+from twisttilt.models import hardware as hwm  # noqa: E402
+from twisttilt.models.effects import HARDWARE_EFFECTS, Effects  # noqa: E402
+from twisttilt.models.multibody.builder import MultibodyOptions, build_model  # noqa: E402
+from twisttilt.models.multibody.plant import MultibodyPlant  # noqa: E402
+
+HW = hwm.load_hardware()
+RATES = Rates(physics_hz=1000, control_hz=100)
+
+
+def _plant(vehicle, effects: Effects, *, single_arm=False, pose=(0.0, 0.0, 0.0), seed=0, n=1, **kw):
+    return MultibodyPlant([vehicle] * n, rates=RATES, initial_poses=np.tile([*pose, 0.0, 0.0, 0.0], (n, 1)),
+                          effects=effects, seeds=[seed + i for i in range(n)], single_arm=single_arm, **kw)
+
+
+def test_shipped_file_and_switches():
+    assert set(HARDWARE_EFFECTS) <= set(Effects.names())
+    on, off = Effects.for_hardware("dissertation-2022"), Effects.for_hardware("ideal")
+    assert all(getattr(on, n) for n in HARDWARE_EFFECTS) and not any(getattr(off, n) for n in HARDWARE_EFFECTS)
+    assert off == Effects()  # "ideal" is the default effects set
+    assert on.hardware and not off.hardware
+    assert all(HW.provenance[k].startswith(("assumed", "dissertation")) for k in HW.provenance)
+    assert HW.tether_cables == 4  # section 6.7
+    with pytest.raises(ValueError, match="unknown hardware"):
+        Effects.for_hardware("perfect")
+
+
+def test_bad_hardware_file_names_file_and_key(tmp_path):
+    text = hwm.hardware_path("dissertation-2022").read_text()
+    bad = tmp_path / "hw.toml"
+    bad.write_text(text.replace('stiffness_N_m_rad = { value = 200.0', 'stiffness_N_m_rad = { value = -3.0'))
+    with pytest.raises(hwm.HardwareFileError, match=r"hw\.toml: key 'frame_flex\.stiffness_N_m_rad'"):
+        hwm.load_hardware(bad)
+
+
+# ------------------------------------------------------------------------------------------------ tether
+
+
+def test_tether_static_tension_is_the_hanging_weight():
+    hw = replace(HW, tether_pull_N=0.0)
+    attach = np.array([[0.1, 0.0, 1.2], [0.0, 0.1, 1.2]])
+    F = hwm.tether_force_W(attach, attach, 0.2, hw=hw, gravity_m_s2=9.81)
+    np.testing.assert_allclose(F[:, 2], -hw.tether_linear_density_kg_m * 9.81 * 1.0)  # λ g h, h = 1 m
+    np.testing.assert_allclose(F[:, :2], 0.0)
+    moved = attach + [0.05, -0.02, 0.0]
+    F = hwm.tether_force_W(moved, attach, 0.2, hw=hw, gravity_m_s2=9.81)
+    np.testing.assert_allclose(F[:, :2], -hw.tether_linear_density_kg_m * 9.81 * np.array([[0.05, -0.02]] * 2))
+
+
+def test_tether_adds_its_weight_to_the_vehicle(vehicle):
+    plant = _plant(vehicle, Effects(tether=True))
+    F, M = plant.hardware_forces_W()
+    weight = HW.tether_cables * HW.tether_linear_density_kg_m * vehicle.gravity_m_s2 * HW.floor_below_start_m
+    np.testing.assert_allclose(F[0, 2], -weight, rtol=1e-12)
+    pull = HW.tether_cables * HW.tether_pull_N
+    np.testing.assert_allclose(F[0, :2], pull * np.array([np.cos(HW.tether_pull_azimuth_rad),
+                                                          np.sin(HW.tether_pull_azimuth_rad)]), atol=1e-12)
+    # four cables at the arm roots, symmetric: their weights' moments about B cancel
+    assert np.abs(M[0, :2]).max() < 1e-12
+
+
+# ------------------------------------------------------------------------------------------------ backlash
+
+
+def _bench_sweep(vehicle, effects, *, amplitude_rad=0.15, period_s=4.0, cycles=2):
+    """Sweep β in a triangle on the bench (α held), propeller off; return (t, motor-side angle, output angle)."""
+    plant = _plant(vehicle, effects, single_arm=True)
+    ticks = plant.physics_per_low
+    dt = ticks * RATES.physics_dt_s
+    t = np.arange(int(cycles * period_s / dt)) * dt
+    phase = (t / period_s) % 1.0
+    ref = amplitude_rad * np.where(phase < 0.5, 4 * phase - 1, 3 - 4 * phase)
+    motor, out = np.empty_like(t), np.empty_like(t)
+    for k, r in enumerate(ref):
+        plant.set_references(np.array([[[0.0, r]]]), np.zeros((1, 1)))
+        plant.advance(ticks, np.zeros(3))
+        motor[k] = plant.qpos[0, plant.index.joint_qpos[0, 1]]
+        out[k] = plant.actuator_state()[0][0, 0, 1]
+    return t, ref, motor, out
+
+
+def test_backlash_dead_band_width_on_a_bench_sweep(vehicle):
+    t, ref, motor, out = _bench_sweep(vehicle, Effects(backlash=True))
+    b = HW.backlash_rad[1]
+    slope = np.gradient(ref, t)
+    steady = t > 1.0
+    up = steady & (slope > 0) & (np.abs(ref) < 0.1)
+    down = steady & (slope < 0) & (np.abs(ref) < 0.1)
+    lag_up, lag_down = np.mean((motor - out)[up]), np.mean((motor - out)[down])
+    # rising, the motor side pushes the output at one stop (output behind by b/2), falling at the other
+    assert lag_up == pytest.approx(b / 2, rel=0.05)
+    assert lag_down == pytest.approx(-b / 2, rel=0.05)
+    # output hysteresis: at the same motor angle the output differs by the band's width between the two sweeps
+    assert lag_up - lag_down == pytest.approx(b, rel=0.05)
+    # without backlash output and motor side are one
+    _, _, m0, o0 = _bench_sweep(vehicle, Effects(), cycles=1)
+    np.testing.assert_array_equal(m0, o0)
+
+
+# ------------------------------------------------------------------------------------------ frame flexibility
+
+
+def test_frame_flex_deflects_by_torque_over_stiffness(vehicle):
+    k, c = HW.flex_stiffness_N_m_rad, HW.flex_damping_N_m_s_rad
+    opts = MultibodyOptions(single_arm=True, gravity=False, spinning_propellers=False,
+                            frame_flex=(HW.flex_root_radius_m, k, c))
+    model, index = build_model(vehicle, opts)
+    data = mujoco.MjData(model)
+    F = 8.5  # N up at the rotor centre (about hover thrust), on both joint axes: no torque on alpha or beta
+    data.xfrc_applied[index.prop_body[0], :3] = [0.0, 0.0, F]
+    for _ in range(4000):
+        mujoco.mj_step(model, data)
+    lever = vehicle.arms[0].distance_m - HW.flex_root_radius_m
+    expected = -F * lever / k  # about the arm's tangential axis: lifting the rotor is a negative rotation
+    assert data.qpos[index.flex_qpos[0]] == pytest.approx(expected, rel=1e-3)
+    # the rotor centre rose by lever · sin(deflection): what a sensor on the arm would see and the frame does not
+    assert data.site_xpos[index.thrust_site[0], 2] == pytest.approx(lever * np.sin(-expected), rel=1e-3)
+
+
+# --------------------------------------------------------------------------------------------- pose transport
+
+
+def _transport(**kw):
+    p = dict(rate_hz=100.0, latency_s=HW.wifi_latency_s, jitter_s=HW.wifi_jitter_s,
+             loss_enter_probability=HW.loss_enter_probability, loss_leave_probability=HW.loss_leave_probability,
+             max_delay_ticks=HW.max_delay_ticks) | kw
+    return hwm.PoseTransport([np.random.default_rng(s) for s in range(4)], 1, **p)
+
+
+def test_pose_transport_statistics():
+    tr = _transport()
+    K = 20000
+    held = np.array([tr.step(np.full((4, 1), float(k)))[:, 0] for k in range(K)])
+    d, lost, age = np.array(tr.delay_ticks), np.array(tr.lost), np.array(tr.age_ticks)
+    # delays: Gaussian jitter about the mean latency, rounded to ticks (std² + 1/12 for the rounding)
+    mean_t, std_t = HW.wifi_latency_s * 100, HW.wifi_jitter_s * 100
+    z = np.random.default_rng(0).standard_normal(400_000)
+    ref = np.clip(np.rint(mean_t + std_t * z), 0, HW.max_delay_ticks)
+    assert d.mean() == pytest.approx(ref.mean(), abs=0.03)
+    assert d.std() == pytest.approx(ref.std(), abs=0.03)
+    # losses: the Gilbert-Elliott chain's stationary fraction and mean burst length 1 / p_leave
+    pe, pl = HW.loss_enter_probability, HW.loss_leave_probability
+    assert lost.mean() == pytest.approx(pe / (pe + pl), rel=0.15)
+    x = lost[:, 0].astype(int)
+    starts, ends = np.flatnonzero(np.diff(x) == 1), np.flatnonzero(np.diff(x) == -1)
+    n = min(len(starts), len(ends[ends > starts[0]]))
+    bursts = ends[ends > starts[0]][:n] - starts[:n]
+    assert bursts.mean() == pytest.approx(1 / pl, rel=0.15)
+    # the receiver holds sample (k - age), and it is the newest made that has arrived by tick k
+    np.testing.assert_array_equal(held[20:], (np.arange(K)[:, None] - age)[20:])  # after the start-up hold
+    k = 5000
+    arrived = [m for m in range(k - HW.max_delay_ticks - 1, k + 1) if not lost[m, 0] and m + d[m, 0] <= k]
+    assert held[k, 0] == max(arrived)
+    assert age.mean() > mean_t  # delivered samples are at least the mean latency old, more with losses
+
+
+def test_pose_transport_without_jitter_or_loss_is_a_pure_delay():
+    tr = _transport(latency_s=0.03, jitter_s=0.0, loss_enter_probability=0.0)
+    held = np.array([tr.step(np.full((4, 1), float(k)))[:, 0] for k in range(100)])
+    np.testing.assert_array_equal(held[3:], np.arange(97)[:, None] * np.ones(4))
+
+
+# ----------------------------------------------------------------------------------------------- ground effect
+
+
+def test_ground_effect_gain_at_known_heights():
+    R = 0.2286
+    np.testing.assert_allclose(hwm.ground_effect_gain([R / 2, R, 2 * R, 100.0], R, min_height_rotor_radii=0.5),
+                               [4 / 3, 16 / 15, 64 / 63, 1.0], rtol=1e-6)
+    assert hwm.ground_effect_gain(0.0, R, min_height_rotor_radii=0.5) == pytest.approx(4 / 3)
+
+
+def test_ground_effect_scales_the_thrust_control(vehicle):
+    plant = _plant(vehicle, Effects(ground_effect=True), pose=(0.0, 0.0, 0.0))
+    plant.set_references(np.zeros((1, 4, 2)), np.full((1, 4), 300.0))
+    plant.advance(plant.physics_per_low, np.zeros(3))
+    R = 0.5 * vehicle.arms[0].rotor.diameter_m
+    z = plant.batch.state[0, plant._free[2]] - plant.floor_z_m[0]  # the rotor centres are at B's height here
+    gain = 1 / (1 - (R / (4 * max(z, 0.5 * R))) ** 2)
+    np.testing.assert_allclose(plant._arm_par[0, :, 4], plant.C_p[0] * gain, rtol=1e-3)
+
+
+# ------------------------------------------------------------------------------------------------ zero offsets
+
+
+def test_joints_settle_at_the_drawn_zero_offsets(vehicle):
+    plant = _plant(vehicle, Effects(zero_offsets=True), single_arm=True, seed=3)
+    drawn = plant.zero_offset_rad[0, 0]
+    assert np.all(drawn != 0)
+    np.testing.assert_allclose(drawn, hwm.draw_zero_offsets(hwm.hardware_rng(3), HW.zero_offset_std_rad, 1)[0])
+    for _ in range(300):  # 3 s at 100 Hz
+        plant.set_references(np.zeros((1, 1, 2)), np.zeros((1, 1)))
+        plant.advance(10, np.zeros(3))
+    angle = plant.actuator_state()[0][0, 0]
+    count = 2 * np.pi / vehicle.arms[0].joints[0].motor.encoder_counts_per_rev
+    np.testing.assert_allclose(angle, drawn, atol=2 * count)
+
+
+# ------------------------------------------------------------------------------------------------ joint wires
+
+
+def test_wire_range_limits_the_joints_unless_slip_rings(vehicle, monkeypatch):
+    model, index = build_model(vehicle, MultibodyOptions(wire_range_rad=HW.wire_range_rad))
+    np.testing.assert_allclose(model.jnt_range[index.joint_ids.ravel()], [[-HW.wire_range_rad, HW.wire_range_rad]] * 8)
+    on = _plant(vehicle, Effects(joint_wires=True))
+    r = on.model.jnt_range[on.index.joint_ids.ravel()]
+    np.testing.assert_allclose(r, [[-HW.wire_range_rad, HW.wire_range_rad]] * 8)
+    assert on._snags is not None
+    monkeypatch.setattr(hwm, "load_hardware", lambda name: replace(HW, slip_rings=True))
+    slip = _plant(vehicle, Effects(joint_wires=True))
+    np.testing.assert_allclose(slip.model.jnt_range[slip.index.joint_ids.ravel()],
+                               [[j.lower_rad, j.upper_rad] for a in vehicle.arms for j in a.joints])
+    assert slip._snags is None
+
+
+def test_snags_start_at_their_rate_and_last_their_duration():
+    rate, dur = 0.5, 0.2
+    sp = hwm.SnagProcess([np.random.default_rng(s) for s in range(8)], 8, rate_per_s=rate, torque_N_m=0.3,
+                         duration_s=dur)
+    dt, T = 0.01, 400.0
+    on = np.array([np.abs(sp.torques(k * dt)).max(1) > 0 for k in range(int(T / dt))])
+    # renewal process: snag (dur), then an exponential gap (1/rate): on a fraction dur / (dur + 1/rate)
+    assert on.mean() == pytest.approx(dur / (dur + 1 / rate), rel=0.1)
+    assert np.abs(sp.torques(T)).max() in (0.0, 0.3)
+
+
+# ------------------------------------------------------------------------------------------------ rotor spread
+
+
+def test_rotor_and_esc_spread_carry_the_drawn_factors(vehicle):
+    base = _plant(vehicle, Effects())
+    spread = _plant(vehicle, Effects(rotor_spread=True))
+    for p in (base, spread):
+        p.set_references(np.zeros((1, 4, 2)), np.full((1, 4), 400.0))
+    np.testing.assert_allclose(spread.duty, base.duty * spread.esc_gain)
+    np.testing.assert_allclose(spread._arm_par[..., 4], base.C_p * spread.thrust_spread)
+    assert 0 < np.abs(spread.thrust_spread - 1).max() < 5 * HW.thrust_coefficient_std
