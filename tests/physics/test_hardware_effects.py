@@ -62,7 +62,7 @@ def test_tether_static_tension_is_the_hanging_weight():
     F = hwm.tether_force_W(attach, attach, 0.2, hw=hw, gravity_m_s2=9.81)
     np.testing.assert_allclose(F[:, 2], -hw.tether_linear_density_kg_m * 9.81 * 1.0)  # λ g h, h = 1 m
     np.testing.assert_allclose(F[:, :2], 0.0)
-    moved = attach + [0.05, -0.02, 0.0]
+    moved = attach + np.array([0.05, -0.02, 0.0])
     F = hwm.tether_force_W(moved, attach, 0.2, hw=hw, gravity_m_s2=9.81)
     np.testing.assert_allclose(F[:, :2], -hw.tether_linear_density_kg_m * 9.81 * np.array([[0.05, -0.02]] * 2))
 

@@ -196,12 +196,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
 
-    rea = sub.add_parser("realism", help="chapter 6's oscillation table: ideal vs dissertation-2022 hardware (issue 17)")
+    rea = sub.add_parser("realism",
+                         help="chapter 6's oscillation table: ideal vs dissertation-2022 hardware (issue 17)")
     rea.add_argument("--seeds", type=_non_negative_int, default=1, help="seeds per scenario, flown as one batch")
     rea.add_argument("--scheme", default=None, choices=SCHEMES, help="one scheme (default: both)")
     rea.add_argument("--ablate", action="store_true", help="add a column per hardware effect switched off (slow)")
     rea.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
                      help="MuJoCo integrator (implicitfast: about 3× faster)")
+    rea.add_argument("--hardware-file", type=Path, default=None,
+                     help="a hardware .toml (e.g. twisttilt calibrate's hardware-fitted.toml) for the hardware columns")
+
+    cal = sub.add_parser("calibrate", help="fit the hardware effects' uncertain parameters to chapter 6 (Optuna, Dask)")
+    cal.add_argument("--trials", type=_non_negative_int, default=8)
+    cal.add_argument("--seed", type=_non_negative_int, default=0, help="sampler and flight seed")
+    cal.add_argument("--controller", default="12-input", choices=SCHEMES)
+    cal.add_argument("--workers", type=_non_negative_int, default=2, help="local Dask workers (0: serial)")
+    cal.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+    cal.add_argument("--integrator", default="implicitfast", choices=INTEGRATORS)
+    cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
 
     run = sub.add_parser("run", help="fly a scenario in real time (simulator paced to wall time, or a vehicle link)")
     run.add_argument("--scenario", default="hover", help="built-in name or a .toml file")
@@ -350,13 +362,24 @@ def _run(args: argparse.Namespace, command: str) -> int:
             print(f"{name:<16} {description}")
         return EXIT_OK
     if args.command == "realism":
-        from twisttilt.app.realism import SCHEMES as REALISM_SCHEMES
-        from twisttilt.app.realism import columns, format_table
+        from twisttilt.models.hardware import load_hardware
+        from twisttilt.studies.realism import SCHEMES as REALISM_SCHEMES
+        from twisttilt.studies.realism import columns, format_table
 
+        hw = load_hardware(args.hardware_file) if args.hardware_file is not None else None
         cols = columns(seeds=max(args.seeds, 1), schemes=(args.scheme,) if args.scheme else REALISM_SCHEMES,
-                       ablate=args.ablate, integrator=args.integrator,
+                       ablate=args.ablate, integrator=args.integrator, hardware=hw,
                        progress=lambda s: print(f"flying {s} …", file=sys.stderr, flush=True))
         print(format_table(cols))
+        return EXIT_OK
+    if args.command == "calibrate":
+        from twisttilt.studies.calibrate import run_calibration, values_table
+
+        c = run_calibration(args.out, trials=max(args.trials, 1), seed=args.seed, scheme=args.controller,
+                            workers=args.workers, scheduler=args.scheduler, integrator=args.integrator)
+        print(values_table(c.trials))
+        print(f"best trial {c.best['number']} (cost {c.best['cost']:.3g}); wrote {c.path} "
+              f"(twisttilt realism --hardware-file {c.path})")
         return EXIT_OK
     if args.command == "margins":
         from twisttilt.app.commands import run_margins

@@ -52,7 +52,8 @@ class HardwareFileError(InputError):
 def hardware_path(name: str) -> Path:
     """Return the shipped parameter file of hardware set ``name`` (not "ideal")."""
     if name not in HARDWARE_NAMES or name == "ideal":
-        raise HardwareFileError(f"unknown hardware {name!r}: expected one of {[n for n in HARDWARE_NAMES if n != 'ideal']}")
+        sets = [n for n in HARDWARE_NAMES if n != "ideal"]
+        raise HardwareFileError(f"unknown hardware {name!r}: expected one of {sets}")
     return Path(str(resources.files("twisttilt.models") / "data" / f"hardware-{name}.toml"))
 
 

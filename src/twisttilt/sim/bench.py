@@ -63,6 +63,7 @@ def fly_bench(vehicle: Vehicle, scenario: Scenario, config: RunConfig | None = N
     plant = MultibodyPlant(
         [vehicle], rates=bench.rates, initial_poses=np.zeros((1, 6)), effects=config.effects, seeds=[config.seed],
         single_arm=True, low_level_hz=low_level_hz, precession_feedforward=config.precession_feedforward,
+        hardware=config.hardware,
     )
     arm = plant.arms[0]
     names = tuple(j.name for j in arm.joints)

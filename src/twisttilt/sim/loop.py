@@ -61,6 +61,9 @@ class RunConfig:
     # 12-input wrench mapper: "pinv" (W⁺U, eq. 5.11, the dissertation's) or "qp" (the joint-aware constrained
     # allocator, twisttilt.control.qp_allocation; its solver's per-tick figures are logged as alloc_* columns).
     allocator: str = "pinv"
+    # multibody: the hardware effects' parameters (twisttilt.models.hardware.HardwareParams) when one is on; None:
+    # the vehicle's hardware set (the shipped dissertation-2022 one for an "ideal" vehicle). A calibration sets it.
+    hardware: object | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scheme", Scheme(self.scheme))
@@ -82,6 +85,11 @@ class RunConfig:
             raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
         if self.allocator not in ALLOCATORS:
             raise ValueError(f"allocator must be one of {', '.join(ALLOCATORS)}, got {self.allocator!r}")
+        if self.hardware is not None:
+            from twisttilt.models.hardware import HardwareParams
+
+            if not isinstance(self.hardware, HardwareParams):
+                raise ValueError(f"hardware must be HardwareParams or None, got {type(self.hardware).__name__}")
         if self.allocator == "qp" and self.scheme is not Scheme.TWELVE_INPUT:
             raise ValueError(f"allocator 'qp' is the 12-input scheme's; the {self.scheme} scheme has its own mapper")
 
@@ -130,7 +138,7 @@ def plant_for(config: RunConfig, scenario: Scenario, plant_vehicles: Sequence[Ve
         sensor_noise_scale=np.asarray(sensor_noise_scale, dtype=float) * config.sensor_noise_scale,
         threads=threads, nominal_vehicle=nominal, integrator=config.integrator,
         precession_feedforward=config.precession_feedforward, supply_compensation=config.supply_compensation,
-        **env,
+        hardware=config.hardware, **env,
     )
 
 

@@ -293,7 +293,8 @@ def load_vehicle(name_or_path: str | Path = "twist-tilt-quad") -> Vehicle:
     try:
         return Vehicle(
             name=name, body=body, offset_masses=tuple(offset_masses), arms=tuple(arms), gravity_m_s2=gravity,
-            supply=supply, collision=collision, pose_sensors=pose_sensors, hardware=hardware, provenance=dict(r.provenance),
+            supply=supply, collision=collision, pose_sensors=pose_sensors, hardware=hardware,
+            provenance=dict(r.provenance),
             source=str(path),
         )
     except VehicleError as e:

@@ -135,6 +135,10 @@ class MultibodyPlant:
     trajectory depends on nothing else: the batch is bit-identical to one MjData per vehicle, and the
     Python side is elementwise over the vehicle axis.
 
+    ``hardware``: the parameters of the hardware effects (:class:`~twisttilt.models.hardware.HardwareParams`) that
+    ``effects`` switches on; None loads the vehicle's hardware set (the shipped ``dissertation-2022`` one for an
+    ``ideal`` vehicle).
+
     ``supply_compensation``: the ESC divides the PWM→speed map by the supply voltage the low level last measured
     instead of the nominal voltage the map was made at (section 6.7); False (the default here) is the
     dissertation's vehicle. ``RunConfig.supply_compensation`` (True) sets it for flights.
@@ -152,6 +156,7 @@ class MultibodyPlant:
         sensor_noise_scale: float | np.ndarray = 1.0, threads: int = 0, nominal_vehicle: Vehicle | None = None,
         integrator: str = "RK4", precession_feedforward: bool = False,
         environment: PlantEnvironment | None = None, duration_s: float = 0.0, supply_compensation: bool = False,
+        hardware: hwm.HardwareParams | None = None,
     ) -> None:
         poses, noise_scale = self._checked_inputs(
             vehicles, rates=rates, initial_poses=initial_poses, seeds=seeds, low_level_hz=low_level_hz,
@@ -171,8 +176,8 @@ class MultibodyPlant:
         self.supply_compensation = bool(supply_compensation)
         # The hardware's flaws (section 6.7): their parameters from the vehicle's hardware set (the shipped one when
         # the vehicle is "ideal" but an effect is switched on by hand).
-        hw = None
-        if effects.hardware:
+        hw = hardware
+        if effects.hardware and hw is None:
             name = getattr(vehicles[0], "hardware", "ideal")
             hw = hwm.load_hardware(name if name != "ideal" else "dissertation-2022")
         self.hw = hw

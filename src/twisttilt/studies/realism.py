@@ -68,10 +68,12 @@ class ScenarioErrors:
 
 
 def fly_errors(scenario: str, scheme: str, effects: Effects, *, seeds: int, integrator: str = "RK4",
-               threads: int = 0) -> ScenarioErrors:
-    """Fly ``seeds`` vehicles (seeds 0 … seeds−1) of ``scenario`` and return their tracking errors."""
+               threads: int = 0, hardware=None, first_seed: int = 0) -> ScenarioErrors:
+    """Fly ``seeds`` vehicles (seeds ``first_seed`` …) of ``scenario`` and return their tracking errors;
+    ``hardware``: the hardware effects' parameters (None: the shipped set)."""
     veh, scen = load_vehicle(), load_scenario(scenario)
-    cfg = RunConfig(scheme=scheme, fidelity="multibody", effects=effects, integrator=integrator)
+    cfg = RunConfig(scheme=scheme, fidelity="multibody", effects=effects, integrator=integrator, hardware=hardware,
+                    seed=first_seed)
     r = fly_multibody_batch(veh, scen, cfg, n=seeds, threads=threads)
     ref = r.reference
     return ScenarioErrors(t_s=r.t_s, p_err_m=r.p_WB_m - ref.p_W_m[:, None],
@@ -79,7 +81,8 @@ def fly_errors(scenario: str, scheme: str, effects: Effects, *, seeds: int, inte
 
 
 def table_values(errors: dict[str, ScenarioErrors]) -> dict[str, np.ndarray]:
-    """Return each row's value per seed ``(n,)`` from the errors of the five scenarios (keys :data:`SCENARIOS`)."""
+    """Return each row's value per seed ``(n,)`` from the errors of the scenarios flown (keys among
+    :data:`SCENARIOS`): every row whose scenarios are there."""
     def after(e: ScenarioErrors) -> slice:
         return slice(int(np.searchsorted(e.t_s, SETTLE_S)), None)
 
@@ -90,33 +93,35 @@ def table_values(errors: dict[str, ScenarioErrors]) -> dict[str, np.ndarray]:
         level, hold = (np.nanmean(e.p_err_m[window(e, w), :, axis], axis=0) for w in _SHIFT_WINDOWS)
         return np.abs(hold - level) * 100
 
-    h, ro, pi, ya, rpy = (errors[s] for s in SCENARIOS)
     deg = np.degrees
-    return {
-        "xy_alone_cm": half_p2p(h.p_err_m[after(h), :, :2]).max(-1) * 100,
-        "xy_rpy_cm": half_p2p(rpy.p_err_m[after(rpy), :, :2]).max(-1) * 100,
-        "rp_alone_deg": np.maximum(deg(half_p2p(ro.rpy_err_rad[after(ro), :, 0])),
-                                   deg(half_p2p(pi.rpy_err_rad[after(pi), :, 1]))),
-        "rp_rpy_deg": deg(half_p2p(rpy.rpy_err_rad[after(rpy), :, :2])).max(-1),
-        "yaw_alone_deg": deg(half_p2p(ya.rpy_err_rad[after(ya), :, 2])),
-        "yaw_rpy_deg": deg(half_p2p(rpy.rpy_err_rad[after(rpy), :, 2])),
-        "x_shift_roll_cm": shift(ro, 0),
-        "y_shift_pitch_cm": shift(pi, 1),
+    rows = {
+        "xy_alone_cm": (("hover",), lambda h: half_p2p(h.p_err_m[after(h), :, :2]).max(-1) * 100),
+        "xy_rpy_cm": (("rpy",), lambda r: half_p2p(r.p_err_m[after(r), :, :2]).max(-1) * 100),
+        "rp_alone_deg": (("roll", "pitch"), lambda ro, pi: np.maximum(
+            deg(half_p2p(ro.rpy_err_rad[after(ro), :, 0])), deg(half_p2p(pi.rpy_err_rad[after(pi), :, 1])))),
+        "rp_rpy_deg": (("rpy",), lambda r: deg(half_p2p(r.rpy_err_rad[after(r), :, :2])).max(-1)),
+        "yaw_alone_deg": (("yaw",), lambda y: deg(half_p2p(y.rpy_err_rad[after(y), :, 2]))),
+        "yaw_rpy_deg": (("rpy",), lambda r: deg(half_p2p(r.rpy_err_rad[after(r), :, 2]))),
+        "x_shift_roll_cm": (("roll",), lambda ro: shift(ro, 0)),
+        "y_shift_pitch_cm": (("pitch",), lambda pi: shift(pi, 1)),
     }
+    # the rows whose scenarios were flown
+    return {k: f(*(errors[s] for s in need)) for k, (need, f) in rows.items() if all(s in errors for s in need)}
 
 
 def measure(effects: Effects, scheme: str, *, seeds: int, integrator: str = "RK4", scenarios=SCENARIOS,
-            threads: int = 0) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+            threads: int = 0, hardware=None) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Return (each row's per-seed values, each scenario's count of completed runs) for one effects set and scheme."""
-    errors = {s: fly_errors(s, scheme, effects, seeds=seeds, integrator=integrator, threads=threads)
-              for s in scenarios}
+    errors = {s: fly_errors(s, scheme, effects, seeds=seeds, integrator=integrator, threads=threads,
+                            hardware=hardware) for s in scenarios}
     return table_values(errors), {s: int(e.completed.sum()) for s, e in errors.items()}
 
 
 def columns(*, seeds: int = 1, schemes: Sequence[str] = SCHEMES, ablate: bool = False, integrator: str = "RK4",
-            threads: int = 0, progress=None) -> dict[str, tuple[dict[str, np.ndarray], dict[str, int]]]:
+            threads: int = 0, progress=None, hardware=None) -> dict[str, tuple[dict[str, np.ndarray], dict[str, int]]]:
     """Return the table's columns, keyed ``"<hardware or ablation> <scheme>"``: ideal, dissertation-2022 and, with
-    ``ablate``, dissertation-2022 without each hardware effect in turn."""
+    ``ablate``, dissertation-2022 without each hardware effect in turn; ``hardware``: the hardware parameters
+    (None: the shipped dissertation-2022 set)."""
     sets = {"ideal": Effects.for_hardware("ideal"), "dissertation-2022": Effects.for_hardware("dissertation-2022")}
     if ablate:
         for name in HARDWARE_EFFECTS:
@@ -126,7 +131,8 @@ def columns(*, seeds: int = 1, schemes: Sequence[str] = SCHEMES, ablate: bool = 
         for scheme in schemes:
             if progress:
                 progress(f"{label} {scheme}")
-            out[f"{label} {scheme}"] = measure(eff, scheme, seeds=seeds, integrator=integrator, threads=threads)
+            out[f"{label} {scheme}"] = measure(eff, scheme, seeds=seeds, integrator=integrator, threads=threads,
+                                               hardware=hardware)
     return out
 
 
