@@ -53,6 +53,22 @@ def test_bad_hardware_file_names_file_and_key(tmp_path):
         hwm.load_hardware(bad)
 
 
+def test_vehicle_hardware_key(tmp_path):
+    from twisttilt.vehicle import load_vehicle
+    from twisttilt.vehicle.loader import VehicleFileError, vehicle_path
+
+    text = vehicle_path("twist-tilt-quad").read_text()
+    assert load_vehicle().hardware == "ideal"
+    on = tmp_path / "on.toml"
+    on.write_text(text.replace('hardware = "ideal"', 'hardware = "dissertation-2022"').replace(
+        'pose_sensors = "crazyflie-lighthouse"', 'pose_sensors = "crazyflie-lighthouse"'))
+    assert load_vehicle(on).hardware == "dissertation-2022"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('hardware = "ideal"', 'hardware = "shiny"'))
+    with pytest.raises(VehicleFileError, match=r"bad\.toml: key 'hardware': expected one of"):
+        load_vehicle(bad)
+
+
 # ------------------------------------------------------------------------------------------------ tether
 
 
@@ -226,6 +242,13 @@ def test_wire_range_limits_the_joints_unless_slip_rings(vehicle, monkeypatch):
     r = on.model.jnt_range[on.index.joint_ids.ravel()]
     np.testing.assert_allclose(r, [[-HW.wire_range_rad, HW.wire_range_rad]] * 8)
     assert on._snags is not None
+    # a snag now: its torque reaches the snagged joint's dof (on top of the friction excess the low level writes)
+    on._snags.next_start_s[:] = 0.0
+    on.set_references(np.zeros((1, 4, 2)), np.zeros((1, 4)))
+    on.advance(on.physics_per_low, np.zeros(3))
+    j = on._snags.joint[0]
+    tau = on.qfrc_applied[0, on.index.joint_qvel.ravel()]
+    assert abs(tau[j]) > HW.snag_torque_N_m - 0.05 > np.abs(np.delete(tau, j)).max()
     monkeypatch.setattr(hwm, "load_hardware", lambda name: replace(HW, slip_rings=True))
     slip = _plant(vehicle, Effects(joint_wires=True))
     np.testing.assert_allclose(slip.model.jnt_range[slip.index.joint_ids.ravel()],
@@ -255,3 +278,25 @@ def test_rotor_and_esc_spread_carry_the_drawn_factors(vehicle):
     np.testing.assert_allclose(spread.duty, base.duty * spread.esc_gain)
     np.testing.assert_allclose(spread._arm_par[..., 4], base.C_p * spread.thrust_spread)
     assert 0 < np.abs(spread.thrust_spread - 1).max() < 5 * HW.thrust_coefficient_std
+
+
+# ------------------------------------------------------------------------------------------------ flights
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scheme", ["6-input", "12-input"])
+@pytest.mark.parametrize("scenario", ["hover", "composite-40s"])
+def test_flies_on_the_dissertation_2022_hardware(vehicle, scenario, scheme):
+    """Every hardware effect on (with every other effect), the default gains: the flight completes (no MuJoCo
+    warning, no enclosure contact, sensors never silent for long) within the bounds the ideal hardware's flights
+    are held to (tests/physics/test_multibody_flight.py)."""
+    from twisttilt.analysis.metrics import tracking_metrics
+    from twisttilt.scenarios import load_scenario
+    from twisttilt.sim.loop import RunConfig, fly
+
+    r = fly(vehicle, load_scenario(scenario), RunConfig(fidelity="multibody", scheme=scheme, seed=1,
+                                                        effects=Effects.for_hardware("dissertation-2022")))
+    assert r.completed, r.failure
+    m = tracking_metrics(r.log.to_frame())["rms_error"]
+    assert max(m["x_m"], m["y_m"], m["z_m"]) < 0.06
+    assert m["yaw_deg"] < 8.0
