@@ -11,7 +11,8 @@ IDEAL_SERVO_BANDWIDTH_RAD_S = 600.0
 
 @dataclass(frozen=True, slots=True)
 class Effects:
-    """Which plant effects are on (all True but the battery by default); every one can be switched off."""
+    """Which plant effects are on: by default every model effect but the battery, and none of the hardware effects
+    (:data:`HARDWARE_EFFECTS`, the "ideal" hardware); every one can be switched."""
 
     sensor_noise: bool = True
     latency: bool = True
