@@ -60,8 +60,7 @@ def test_vehicle_hardware_key(tmp_path):
     text = vehicle_path("twist-tilt-quad").read_text()
     assert load_vehicle().hardware == "ideal"
     on = tmp_path / "on.toml"
-    on.write_text(text.replace('hardware = "ideal"', 'hardware = "dissertation-2022"').replace(
-        'pose_sensors = "crazyflie-lighthouse"', 'pose_sensors = "crazyflie-lighthouse"'))
+    on.write_text(text.replace('hardware = "ideal"', 'hardware = "dissertation-2022"'))
     assert load_vehicle(on).hardware == "dissertation-2022"
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace('hardware = "ideal"', 'hardware = "shiny"'))

@@ -95,7 +95,7 @@ class HardwareParams:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("flex_damping_N_m_s_rad", "tether_attach_radius_m", "tether_linear_density_kg_m", "tether_pull_N",
                      "snag_rate_per_s", "snag_torque_N_m", "wifi_latency_s", "wifi_jitter_s",
-                     "thrust_coefficient_std", "esc_gain_std", *()):
+                     "thrust_coefficient_std", "esc_gain_std"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {v!r}")
