@@ -299,3 +299,14 @@ def test_flies_on_the_dissertation_2022_hardware(vehicle, scenario, scheme):
     m = tracking_metrics(r.log.to_frame())["rms_error"]
     assert max(m["x_m"], m["y_m"], m["z_m"]) < 0.06
     assert m["yaw_deg"] < 8.0
+
+
+def test_the_shipped_calibration_reads_with_fitted_sources():
+    from importlib import resources
+
+    path = resources.files("twisttilt.models") / "data" / "hardware-dissertation-2022-fitted.toml"
+    fitted = hwm.load_hardware(str(path))
+    for key in ("frame_flex.stiffness_N_m_rad", "backlash.alpha_deg", "backlash.beta_deg",
+                "zero_offsets.beta_std_deg", "pose_transport.wifi_jitter_ms", "tether.pull_N"):
+        assert fitted.provenance[key].startswith("fitted to section 6.4"), key
+    assert fitted.provenance["tether.cables"].startswith("dissertation")
