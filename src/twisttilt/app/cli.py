@@ -369,6 +369,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
         hw = load_hardware(args.hardware_file) if args.hardware_file is not None else None
         cols = columns(seeds=max(args.seeds, 1), schemes=(args.scheme,) if args.scheme else REALISM_SCHEMES,
                        ablate=args.ablate, integrator=args.integrator, hardware=hw,
+                       label="dissertation-2022" if hw is None else args.hardware_file.stem,
                        progress=lambda s: print(f"flying {s} …", file=sys.stderr, flush=True))
         print(format_table(cols))
         return EXIT_OK

@@ -118,14 +118,16 @@ def measure(effects: Effects, scheme: str, *, seeds: int, integrator: str = "RK4
 
 
 def columns(*, seeds: int = 1, schemes: Sequence[str] = SCHEMES, ablate: bool = False, integrator: str = "RK4",
-            threads: int = 0, progress=None, hardware=None) -> dict[str, tuple[dict[str, np.ndarray], dict[str, int]]]:
+            threads: int = 0, progress=None, hardware=None, label: str = "dissertation-2022",
+            ) -> dict[str, tuple[dict[str, np.ndarray], dict[str, int]]]:
     """Return the table's columns, keyed ``"<hardware or ablation> <scheme>"``: ideal, dissertation-2022 and, with
     ``ablate``, dissertation-2022 without each hardware effect in turn; ``hardware``: the hardware parameters
-    (None: the shipped dissertation-2022 set)."""
-    sets = {"ideal": Effects.for_hardware("ideal"), "dissertation-2022": Effects.for_hardware("dissertation-2022")}
+    (None: the shipped dissertation-2022 set), whose columns are headed ``label``."""
+    on = Effects.for_hardware("dissertation-2022")
+    sets = {"ideal": Effects.for_hardware("ideal"), label: on}
     if ablate:
         for name in HARDWARE_EFFECTS:
-            sets[f"-{name}"] = replace(sets["dissertation-2022"], **{name: False})
+            sets[f"-{name}"] = replace(on, **{name: False})
     out = {}
     for label, eff in sets.items():
         for scheme in schemes:
