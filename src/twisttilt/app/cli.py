@@ -193,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f"multibody effects to switch off, comma-separated: {', '.join(Effects.names())}")
     fly.add_argument("--on", default="", metavar="EFFECT,...",
                      help="multibody effects to switch on (battery and ideal_actuators are off by default)")
+    fly.add_argument("--hardware", default=None, choices=("ideal", "dissertation-2022"),
+                     help="multibody: the hardware flaws of section 6.7 off (ideal) or on (dissertation-2022) before "
+                          "--off/--on; default: the vehicle file's hardware key")
     fly.add_argument("--gains", default=None, metavar="NAME|FILE",
                      help="gain preset (default, dissertation = Table 5.1) or gain file (twisttilt tune writes one); "
                           "default: default")
@@ -265,6 +268,25 @@ def build_parser() -> argparse.ArgumentParser:
                           "default: dissertation")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    rea = sub.add_parser("realism",
+                         help="chapter 6's oscillation table: ideal vs dissertation-2022 hardware (issue 17)")
+    rea.add_argument("--seeds", type=_non_negative_int, default=1, help="seeds per scenario, flown as one batch")
+    rea.add_argument("--scheme", default=None, choices=SCHEMES, help="one scheme (default: both)")
+    rea.add_argument("--ablate", action="store_true", help="add a column per hardware effect switched off (slow)")
+    rea.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
+                     help="MuJoCo integrator (implicitfast: about 3× faster)")
+    rea.add_argument("--hardware-file", type=Path, default=None,
+                     help="a hardware .toml (e.g. twisttilt calibrate's hardware-fitted.toml) for the hardware columns")
+
+    cal = sub.add_parser("calibrate", help="fit the hardware effects' uncertain parameters to chapter 6 (Optuna, Dask)")
+    cal.add_argument("--trials", type=_non_negative_int, default=8)
+    cal.add_argument("--seed", type=_non_negative_int, default=0, help="sampler and flight seed")
+    cal.add_argument("--controller", default="12-input", choices=SCHEMES)
+    cal.add_argument("--workers", type=_non_negative_int, default=2, help="local Dask workers (0: serial)")
+    cal.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
+    cal.add_argument("--integrator", default="implicitfast", choices=INTEGRATORS)
+    cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
 
     run = sub.add_parser("run", help="fly a scenario in real time (simulator paced to wall time, or a vehicle link)")
     run.add_argument("--scenario", default="hover", help="built-in name or a .toml file")
@@ -432,6 +454,27 @@ def _run(args: argparse.Namespace, command: str) -> int:
         for name, description in list_scenarios():
             print(f"{name:<16} {description}")
         return EXIT_OK
+    if args.command == "realism":
+        from twisttilt.models.hardware import load_hardware
+        from twisttilt.studies.realism import SCHEMES as REALISM_SCHEMES
+        from twisttilt.studies.realism import columns, format_table
+
+        hw = load_hardware(args.hardware_file) if args.hardware_file is not None else None
+        cols = columns(seeds=max(args.seeds, 1), schemes=(args.scheme,) if args.scheme else REALISM_SCHEMES,
+                       ablate=args.ablate, integrator=args.integrator, hardware=hw,
+                       label="dissertation-2022" if hw is None else args.hardware_file.stem,
+                       progress=lambda s: print(f"flying {s} …", file=sys.stderr, flush=True))
+        print(format_table(cols))
+        return EXIT_OK
+    if args.command == "calibrate":
+        from twisttilt.studies.calibrate import run_calibration, values_table
+
+        c = run_calibration(args.out, trials=max(args.trials, 1), seed=args.seed, scheme=args.controller,
+                            workers=args.workers, scheduler=args.scheduler, integrator=args.integrator)
+        print(values_table(c.trials))
+        print(f"best trial {c.best['number']} (cost {c.best['cost']:.3g}); wrote {c.path} "
+              f"(twisttilt realism --hardware-file {c.path})")
+        return EXIT_OK
     if args.command == "margins":
         from twisttilt.app.commands import run_margins
 
@@ -574,7 +617,7 @@ def _run(args: argparse.Namespace, command: str) -> int:
         out=args.out, vehicle=args.vehicle, effects_off=tuple(e for e in args.off.split(",") if e),
         effects_on=tuple(e for e in args.on.split(",") if e), gains=args.gains, integrator=args.integrator,
         overwrite=args.overwrite, allocator=args.allocator, supply_compensation=not args.no_supply_compensation,
-        progress=True,
+        progress=True, hardware=args.hardware,
     )
     m = outcome.metrics
     sim_s = float(outcome.result.log.columns["time_s"][-1]) if len(outcome.result.log) else 0.0
