@@ -33,6 +33,7 @@ nav:
       - The two joint gearmotors: joint-motors.md
       - Results: results.md
       - Flying every attitude: attitude.md
+      - Hardware realism: hardware.md
       - Performance: performance.md
       - Code layout: layout.md
   - File formats:

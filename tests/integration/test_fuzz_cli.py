@@ -40,6 +40,8 @@ BASE = {
     "sysid fit": None,
     "run": None,  # real time: an accepted --duration 1e12 would run for ever
     "sim-vehicle": None,
+    "realism": None,  # minutes of multibody flights
+    "calibrate": None,
 }
 EXPENSIVE_BASE = {
     "sweep": ["sweep", "--scenario", "{scen}", "--fidelity", "design", "--runs", "2"],
@@ -48,12 +50,14 @@ EXPENSIVE_BASE = {
     "sysid fit": ["sysid", "fit", "{bench}"],
     "run": ["run", "--scenario", "{scen}", "--fidelity", "design", "--duration", "0.3"],
     "sim-vehicle": ["sim-vehicle", "--scenario", "{scen}", "--fidelity", "design", "--duration", "0.2", "--port", "0"],
+    "realism": ["realism", "--seeds", "1"],
+    "calibrate": ["calibrate", "--trials", "1", "--workers", "0"],
 }
 # Values of the expensive commands' options that must be refused (no valid run can follow).
 MUST_REFUSE_NUMBERS = ("", "-1", "0", "nan", "inf", "abc", "1e309", "0x10")
 MUST_REFUSE_PATHS = ("", "{file}/x")
 CASE_LIMIT_S = 240
-NEEDS_OUT = {"fly", "compare", "run", "sysid synth", "sweep", "tune", "experiments", "sysid fit"}
+NEEDS_OUT = {"fly", "compare", "run", "sysid synth", "sweep", "tune", "experiments", "sysid fit", "calibrate"}
 
 
 def _commands(parser: argparse.ArgumentParser, prefix=()) -> dict[str, argparse.ArgumentParser]:
