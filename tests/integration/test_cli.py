@@ -153,7 +153,7 @@ def test_compare_flies_three_seeds_by_default_for_its_spread_verdict():
     ("args", "expect"),
     [
         (["compare", "--scenario", "nope"], "unknown scenario 'nope'"),
-        (["compare", "--seeds", "0"], "expected a positive integer"),
+        (["compare", "--seeds", "0"], "expected an integer from 1 to"),
         (["experiments", "--fidelity", "quantum"], "invalid choice: 'quantum'"),
     ],
 )

@@ -129,11 +129,28 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
-def _positive_int(text: str) -> int:
-    v = _non_negative_int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
+def _int_in(lo: int, hi: int, what: str):
+    """Return an argparse type: an integer in [lo, hi] (``what`` says why the bound: a count beyond it would run
+    for days or exhaust memory before saying anything)."""
+
+    def bounded_int(text: str) -> int:
+        v = _non_negative_int(text)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer from {lo} to {hi:,} ({what}), got {text!r}")
+        return v
+
+    return bounded_int
+
+
+MAX_SEEDS = 1000
+MAX_RUNS = 1_000_000
+MAX_TRIALS = 100_000
+SEED_LIMIT = 2**63 - 1
+_SEED = _int_in(0, SEED_LIMIT, "a 63-bit seed")
+_SEEDS = _int_in(1, MAX_SEEDS, "runs per scheme or scenario")
+_TRIALS = _int_in(1, MAX_TRIALS, "trials of one study")
+_WORKERS = _int_in(0, 1024, "local processes")
+_PRIORITY = _int_in(1, 99, "SCHED_FIFO priorities")
 
 
 def _finite_float(text: str, *, positive: bool) -> float:
@@ -158,10 +175,10 @@ def _positive_float(text: str) -> float:
 def _add_study_options(p: argparse.ArgumentParser) -> None:
     """Options that sweeps and tuning share: where the runs go and which engine flies them."""
     p.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
-    p.add_argument("--seed", type=_non_negative_int, default=0, help="root seed (numpy SeedSequence)")
+    p.add_argument("--seed", type=_SEED, default=0, help="root seed (numpy SeedSequence)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (e.g. tcp://host:8786); default: a local cluster")
-    p.add_argument("--workers", type=_non_negative_int, default=2,
+    p.add_argument("--workers", type=_WORKERS, default=2,
                    help="local cluster worker processes (default 2; 0 runs serially in this process)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
 
@@ -180,7 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--controller", default="12-input", choices=SCHEMES)
     fly.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     fly.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
-    fly.add_argument("--seed", type=_non_negative_int, default=0)
+    fly.add_argument("--seed", type=_SEED, default=0)
     fly.add_argument("--allocator", default="pinv", choices=ALLOCATORS,
                      help="12-input wrench mapper: pinv (W⁺U, eq. 5.11) or qp (joint-aware constrained, daqp)")
     fly.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
@@ -205,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cmp = sub.add_parser("compare", help="fly both schemes on one scenario and write report.html / report.md")
     cmp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
-    cmp.add_argument("--seeds", type=_positive_int, default=3,
+    cmp.add_argument("--seeds", type=_SEEDS, default=3,
                      help="noise seeds per scheme: mean ± std and a Δ-against-spread verdict (default 3; 1 allowed)")
     cmp.add_argument("--allocators", default="pinv", metavar="A,...",
                      help="12-input wrench mappers flown side by side: pinv, qp or pinv,qp (default pinv)")
@@ -222,7 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     swp = sub.add_parser("sweep", help="Monte Carlo: K runs of randomised vehicles on Dask; runs.parquet and plots")
     swp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or a .toml file")
-    swp.add_argument("--runs", type=_positive_int, default=None, help="number of randomised runs K (required)")
+    swp.add_argument("--runs", type=_int_in(1, MAX_RUNS, "runs of one sweep"), default=None,
+                     help="number of randomised runs K (required)")
     swp.add_argument("--resume", type=Path, default=None, metavar="DIR",
                      help="finish the interrupted sweep in DIR (its runs.sqlite holds the definition; only the "
                           "missing runs fly, --scheduler/--workers apply)")
@@ -243,12 +261,13 @@ def build_parser() -> argparse.ArgumentParser:
     tun = sub.add_parser("tune", help="tune a scheme's gains with Optuna; writes <controller>.toml")
     tun.add_argument("--controller", required=True, choices=SCHEMES)
     tun.add_argument("--scenario", default=DEFAULT_TUNE_SCENARIO, help="built-in name or a .toml file")
-    tun.add_argument("--trials", type=_positive_int, default=30)
-    tun.add_argument("--seeds", type=_positive_int, default=DEFAULT_TUNE_SEEDS, help="noise seeds per trial")
+    tun.add_argument("--trials", type=_TRIALS, default=30)
+    tun.add_argument("--seeds", type=_SEEDS, default=DEFAULT_TUNE_SEEDS, help="noise seeds per trial")
     tun.add_argument("--duration", type=_positive_float, default=DEFAULT_TUNE_DURATION_S, metavar="S",
                      help=f"fly the first S seconds of the scenario (default {DEFAULT_TUNE_DURATION_S:g})")
     tun.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
-    tun.add_argument("--batch", type=_positive_int, default=4, help="trials asked and flown together")
+    tun.add_argument("--batch", type=_int_in(1, 10_000, "trials flown together"), default=4,
+                     help="trials asked and flown together")
     tun.add_argument("--resume", type=Path, default=None, metavar="DIR",
                      help="finish the interrupted tune of --controller in DIR (its <controller>-trials.sqlite and "
                           "study journal hold the definition; --scheduler/--workers apply)")
@@ -258,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_study_options(tun)
 
     exp = sub.add_parser("experiments", help="run the chapter 6 set for both schemes; one report with an index")
-    exp.add_argument("--seeds", type=_positive_int, default=1)
+    exp.add_argument("--seeds", type=_SEEDS, default=1)
     exp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     exp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     exp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
@@ -271,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rea = sub.add_parser("realism",
                          help="chapter 6's oscillation table: ideal vs dissertation-2022 hardware (issue 17)")
-    rea.add_argument("--seeds", type=_non_negative_int, default=1, help="seeds per scenario, flown as one batch")
+    rea.add_argument("--seeds", type=_SEEDS, default=1, help="seeds per scenario, flown as one batch")
     rea.add_argument("--scheme", default=None, choices=SCHEMES, help="one scheme (default: both)")
     rea.add_argument("--ablate", action="store_true", help="add a column per hardware effect switched off (slow)")
     rea.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
@@ -280,10 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a hardware .toml (e.g. twisttilt calibrate's hardware-fitted.toml) for the hardware columns")
 
     cal = sub.add_parser("calibrate", help="fit the hardware effects' uncertain parameters to chapter 6 (Optuna, Dask)")
-    cal.add_argument("--trials", type=_non_negative_int, default=8)
-    cal.add_argument("--seed", type=_non_negative_int, default=0, help="sampler and flight seed")
+    cal.add_argument("--trials", type=_TRIALS, default=8)
+    cal.add_argument("--seed", type=_SEED, default=0, help="sampler and flight seed")
     cal.add_argument("--controller", default="12-input", choices=SCHEMES)
-    cal.add_argument("--workers", type=_non_negative_int, default=2, help="local Dask workers (0: serial)")
+    cal.add_argument("--workers", type=_WORKERS, default=2, help="local Dask workers (0: serial)")
     cal.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
     cal.add_argument("--integrator", default="implicitfast", choices=INTEGRATORS)
     cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
@@ -294,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity],
                      help="the simulator flown in process (without --link)")
     run.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
-    run.add_argument("--seed", type=_non_negative_int, default=0)
+    run.add_argument("--seed", type=_SEED, default=0)
     run.add_argument("--gains", default=None, metavar="NAME|FILE",
                      help="gain preset (default, dissertation) or gain file; default: the scheme's default preset")
     run.add_argument("--duration", type=_positive_float, default=None, metavar="S",
@@ -316,19 +335,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the MAVLink endpoint's failsafe bounds: lab (the enclosure; default), open-sim (the "
                           "simulator's open scenarios) or a .toml file")
     run.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")
-    run.add_argument("--priority", type=_positive_int, default=None, metavar="N",
+    run.add_argument("--priority", type=_PRIORITY, default=None, metavar="N",
                      help="run under SCHED_FIFO at priority N (1-99; needs CAP_SYS_NICE): ms less jitter under load")
 
     simv = sub.add_parser("sim-vehicle", help="a simulated vehicle on UDP, paced to wall time, for twisttilt run")
     simv.add_argument("--scenario", default="hover", help="the world: initial pose, platform, disturbances")
     simv.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     simv.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
-    simv.add_argument("--seed", type=_non_negative_int, default=0, help="the sensor noise stream")
+    simv.add_argument("--seed", type=_SEED, default=0, help="the sensor noise stream")
     simv.add_argument("--bind", "--host", dest="host", default="127.0.0.1", metavar="ADDR",
                       help="address to listen on (default 127.0.0.1: this host only; another warns)")
-    simv.add_argument("--port", type=_non_negative_int, default=14600, help="UDP port (0: any free one)")
+    simv.add_argument("--port", type=_int_in(0, 65535, "UDP ports"), default=14600, help="UDP port (0: any free one)")
     simv.add_argument("--stats", type=Path, default=None, metavar="FILE", help="write its statistics (JSON) here")
-    simv.add_argument("--priority", type=_positive_int, default=None, metavar="N",
+    simv.add_argument("--priority", type=_PRIORITY, default=None, metavar="N",
                       help="run under SCHED_FIFO at priority N (1-99; needs CAP_SYS_NICE)")
     simv.add_argument("--duration", type=_positive_float, default=None, metavar="S",
                       help="serve S seconds (default: the scenario's length)")
@@ -348,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     ssub = sysid.add_subparsers(dest="sysid_command", required=True, parser_class=_Parser)
     syn = ssub.add_parser("synth", help="write a synthetic bench set from a known true vehicle (truth.toml)")
     syn.add_argument("--out", type=Path, required=True, help="folder for truth.toml and the bench CSV files")
-    syn.add_argument("--seed", type=_non_negative_int, default=0)
+    syn.add_argument("--seed", type=_SEED, default=0)
     syn.add_argument("--noise", type=_non_negative_float, default=1.0, help="multiplies every noise level (default 1)")
     syn.add_argument("--vehicle", default="twist-tilt-quad", help="base of the truth: built-in name or a .toml file")
     fit = ssub.add_parser("fit", help="fit a bench folder and write a vehicle file with provenance")
