@@ -366,3 +366,14 @@ def attitude_law(R, w, R_ref, w_ref_B, integral, *, gains, model, dt_s, rate_fil
         a = gains.rate_filter_weight(dt_s)
         e_w = e_w * (1.0 - a) if rate_filtered is None else a * rate_filtered + (1.0 - a) * e_w
     return h - tau_g - gains.kp * e_R - gains.ki * integral - gains.kd * e_w, integral, e_w
+
+
+def thrust_vectors_B_xy(joint_rad, omega2_rad2_s2, R_BA_block_T):
+    """The body-frame thrust vectors of x–y arms in NumPy: ω² R_BA (sin β, −sin α cos β, cos α cos β) as one
+    product with the block-diagonal arm rotations (what kernels.thrust_vectors_rows replaced)."""
+    from twisttilt.rotations import sin_cos
+
+    s, c = sin_cos(joint_rad)
+    t = np.stack([s[..., 1], -(s[..., 0] * c[..., 1]), c[..., 0] * c[..., 1]], axis=-1)
+    flat = t.reshape(*t.shape[:-2], R_BA_block_T.shape[0])
+    return np.einsum("...j,jk->...k", flat, R_BA_block_T).reshape(t.shape) * omega2_rad2_s2[..., None]

@@ -825,6 +825,32 @@ def half_vee_antisym(M):
 
 
 @numba.njit(cache=True)
+def thrust_vectors_rows(tan_half, R_BA_block_T, omega2):
+    """Return the body-frame thrust vectors ``(m, n, 3)`` ω² R_BA t of x–y arms from tan(θ/2) ``(m, n, 2)`` of the
+    joint angles (α, β) (NumPy's tan: its last bits) and the squared speeds ``(m, n)``: sine and cosine as
+    :func:`twisttilt.rotations.sin_cos` forms them, t = (sin β, −sin α cos β, cos α cos β) (eq. 4.1), and the arm
+    rotations as ``block_diagonal(R_BA).T`` ``(3n, 3n)``. The operations of the NumPy formulation (the forward
+    kinematics, then one product with the block matrix, whose off-block zeros add nothing); C-contiguous inputs."""
+    m, n = tan_half.shape[0], tan_half.shape[1]
+    out = np.empty((m, n, 3))
+    t = np.empty(3)
+    for i in range(m):
+        for a in range(n):
+            ta, tb = tan_half[i, a, 0], tan_half[i, a, 1]
+            ia, ib = 2.0 / (1.0 + ta * ta), 2.0 / (1.0 + tb * tb)
+            sa, ca, sb, cb = ia * ta, ia - 1.0, ib * tb, ib - 1.0
+            t[0] = sb
+            t[1] = -(sa * cb)
+            t[2] = ca * cb
+            for k in range(3):
+                acc = t[0] * R_BA_block_T[3 * a, 3 * a + k]
+                acc += t[1] * R_BA_block_T[3 * a + 1, 3 * a + k]
+                acc += t[2] * R_BA_block_T[3 * a + 2, 3 * a + k]
+                out[i, a, k] = acc * omega2[i, a]
+    return out
+
+
+@numba.njit(cache=True)
 def position_law_rows(p, v, R, p_ref, v_ref, integral, kp, ki, kd, state_limit, mass_kg, gravity_m_s2, dt_s):
     """Return (u_F ``(m, 3)`` N in B, new integrator ``(m, 3)`` m·s) of the position law (eq. 5.1, 5.3–5.4) for
     C-contiguous rows ``(m, 3)`` / ``(m, 3, 3)``; gains ``(3,)``. The operations of the NumPy formulation in its

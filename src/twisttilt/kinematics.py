@@ -175,10 +175,16 @@ def thrust_vectors_B_xy(
 
     ``R_BA_block_T`` is ``block_diagonal(R_BA).T`` ``(3n, 3n)``, built once per allocation model.
     """
-    t = _fk_xy(joint_rad)
-    flat = t.reshape(*t.shape[:-2], R_BA_block_T.shape[0])
-    # einsum, not BLAS: bit-identical rows for one vehicle and for a batch (docs/performance.md).
-    return np.einsum("...j,jk->...k", flat, R_BA_block_T).reshape(t.shape) * omega2_rad2_s2[..., None]
+    # One compiled call after NumPy's tan: sin_cos, the forward kinematics and the block product as ~13 NumPy calls
+    # cost ~15 µs a call at n = 1 (docs/performance.md); the same bits, and batch rows those of single runs.
+    j = np.asarray(joint_rad, dtype=float)
+    n = j.shape[-2]
+    w2 = np.asarray(omega2_rad2_s2, dtype=float)
+    if w2.shape != j.shape[:-1]:
+        w2 = np.broadcast_to(w2, j.shape[:-1])
+    out = kernels.thrust_vectors_rows(np.tan(0.5 * j).reshape(-1, n, 2), R_BA_block_T,
+                                      np.ascontiguousarray(w2.reshape(-1, n)))
+    return out.reshape(*j.shape[:-1], 3)
 
 
 # The IK runs at 100 Hz on batch shape (): three compiled kernels (twisttilt.kernels) around NumPy's tan and

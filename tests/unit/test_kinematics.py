@@ -330,3 +330,23 @@ def test_the_compiled_ik_is_the_numpy_formulation_bit_for_bit(arms, limited, zer
         for g, w in zip(K.ik_xy(qq, pp, limits, zero_eps), oracles.ik_xy(qq, pp, limits, zero_eps), strict=True):
             if w is not None:
                 np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("shape", [(4, 2), (1, 4, 2), (9, 4, 2), (2, 3, 4, 2)])
+def test_thrust_vectors_are_their_numpy_formulation_bit_for_bit(vehicle, shape):
+    """kinematics.thrust_vectors_B_xy (one compiled call) against the NumPy forward kinematics and block product,
+    angles on ±π, 0 and gimbal lock included, and each one's sum against its arm's R_BA t ω² (the physics)."""
+    import oracles
+    from twisttilt.control.allocation import allocation_model
+    from twisttilt.kinematics import thrust_direction, thrust_vectors_B_xy
+
+    model = allocation_model(vehicle)
+    rng = np.random.default_rng(3)
+    j = rng.uniform(-np.pi, np.pi, shape)
+    j.flat[:4] = (0.0, np.pi, -np.pi, 0.5 * np.pi)
+    w2 = rng.uniform(0.0, 3e5, shape[:-1])
+    got = thrust_vectors_B_xy(j, w2, model.R_BA_block_T)
+    np.testing.assert_array_equal(got, oracles.thrust_vectors_B_xy(j, w2, model.R_BA_block_T))
+    R_BA = np.stack([arm.R_BA for arm in vehicle.arms])
+    want = np.einsum("aij,...aj->...ai", R_BA, thrust_direction(j)) * w2[..., None]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
