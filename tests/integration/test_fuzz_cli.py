@@ -115,6 +115,16 @@ def test_there_are_enough_cli_fuzz_inputs():
     assert {c for c, _, _ in CASES} >= set(BASE)
 
 
+@pytest.fixture(autouse=True)
+def _sim_vehicle_waits_briefly(monkeypatch):
+    """sim-vehicle waits 60 s for a runtime to say HELLO; no runtime comes here, so an accepted case waits 1 s."""
+    import functools
+
+    import twisttilt.app.realtime as rt
+
+    monkeypatch.setattr(rt, "sim_vehicle_command", functools.partial(rt.sim_vehicle_command, hello_timeout_s=1.0))
+
+
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli-fuzz")

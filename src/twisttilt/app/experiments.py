@@ -211,8 +211,6 @@ def run_compare(
     final_dir = Path(out)
     gains_note = {s: _describe(gains[s], final_dir) if s in gains else "default preset" for s in schemes}
     RunConfig(fidelity=fidelity, physics_hz=physics_hz).rates  # noqa: B018 - validates the rates up front
-    bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes, allocators=allocators),
-                           desc=f"compare {scen.name}")
     bench = scen.kind == "single-arm"
 
     t_start = time.perf_counter()
@@ -220,6 +218,9 @@ def run_compare(
     run_dirs: dict[str, list[Path]] = {label: [] for label in labels}
     frames: dict[str, pd.DataFrame] = {}
     with atomic_folder(final_dir, error=InputError, overwrite=overwrite) as out_dir:
+        # The bar after the folder's checks: a refused --out stays the one line on stderr.
+        bar, owned = _progress(progress, runs_in(scen, seeds=seeds, schemes=schemes, allocators=allocators),
+                               desc=f"compare {scen.name}")
         try:
             for seed in range(seeds):
                 for label in labels:
@@ -379,10 +380,10 @@ def run_experiments(
     preset = {s: GainFile.preset(gains, s) for s in schemes}
     out_dir = Path(out)
     total = sum(runs_in(s, seeds=seeds, schemes=schemes) for s in loaded)
-    bar, owned = _progress(progress, total, desc="experiments")
 
     final_dir = out_dir
     with atomic_folder(final_dir, error=InputError, overwrite=overwrite) as out_dir:
+        bar, owned = _progress(progress, total, desc="experiments")  # after the folder's checks
         reports: dict[str, CompareOutcome] = {}
         folders: dict[str, str] = {}
         try:

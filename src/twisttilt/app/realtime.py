@@ -21,7 +21,7 @@ import numpy as np
 from twisttilt.analysis.metrics import json_safe, run_metrics
 from twisttilt.control.gains import gains_for, resolve_gains
 from twisttilt.errors import InputError
-from twisttilt.files import atomic_folder, write_atomic
+from twisttilt.files import atomic_folder, check_output_path, write_atomic
 from twisttilt.link.runtime import RealtimeConfig, RealtimeFlight, ScenarioReference, run_realtime, stop_on_signals
 from twisttilt.scenarios import Scenario, load_scenario, reference_trajectory
 from twisttilt.sim.loop import RunConfig, plant_for, scheme_controller
@@ -302,6 +302,8 @@ def sim_vehicle_command(*, scenario: str = "hover", fidelity: str = "multibody",
     ``stats_out`` write) its statistics: late commands, command latency, its own timing."""
     from twisttilt.link.sim_vehicle import SimVehicle, SimVehicleConfig
 
+    if stats_out is not None:
+        check_output_path(stats_out, error=InputError, option="--stats")  # before serving, not after the flight
     veh = load_vehicle(vehicle)
     scen = load_scenario(scenario)
     if scen.kind == "single-arm":

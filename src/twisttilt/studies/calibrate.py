@@ -102,6 +102,10 @@ def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, scheme: str = 
 
     import optuna
 
+    from twisttilt.errors import InputError
+    from twisttilt.files import check_output_path
+
+    check_output_path(out, error=InputError, option="--out", folder=True)  # before the trials, not after them
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     dists = {p.name: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log) for p in SPACE}
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
