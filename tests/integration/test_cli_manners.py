@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from twisttilt.app.cli import announce_kernel_compilation, build_parser
+from twisttilt.app.cli import build_parser
 
 
 def _parsers(parser: argparse.ArgumentParser, name: str = "twisttilt"):
@@ -45,20 +45,32 @@ def test_version():
     assert done.returncode == 0 and done.stdout.strip() == f"twisttilt {twisttilt.__version__}"
 
 
-def test_a_notice_precedes_the_first_compilation_only(capsys):
-    import numba
+NOTICE_PROBE = """
+import numba
+from twisttilt.app.cli import announce_kernel_compilation
 
-    announce_kernel_compilation()
-    announce_kernel_compilation()  # registering twice must not print twice
+announce_kernel_compilation()
+announce_kernel_compilation()  # registering twice must not print twice
 
-    @numba.njit
-    def fresh(x):  # a new function: numba compiles it now (no cache)
-        return x + 1
 
-    assert fresh(1) == 2
-    assert fresh(1.5) == 2.5  # a second signature: compiled too, no second notice
-    err = capsys.readouterr().err
-    assert err.count("compiling the simulation kernels") == 1, err
+@numba.njit
+def fresh(x):  # a new function: numba compiles it now (no cache)
+    return x + 1
+
+
+assert fresh(1) == 2
+assert fresh(1.5) == 2.5  # a second signature: compiled too, no second notice
+"""
+
+
+def test_a_notice_precedes_the_first_compilation_only():
+    """In a process of its own: the notice is once a process, so an earlier compilation in this test session (a
+    cold kernel cache in a fresh clone) would already have said it."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", NOTICE_PROBE], capture_output=True, text=True, timeout=300, check=True)
+    assert r.stderr.count("compiling the simulation kernels") == 1, r.stderr
 
 
 def test_the_summary_states_cm_and_degrees():

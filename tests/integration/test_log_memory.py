@@ -49,19 +49,29 @@ def test_a_log_larger_than_the_memory_is_refused_before_the_run(vehicle, monkeyp
 
 
 PROBE = """
-import json, resource, sys
+import json, sys
 from twisttilt.app.cli import main
+
+
+def status_kB(key):
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith(key + ":"))
+
+
+# The warm-up compiles what a cold kernel cache lacks and loads the libraries; then the peak is reset (Linux's
+# clear_refs 5), so the peak read after the run is the run's own.
 assert main(["fly", "--scenario", sys.argv[1], "--fidelity", sys.argv[2], "--out", sys.argv[3] + "-warm"]) == 0
-with open("/proc/self/statm") as f:
-    rss_before = int(f.read().split()[1]) * resource.getpagesize()
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")
+rss_before = status_kB("VmRSS")
 rc = main(["fly", "--scenario", sys.argv[4], "--fidelity", sys.argv[2], "--out", sys.argv[3]])
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"rc": rc, "grown_B": peak - rss_before}))
+print(json.dumps({"rc": rc, "grown_B": (status_kB("VmHWM") - rss_before) * 1024}))
 """
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads the resident set from /proc (Linux)")
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(),
+                    reason="reads and resets the peak resident set in /proc (Linux)")
 @pytest.mark.parametrize("fidelity,seconds", [("design", 120.0), ("multibody", 40.0)])
 def test_the_estimate_bounds_the_memory_a_run_really_grows_by(tmp_path, vehicle, fidelity, seconds):
     """What `twisttilt fly` adds to its resident memory over a run (after a warm-up run that compiles the kernels
