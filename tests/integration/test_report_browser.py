@@ -106,3 +106,30 @@ def test_the_report_lays_out_in_chromium_without_overlapping_header_boxes(browse
     assert img.shape[1] == 1300 and (img[..., :3] < 0.5).any()  # text and figures were drawn
     if keep := os.environ.get("TWISTTILT_KEEP_SCREENSHOT"):  # a path: where to copy the screenshot to look at
         shutil.copy(shot, keep)
+
+
+def test_the_experiments_index_lays_out_in_chromium_without_overlapping_header_boxes(browser, tmp_path):
+    """The experiments index: its header boxes do not overlap, its headline table is drawn, every report link
+    resolves, and a screenshot renders."""
+    from twisttilt.app.experiments import run_experiments
+
+    scen = tmp_path / "browser.toml"
+    scen.write_text(SCENARIO)
+    e = run_experiments(out=tmp_path / "exp", scenarios=[scen], fidelity="design", progress=False)
+    page = e.index_html.read_text(encoding="utf-8")
+    assert '<dl class="meta">' in page
+    n_meta = page[page.index('<dl class="meta">'):page.index("</dl>")].count("<dt>")
+    probe = e.index_html.with_name("probe.html")
+    probe.write_text(page.replace("</body>", PROBE + "</body>"), encoding="utf-8")
+    r = _run(browser, "--virtual-time-budget=5000", "--dump-dom", probe.as_uri())
+    m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, flags=re.S)
+    assert m, f"the probe did not run: rc {r.returncode}, stderr {r.stderr[-2000:]}"
+    found = json.loads(html.unescape(m.group(1)))
+    assert found["boxes"] == 2 * n_meta and found["empty_boxes"] == 0 and found["overlaps"] == [], found
+    assert all(w > 0 for _, w in found["images"]), found["images"]
+    for href in re.findall(r'href="([^"#]+)"', page):
+        if not href.startswith(("http:", "https:")):
+            assert (e.index_html.parent / html.unescape(href)).is_file(), href
+    shot = tmp_path / "index.png"
+    r = _run(browser, "--window-size=1300,900", f"--screenshot={shot}", e.index_html.as_uri())
+    assert shot.is_file(), r.stderr[-2000:]
