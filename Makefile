@@ -14,10 +14,10 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# compare flies 3 seeds per scheme by default (6 multibody runs, ~40 s of CPU); the demo flies 2, which still gives
+# each cell a mean ± std and each Δ its spread verdict, in about two thirds of the time.
 demo: $(STAMP)
 	$(BIN)/twisttilt fly --out runs/demo --overwrite
-	# compare flies 3 seeds per scheme by default (6 multibody runs, ~40 s of CPU); the demo flies 2, which still
-	# gives each cell a mean ± std and each Δ its spread verdict, in about two thirds of the time
 	$(BIN)/twisttilt compare --scenario composite-40s --seeds 2 --out runs/demo-compare --overwrite
 
 # The slow tier opens a report in headless Chromium (tests/integration/test_report_browser.py): install the Debian
