@@ -160,6 +160,11 @@ def _check(command, option, value, world, tmp_path, capsys):
     out = tmp_path / "out"
     argv = _argv(command, option, value, world, out)
     before = set(os.listdir(world))
+    # Each case runs in an empty folder of its own: an empty --out or --report once wrote a run's files into the
+    # current directory (the repository's root), and a refusal must write nothing there either.
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    os.chdir(cwd)
 
     def hung(signum, frame):
         raise TimeoutError(f"{argv} ran past {CASE_LIMIT_S} s")
@@ -181,6 +186,7 @@ def _check(command, option, value, world, tmp_path, capsys):
         assert len(lines) == 1, (argv, err)
         assert not out.exists(), (argv, "wrote its output folder though refused")
         assert set(os.listdir(world)) == before, (argv, "wrote beside the inputs though refused")
+        assert os.listdir(cwd) == [], (argv, "wrote into the current directory though refused")
     assert (world / "folder" / "keep.txt").exists() and (world / "a-file.txt").read_text() == "not a folder\n"
 
 
@@ -188,12 +194,16 @@ SAMPLE = [c for i, c in enumerate(CASES) if i % 7 == 0]
 
 
 @pytest.mark.parametrize(("command", "option", "value"), SAMPLE, ids=[f"{c}:{o}={v!r}" for c, o, v in SAMPLE])
-def test_a_mutated_option_is_refused_in_one_line_or_runs(command, option, value, world, tmp_path, capsys):
+def test_a_mutated_option_is_refused_in_one_line_or_runs(command, option, value, world, tmp_path, capsys,
+                                                        monkeypatch):
+    monkeypatch.chdir(tmp_path)  # restored after the case (_check moves into a folder below it)
     _check(command, option, value, world, tmp_path, capsys)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("command", "option", "value"), [c for i, c in enumerate(CASES) if i % 7],
                          ids=[f"{c}:{o}={v!r}" for i, (c, o, v) in enumerate(CASES) if i % 7])
-def test_every_mutated_option_is_refused_in_one_line_or_runs(command, option, value, world, tmp_path, capsys):
+def test_every_mutated_option_is_refused_in_one_line_or_runs(command, option, value, world, tmp_path, capsys,
+                                                            monkeypatch):
+    monkeypatch.chdir(tmp_path)  # restored after the case (_check moves into a folder below it)
     _check(command, option, value, world, tmp_path, capsys)
