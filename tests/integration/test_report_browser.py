@@ -70,6 +70,18 @@ def _run(browser: str, *args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+def _layout(browser: str, page_path) -> tuple[dict, int]:
+    """Return (what the probe measured on ``page_path`` after layout, the number of its header ``<dt>`` boxes)."""
+    page = page_path.read_text(encoding="utf-8")
+    n_meta = page[page.index('<dl class="meta">'):page.index("</dl>")].count("<dt>")
+    probe = page_path.with_name("probe.html")
+    probe.write_text(page.replace("</body>", PROBE + "</body>"), encoding="utf-8")
+    r = _run(browser, "--virtual-time-budget=5000", "--dump-dom", probe.as_uri())
+    m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, flags=re.S)
+    assert m, f"the probe did not run: rc {r.returncode}, stderr {r.stderr[-2000:]}"
+    return json.loads(html.unescape(m.group(1))), n_meta
+
+
 @pytest.fixture(scope="module")
 def browser():
     path = _browser()
@@ -83,14 +95,7 @@ def test_the_report_lays_out_in_chromium_without_overlapping_header_boxes(browse
     scen = tmp_path / "browser.toml"
     scen.write_text(SCENARIO)
     outcome = run_compare(scenario=scen, seeds=2, out=tmp_path / "report", fidelity="design")
-    page = outcome.html_path.read_text(encoding="utf-8")
-    n_meta = page[page.index('<dl class="meta">'):page.index("</dl>")].count("<dt>")
-    probe = outcome.html_path.with_name("probe.html")
-    probe.write_text(page.replace("</body>", PROBE + "</body>"), encoding="utf-8")
-    r = _run(browser, "--virtual-time-budget=5000", "--dump-dom", probe.as_uri())
-    m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, flags=re.S)
-    assert m, f"the probe did not run: rc {r.returncode}, stderr {r.stderr[-2000:]}"
-    found = json.loads(html.unescape(m.group(1)))
+    found, n_meta = _layout(browser, outcome.html_path)
     assert found["boxes"] == 2 * n_meta and found["empty_boxes"] == 0, found
     assert found["overlaps"] == [], found["overlaps"]
     assert found["images"] and all(w > 0 for _, w in found["images"]), found["images"]
@@ -118,13 +123,7 @@ def test_the_experiments_index_lays_out_in_chromium_without_overlapping_header_b
     e = run_experiments(out=tmp_path / "exp", scenarios=[scen], fidelity="design", progress=False)
     page = e.index_html.read_text(encoding="utf-8")
     assert '<dl class="meta">' in page
-    n_meta = page[page.index('<dl class="meta">'):page.index("</dl>")].count("<dt>")
-    probe = e.index_html.with_name("probe.html")
-    probe.write_text(page.replace("</body>", PROBE + "</body>"), encoding="utf-8")
-    r = _run(browser, "--virtual-time-budget=5000", "--dump-dom", probe.as_uri())
-    m = re.search(r'<pre id="layout-check">(.*?)</pre>', r.stdout, flags=re.S)
-    assert m, f"the probe did not run: rc {r.returncode}, stderr {r.stderr[-2000:]}"
-    found = json.loads(html.unescape(m.group(1)))
+    found, n_meta = _layout(browser, e.index_html)
     assert found["boxes"] == 2 * n_meta and found["empty_boxes"] == 0 and found["overlaps"] == [], found
     assert all(w > 0 for _, w in found["images"]), found["images"]
     for href in re.findall(r'href="([^"#]+)"', page):
