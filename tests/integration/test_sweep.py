@@ -169,7 +169,9 @@ def _interrupt_and_resume(tmp_path, workers: int, stop_after: int, runs: int = 4
     """Run the CLI sweep in a subprocess, SIGINT it once ``stop_after`` rows are stored, then resume it; return
     (exit code, stderr, rows stored at the stop, the resumed table, the exit code of the resume)."""
     scen = tmp_path / "s.toml"
-    scen.write_text(SHORT.format(d=0.5))
+    # 2 s runs (~0.1 s each on the design model): with 0.5 s ones a quiet machine finished all 40 before the SIGINT
+    # landed, and the test read exit 0 instead of 130.
+    scen.write_text(SHORT.format(d=2.0))
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "twisttilt", "sweep", "--scenario", str(scen), "--runs", str(runs),
            "--vary", "mass=±5%", "--vary", "com_x=±5mm", "--fidelity", "design", "--seed", "4",
