@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 SCENARIOS = ("flip-pitch-360", "flip-roll-180", "flip-roll-180-fast", "hold-pitch-90", "orientation-sweep")
-CONTROLLERS = ("12-input/pinv", "12-input/qp", "6-input/pinv")
+CONTROLLERS = ("12-input/pinv", "12-input/qp", "6-input/pinv", "6-input/qp")
 
 
 def one(args: tuple[str, str, int, str]) -> dict:

@@ -81,8 +81,6 @@ def test_allocator_option_logs_the_solver_per_tick_and_rejects_the_6_input_schem
     res = f[[c for c in f.columns if c.startswith("alloc_residual_")]].to_numpy()
     assert np.abs(res).max() < 1e-6 and not f["alloc_degraded"].any()
     assert "alloc_solve_time_s" not in fly(vehicle, short, RunConfig()).log.to_frame().columns
-    with pytest.raises(ValueError, match="allocator 'qp'"):
-        RunConfig(scheme="6-input", allocator="qp")
     with pytest.raises(ValueError, match="allocator must be one of"):
         RunConfig(allocator="lsq")
 
@@ -112,6 +110,3 @@ def test_bad_allocator_names_are_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["fly", "--allocator", "lsq"])
     assert exc.value.code == 2
-    assert main(["fly", "--controller", "6-input", "--allocator", "qp", "--fidelity", "design",
-                 "--out", str(tmp_path / "f")]) == 2
-    assert "allocator 'qp' is the 12-input scheme's" in capsys.readouterr().err

@@ -65,9 +65,11 @@ GOAL = {"attitude_rms_deg": 3.0, "attitude_max_deg": 10.0, "position_rms_m": 0.0
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("name", ["flip-roll-180-fast", "hold-pitch-90"])
-def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(name, seed):
+@pytest.mark.parametrize("scheme", ["12-input", "6-input"])
+def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(scheme, name, seed):
+    """Both schemes with allocator "qp" (the 6-input scheme hands over to it past 65° of thrust tilt)."""
     vehicle = twisttilt.load_vehicle("twist-tilt-quad")
-    run = fly(vehicle, load_scenario(name), RunConfig(fidelity="multibody", allocator="qp", seed=seed))
+    run = fly(vehicle, load_scenario(name), RunConfig(scheme=scheme, fidelity="multibody", allocator="qp", seed=seed))
     assert run.completed, run.failure
     frame = run.log.to_frame()
     t_up = liftoff_time(frame)

@@ -15,12 +15,14 @@ import pytest
 from scipy.optimize import minimize
 
 from twisttilt.control import controller_params, controller_step, initial_memory
-from twisttilt.control.allocation import allocate_12
+from twisttilt.control.allocation import allocate_6, allocate_12
 from twisttilt.control.qp_allocation import (
     GIVE_UP_TOL,
     TORQUE_PRIORITY,
+    allocate_6_qp,
     allocate_12_qp,
     allocation_qp,
+    handover_angle_rad,
     joint_rate_limits,
     qp_allocation_model,
 )
@@ -210,8 +212,7 @@ def test_batch_equals_single_calls(qm, mg):
 def test_controller_option(vehicle, mg):
     assert controller_params(vehicle, scheme="12-input").allocator == "pinv"  # the default is unchanged
     params = controller_params(vehicle, scheme="12-input", allocator="qp")
-    with pytest.raises(ValueError, match="12-input"):
-        controller_params(vehicle, scheme="6-input", allocator="qp")
+    assert controller_params(vehicle, scheme="6-input", allocator="qp").qp is not None  # its hand-over past 65°
     with pytest.raises(ValueError, match="allocator"):
         controller_params(vehicle, scheme="12-input", allocator="lsq")
     z = np.zeros(3)
@@ -230,3 +231,86 @@ def test_daqp_is_imported_on_first_use_only():
              "print('daqp' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+# ---- the 6-input scheme's hand-over to the constrained allocator past its blend band (allocate_6_qp) ----
+
+
+@pytest.fixture(scope="module")
+def params6(vehicle):
+    return controller_params(vehicle, scheme="6-input", allocator="qp", dt_s=DT)
+
+
+def test_inverted_thrust_needs_a_joint_at_its_limit(vehicle):
+    """Why the 6-input scheme hands over: −z_A is reached only at (α, β) = (±π, 0) or (0, ±π), brute force."""
+    from twisttilt.kinematics import thrust_direction
+
+    g = np.linspace(-np.pi, np.pi, 721)
+    A, B = np.meshgrid(g, g, indexing="ij")
+    t = thrust_direction(np.stack([A, B], -1))
+    close = t[..., 2] < -1 + 1e-9
+    edge = (np.abs(np.abs(A) - np.pi) < 1e-12) | (np.abs(np.abs(B) - np.pi) < 1e-12)
+    assert close.any() and np.all(edge[close])
+    # Within a joint range of ±150° no direction is closer than 30° to −z_A (cos β cos α ≥ −cos 30°).
+    inner = (np.abs(A) <= np.radians(150)) & (np.abs(B) <= np.radians(150))
+    assert t[..., 2][inner].min() == pytest.approx(-np.cos(np.radians(30)), abs=1e-9)
+
+
+def test_six_input_qp_is_the_6_input_allocation_below_the_band(params6, mg):
+    rng = np.random.default_rng(5)
+    for U in _near_hover(mg, rng, 10):
+        a = allocate_6_qp(U, None if rng.random() < 0.3 else np.zeros((4, 2)), model6=params6.allocation,
+                          model=params6.qp)
+        b = allocate_6(U, np.zeros((4, 2)), model=params6.allocation)
+        for name in ("joint_rad", "omega_rad_s", "q_B", "saturated", "singular", "phi_rad", "theta_rad"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert not a.degraded and a.solve_time_s == 0 and a.iterations == 0
+        # The residual reported is that of the 6-input commands: exact away from the band, unless ω was clipped.
+        assert np.abs(a.wrench_residual).max() < 1e-9 * mg or a.saturated
+
+
+def test_six_input_qp_hands_over_past_the_band_and_flags_singular(params6, mg):
+    prev = np.zeros((4, 2))
+    for deg in (66.0, 90.0, 135.0, 180.0):
+        a = np.radians(deg)
+        U = np.array([0.0, -mg * np.sin(a), mg * np.cos(a), 0.0, 0.0, 0.0])
+        r = allocate_6_qp(U, prev, model6=params6.allocation, model=params6.qp)
+        q = allocate_12_qp(U, prev, model=params6.qp)
+        assert r.singular and r.phi_rad == pytest.approx(a)
+        for name in ("joint_rad", "omega_rad_s", "q_B", "saturated", "wrench_residual", "degraded", "iterations"):
+            np.testing.assert_array_equal(getattr(r, name), getattr(q, name), err_msg=name)
+    assert handover_angle_rad(params6.allocation) == pytest.approx(np.radians(65.0))
+
+
+def test_six_input_qp_slow_roll_flip_and_back_is_continuous_and_resumes_6_input(params6, mg):
+    """u_F rolls to −z_B and back in 2 × 20 s: the joints never step more than rate × dt (the 6-input IK alone
+    would jump by up to π on the way back), the hand-over is flagged, and at the end the 6-input allocation
+    is back in charge, bit for bit."""
+    K = 2000
+    th = np.concatenate([np.linspace(0.0, np.pi, K), np.linspace(np.pi, 0.0, K), np.zeros(200)])
+    U_seq = np.stack([0 * th, -mg * np.sin(th), mg * np.cos(th), 0 * th, 0 * th, 0 * th], -1)
+    joints, res = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_6_qp(
+        U, p, model6=params6.allocation, model=params6.qp, thrust_vectors=False))
+    steps = np.abs(np.diff(np.concatenate([np.zeros((1, 4, 2)), joints]), axis=0))
+    assert steps.max() <= params6.qp.step_rad.max() * (1 + 1e-9)
+    singular = np.array([bool(r.singular) for r in res])
+    past = th >= np.radians(65.0)
+    assert np.all(singular[past])
+    assert not singular[-1] and res[-1].solve_time_s == 0
+    six = allocate_6(U_seq[-1], joints[-2], model=params6.allocation)
+    np.testing.assert_array_equal(res[-1].joint_rad, six.joint_rad)
+    resid = np.array([np.abs(r.wrench_residual).max() for r in res])
+    assert np.median(resid) < 1e-9 * mg and np.all(np.isfinite(joints))
+
+
+def test_six_input_qp_batch_equals_single_calls(params6, mg):
+    rng = np.random.default_rng(4)
+    U = np.concatenate([_near_hover(mg, rng, 3), [[0.0, -mg, 0.0, 0, 0, 0], [0.0, 0.0, -mg, 0.1, 0, 0]]])
+    prev = rng.uniform(-0.02, 0.02, size=(len(U), 4, 2))  # within one period's travel of the hover joints
+    batch = allocate_6_qp(U, prev, model6=params6.allocation, model=params6.qp)
+    assert batch.singular.tolist() == [False, False, False, True, True]
+    for k in range(len(U)):
+        one = allocate_6_qp(U[k], prev[k], model6=params6.allocation, model=params6.qp)
+        for name in ("joint_rad", "omega_rad_s", "q_B", "wrench_residual", "saturated", "singular", "degraded",
+                     "iterations", "active_limits", "phi_rad"):
+            np.testing.assert_array_equal(getattr(batch, name)[k], getattr(one, name), err_msg=name)

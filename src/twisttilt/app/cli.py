@@ -199,7 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     fly.add_argument("--seed", type=_SEED, default=0)
     fly.add_argument("--allocator", default="pinv", choices=ALLOCATORS,
-                     help="12-input wrench mapper: pinv (W⁺U, eq. 5.11) or qp (joint-aware constrained, daqp)")
+                     help="wrench mapper: pinv (W⁺U, eq. 5.11) or qp (joint-aware constrained, daqp; "
+                          "the 6-input scheme hands over to it past 65° of thrust tilt)")
     fly.add_argument("--integrator", default="RK4", choices=INTEGRATORS,
                      help="multibody: MuJoCo integrator (RK4, validated; implicitfast: faster; "
                           "see docs/performance.md)")
@@ -225,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--seeds", type=_SEEDS, default=3,
                      help="noise seeds per scheme: mean ± std and a Δ-against-spread verdict (default 3; 1 allowed)")
     cmp.add_argument("--allocators", default="pinv", metavar="A,...",
-                     help="12-input wrench mappers flown side by side: pinv, qp or pinv,qp (default pinv)")
+                     help="wrench mappers flown side by side: pinv, qp or pinv,qp (default pinv)")
     cmp.add_argument("--fidelity", default="multibody", choices=[f.value for f in Fidelity])
     cmp.add_argument("--vehicle", default="twist-tilt-quad", help="built-in name or a .toml file")
     cmp.add_argument("--out", type=Path, default=None, help="output folder (default: a new one under runs/)")

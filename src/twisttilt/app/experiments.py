@@ -141,16 +141,11 @@ def _check_allocators(allocators: Sequence[str]) -> tuple[str, ...]:
 
 
 def flown(schemes: Sequence[str], allocators: Sequence[str] = ("pinv",)) -> tuple[tuple[str, str, str], ...]:
-    """Return ``(label, scheme, allocator)`` of every controller a comparison flies: the 12-input scheme once per
-    allocator (labelled ``"12-input qp"`` … unless the pseudo-inverse alone is asked for), the 6-input once."""
-    out = []
-    for s in schemes:
-        if s == Scheme.TWELVE_INPUT:
-            for a in allocators:
-                out.append((s if tuple(allocators) == ("pinv",) else f"{s} {a}", s, a))
-        else:
-            out.append((s, s, "pinv"))
-    return tuple(out)
+    """Return ``(label, scheme, allocator)`` of every controller a comparison flies: each scheme once per allocator
+    (labelled ``"12-input qp"`` … unless the pseudo-inverse alone is asked for; the 6-input scheme's "qp" is its
+    hand-over to the constrained allocator past φ = 65°)."""
+    alone = tuple(allocators) == ("pinv",)
+    return tuple((s if alone else f"{s} {a}", s, a) for s in schemes for a in allocators)
 
 
 def _labels(scen: Scenario, fidelity: str, entries) -> tuple[str, ...]:

@@ -63,7 +63,7 @@ import numba
 import numpy as np
 
 from twisttilt import kernels
-from twisttilt.control.allocation import AllocationModel, AllocationResult, allocation_model
+from twisttilt.control.allocation import AllocationModel, AllocationResult, allocate_6, allocation_model
 from twisttilt.kinematics import LOCK_EPS_RAD, ZERO_EPS_RAD2_S2, ik_xy
 from twisttilt.models.actuators import gearmotor_no_load_speed
 from twisttilt.vehicle.params import Vehicle
@@ -764,3 +764,78 @@ def _finish(joint, clamped, step_lo, step_hi, q_qp, R_BA, w2_min, w2_max, W, U, 
             given_up[r, k] = degraded[r] and abs(acc_qp - U[r, k]) > give_up_tol[k]
         saturated[r] = sat
     return joint_c, omega, q_B, residual, given_up, rate_clamped, saturated
+
+
+def handover_angle_rad(model6: AllocationModel) -> float:
+    """Return the polar angle φ (rad) of ``u_F`` from ``z_B`` from which :func:`allocate_6_qp` hands the 6-input
+    scheme over to the constrained 12-input allocation: where the 6-input blend band starts (π/2 − its outer
+    edge, 65° by default), or π/2 when the model has no blend band."""
+    return 0.5 * np.pi - (model6.blend_outer_rad if model6.blend_outer_rad > 0.0 else 0.0)
+
+
+def allocate_6_qp(
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model6: AllocationModel, model: QPAllocationModel,
+    thrust_vectors: bool = True,
+) -> QPAllocationResult:
+    """Return the 6-input scheme's :class:`QPAllocationResult` with the constrained allocator past φ = π/2.
+
+    Rows whose common thrust direction ``n = u_F / |u_F|`` is closer to the body plane than the blend band's outer
+    edge, or beyond it (φ ≥ :func:`handover_angle_rad`, 65° by default), and rows whose 6-input joints are farther
+    from ``prev_joint_rad`` than one period's travel (``model.step_rad``: back from the far side), are allocated by
+    :func:`allocate_12_qp` and flagged ``singular``; the others by
+    :func:`~twisttilt.control.allocation.allocate_6` (eq. 5.12–5.17), with the solver figures zero and
+    ``wrench_residual = W q_B − U`` of its commands.
+
+    Why (issue 12): the parallel-thrust constraint cannot fly the far side. Past φ = π/2 the 6-input map is
+    regular again, but "thrust along −z_B" is reachable by an arm only at a joint angle of exactly ±180°
+    (its direction ``(sin β, −cos β sin α, cos β cos α)`` in the arm frame equals −ẑ only for (α, β) = (π, 0) or
+    (0, π)), so with joint ranges of ±180° (or less, with wires across the joints) every arm sits on, or cannot
+    reach, the direction an inverted hover needs, and following it through noise needs 2π swings. The 12-input
+    allocation's nullspace lets the arms point off −z_B with internal forces cancelling. The position and
+    attitude laws stay the 6-input scheme's; only the wrench mapper changes, and ``singular`` says when.
+    """
+    U = np.asarray(U, dtype=float)
+    batch = U.shape[:-1]
+    base = model.base
+    n = base.n_arms
+    six = allocate_6(U, prev_joint_rad, model=model6, thrust_vectors=True)
+    prev = np.zeros((*batch, n, 2)) if prev_joint_rad is None else np.broadcast_to(
+        np.asarray(prev_joint_rad, dtype=float), (*batch, n, 2))
+    # Handed over past the band, and wherever the 6-input joints are more than one period's travel away (coming
+    # back from the far side the constrained allocation's arms need not be parallel: jumping to the parallel
+    # joints put thrusts the wrong way for the 0.5 s the joints took, and lost the vehicle). The QP's cost draws
+    # them back to parallel as the wrench returns to hover, and the 6-input scheme resumes within one step of it.
+    reach = np.abs(six.joint_rad - prev) <= model.step_rad * (1.0 + 1e-9) + 1e-12
+    hand = (six.phi_rad >= handover_angle_rad(model6)) | ~np.all(reach, axis=(-2, -1))
+    q_B6 = six.q_B
+    residual = np.einsum("kj,...j->...k", base.W, q_B6.reshape(*batch, 3 * n)) - U
+    fields = {
+        "joint_rad": six.joint_rad, "omega_rad_s": six.omega_rad_s, "q_B": q_B6, "saturated": six.saturated,
+        "singular": six.singular, "phi_rad": six.phi_rad, "theta_rad": six.theta_rad, "q_qp_B": q_B6,
+        "wrench_residual": residual, "solve_time_s": np.zeros(batch), "iterations": np.zeros(batch, dtype=np.int64),
+        "active_limits": np.zeros((*batch, n, _ROWS), dtype=bool), "rate_clamped": np.zeros((*batch, n), dtype=bool),
+        "unloaded": np.zeros((*batch, n), dtype=bool), "rewinding": np.zeros((*batch, n), dtype=bool),
+        "homing": np.zeros((*batch, n), dtype=bool), "degraded": np.zeros(batch, dtype=bool),
+        "given_up": np.zeros((*batch, 6), dtype=bool),
+    }
+    if np.any(hand):
+        if batch == ():
+            qp = allocate_12_qp(U, prev_joint_rad, model=model, thrust_vectors=True)
+            fields = {k: getattr(qp, k) for k in fields} | {
+                "singular": np.array(True), "phi_rad": six.phi_rad, "theta_rad": six.theta_rad}
+        else:
+            rows = np.flatnonzero(hand.reshape(-1))
+            qp = allocate_12_qp(U.reshape(-1, 6)[rows], prev.reshape(-1, n, 2)[rows], model=model,
+                                thrust_vectors=True)
+            merged = {}
+            for k, v in fields.items():
+                flat = np.array(v).reshape(-1, *np.shape(v)[len(batch):])
+                if k == "singular":
+                    flat[rows] = True
+                elif k not in ("phi_rad", "theta_rad"):
+                    flat[rows] = getattr(qp, k)
+                merged[k] = flat.reshape(np.shape(v))
+            fields = merged
+    if not thrust_vectors:
+        fields["q_B"] = None
+    return QPAllocationResult(**fields)

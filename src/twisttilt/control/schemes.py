@@ -22,6 +22,7 @@ from twisttilt.control.laws import (
 from twisttilt.control.qp_allocation import (
     QPAllocationModel,
     QPAllocationResult,
+    allocate_6_qp,
     allocate_12_qp,
     joint_rate_limits,
     qp_allocation_model,
@@ -31,7 +32,9 @@ from twisttilt.rotations import euler_rates2body_rates, euler_zyx2mat
 from twisttilt.vehicle.params import Vehicle
 
 ALLOCATORS = ("pinv", "qp")
-"""The 12-input wrench mappers: the pseudo-inverse of eq. 5.11 and the joint-aware constrained QP."""
+"""The wrench mappers: for the 12-input scheme the pseudo-inverse of eq. 5.11 or the joint-aware constrained QP;
+for the 6-input scheme, what it hands over to past its blend band (φ ≥ 65°): the blend toward W⁺U or the QP
+(:func:`~twisttilt.control.qp_allocation.allocate_6_qp`)."""
 
 
 class Scheme(StrEnum):
@@ -88,7 +91,7 @@ class ControllerParams:
     model: ControllerModel
     allocation: AllocationModel
     dt_s: float
-    allocator: str = "pinv"  # 12-input wrench mapper: "pinv" (eq. 5.11, the default) or "qp" (qp_allocation)
+    allocator: str = "pinv"  # "pinv" (eq. 5.11; 6-input: blend toward W⁺U) or "qp" (qp_allocation; 6-input: past 65°)
     qp: QPAllocationModel | None = None  # the constrained allocator's model, needed by allocator="qp"
 
     def __post_init__(self) -> None:
@@ -97,8 +100,8 @@ class ControllerParams:
             raise ValueError(f"controller period must be > 0 s, got {self.dt_s}")
         if self.allocator not in ALLOCATORS:
             raise ValueError(f"allocator must be 'pinv' or 'qp', got {self.allocator!r}")
-        if self.allocator == "qp" and (self.scheme is not Scheme.TWELVE_INPUT or self.qp is None):
-            raise ValueError("allocator='qp' needs the 12-input scheme and a QPAllocationModel (controller_params)")
+        if self.allocator == "qp" and self.qp is None:
+            raise ValueError("allocator='qp' needs a QPAllocationModel (controller_params builds it)")
 
 
 def controller_params(
@@ -108,8 +111,10 @@ def controller_params(
     """Return the constants of a scheme for ``vehicle`` (the scheme's default gains,
     :meth:`HighLevelGains.default`, unless given; Table 5.1 is ``HighLevelGains.table_5_1()``).
 
-    ``allocator="qp"`` (12-input only) selects the joint-aware constrained allocator
-    (:func:`twisttilt.control.qp_allocation.allocate_12_qp`, joint rates from the gearmotors, period ``dt_s``).
+    ``allocator="qp"`` selects the joint-aware constrained allocator
+    (:func:`twisttilt.control.qp_allocation.allocate_12_qp`, joint rates from the gearmotors, period ``dt_s``): the
+    12-input scheme's mapper, and the 6-input scheme's past φ = 65°
+    (:func:`~twisttilt.control.qp_allocation.allocate_6_qp`).
     """
     return ControllerParams(
         scheme=Scheme(scheme),
@@ -162,7 +167,10 @@ def controller_step(
     )
     U = np.concatenate([u_F, u_tau], axis=-1)
     if params.qp is not None and params.allocator == "qp":
-        res = allocate_12_qp(U, memory.joint_rad, model=params.qp, thrust_vectors=False)
+        if params.scheme is Scheme.TWELVE_INPUT:
+            res = allocate_12_qp(U, memory.joint_rad, model=params.qp, thrust_vectors=False)
+        else:
+            res = allocate_6_qp(U, memory.joint_rad, model6=params.allocation, model=params.qp, thrust_vectors=False)
     else:
         allocate = allocate_12 if params.scheme is Scheme.TWELVE_INPUT else allocate_6
         res = allocate(U, memory.joint_rad, model=params.allocation, thrust_vectors=False)

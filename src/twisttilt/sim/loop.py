@@ -58,8 +58,9 @@ class RunConfig:
     # multibody: the joint loops add the precession feed-forward of eq. 4.24–4.25 (issue 13; the dissertation's
     # bench attempt, section 4.3.3, showed no gain on its hardware). False is the dissertation's vehicle.
     precession_feedforward: bool = False
-    # 12-input wrench mapper: "pinv" (W⁺U, eq. 5.11, the dissertation's) or "qp" (the joint-aware constrained
-    # allocator, twisttilt.control.qp_allocation; its solver's per-tick figures are logged as alloc_* columns).
+    # wrench mapper: "pinv" (W⁺U, eq. 5.11, the dissertation's) or "qp" (the joint-aware constrained allocator,
+    # twisttilt.control.qp_allocation; its solver's per-tick figures are logged as alloc_* columns). The 6-input
+    # scheme hands over to it past φ = 65° with "qp", and blends toward W⁺U with "pinv".
     allocator: str = "pinv"
     # multibody: the hardware effects' parameters (twisttilt.models.hardware.HardwareParams) when one is on; None:
     # the vehicle's hardware set (the shipped dissertation-2022 one for an "ideal" vehicle). A calibration sets it.
@@ -90,8 +91,6 @@ class RunConfig:
 
             if not isinstance(self.hardware, HardwareParams):
                 raise ValueError(f"hardware must be HardwareParams or None, got {type(self.hardware).__name__}")
-        if self.allocator == "qp" and self.scheme is not Scheme.TWELVE_INPUT:
-            raise ValueError(f"allocator 'qp' is the 12-input scheme's; the {self.scheme} scheme has its own mapper")
 
     @property
     def rates(self) -> Rates:
