@@ -19,6 +19,9 @@ What is here:
 - **The sensor tick and fusion** (:mod:`twisttilt.models.sensors`), the **IK** (:mod:`twisttilt.kinematics`) and
   the multibody plant's **truth read**: their elementwise work, between the matrix products and the
   transcendental functions that stay NumPy's.
+- **daqp's C solver called from compiled code**, :func:`daqp_entry` and :func:`daqp_quadprog_rows`: one compiled
+  loop solves a batch of small QPs through daqp's ``daqp_quadprog`` (the constrained allocator,
+  :mod:`twisttilt.control.qp_allocation`), with the structs of the installed daqp laid out as record dtypes.
 
 Bits: no fastmath, so no contraction into FMAs, and each kernel does the IEEE operations of its NumPy
 formulation in the same order (the oracles in tests/oracles.py pin them). ``exp``, ``tanh``, ``tan`` and
@@ -28,8 +31,16 @@ bits differently from libm's. Batch = single: each vehicle's arithmetic reads on
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import warnings
+from dataclasses import dataclass
+
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types as nb_types
+from numba.extending import intrinsic
 
 # Columns of the per-joint constants (n, n_joints_total, J_COUNT)
 J_COUNT_PER_RAD = 0  # encoder counts per rad, counts_per_rev / 2π
@@ -1022,3 +1033,183 @@ def clip_squared_speeds(omega2, clip_low, clip_high, omega2_max):
             out[i, k] = y
             w[i, k] = np.sqrt(y)
     return out, w, clipped
+
+
+# --- daqp's C entry point, called from compiled code -------------------------------------------------------------
+#
+# daqp's Python ``solve`` costs ~5 µs of Python around a ~1–4 µs C solve, and a batch needs one Python call per
+# row. :func:`daqp_quadprog_rows` calls the same C function, ``daqp_quadprog(DAQPResult*, DAQPProblem*,
+# DAQPSettings*)``, from one compiled loop, with the same inputs and settings as ``daqp.solve``'s defaults: the
+# same code on the same numbers, so the same answers bit for bit (tests/unit/test_daqp_kernel.py checks it against
+# ``daqp.solve``). The structs below are those of daqp 0.11.0's csrc/include/types.h and api.h (c_float = double,
+# x86-64 alignment); another daqp version may lay them out otherwise, so :func:`daqp_entry` accepts only the
+# versions in DAQP_LAYOUT_VERSIONS and checks one solve against ``daqp.solve`` before it hands the entry out.
+
+DAQP_LAYOUT_VERSIONS: tuple[str, ...] = ("0.11.0",)
+"""daqp releases whose DAQPProblem, DAQPSettings and DAQPResult match the record dtypes below."""
+_I4, _PTR, _F8 = np.int32, np.uint64, np.float64
+DAQP_PROBLEM = np.dtype([
+    ("n", _I4), ("m", _I4), ("ms", _I4), ("H", _PTR), ("f", _PTR), ("A", _PTR), ("bupper", _PTR), ("blower", _PTR),
+    ("sense", _PTR), ("break_points", _PTR), ("nh", _I4), ("problem_type", _I4),
+], align=True)
+"""DAQPProblem (80 bytes): min ½xᵀHx + fᵀx s.t. blower ≤ [x_:ms; A x] ≤ bupper, pointers as integers."""
+DAQP_SETTINGS = np.dtype([
+    ("primal_tol", _F8), ("dual_tol", _F8), ("zero_tol", _F8), ("pivot_tol", _F8), ("progress_tol", _F8),
+    ("cycle_tol", _I4), ("iter_limit", _I4), ("fval_bound", _F8), ("eps_prox", _F8), ("eta_prox", _F8),
+    ("rho_soft", _F8), ("rel_subopt", _F8), ("abs_subopt", _F8), ("sing_tol", _F8), ("refactor_tol", _F8),
+    ("time_limit", _F8), ("w_soft", _F8), ("eq_reduction", _I4), ("presolve", _I4),
+], align=True)
+"""DAQPSettings (136 bytes); its field names are ``daqp.solve``'s keyword arguments."""
+DAQP_RESULT = np.dtype([
+    ("x", _PTR), ("lam", _PTR), ("fval", _F8), ("soft_slack", _F8), ("exitflag", _I4), ("iter", _I4),
+    ("nodes", _I4), ("solve_time", _F8), ("setup_time", _F8),
+], align=True)
+"""DAQPResult (64 bytes): x and lam point at the caller's buffers."""
+DAQP_STATS = 4
+"""Columns of :func:`daqp_quadprog_rows`' ``stats``: exit flag, iterations, setup + solve time (s), cost."""
+
+
+@dataclass(frozen=True, slots=True)
+class DaqpEntry:
+    """daqp's ``daqp_quadprog`` as compiled code calls it (:func:`daqp_entry`)."""
+
+    address: int  # the C function's address
+    settings: np.ndarray  # (1,) DAQP_SETTINGS: daqp.solve's default settings
+    library: object  # the ctypes handle that keeps the shared library loaded
+
+    def __post_init__(self) -> None:
+        if not self.address:
+            raise ValueError("daqp_quadprog's address is null")
+        if self.settings.dtype != DAQP_SETTINGS or self.settings.shape != (1,):
+            raise ValueError(f"settings must be (1,) of DAQP_SETTINGS, got {self.settings.dtype} {self.settings.shape}")
+
+
+@intrinsic
+def _call_ptr3(typingctx, fn, a, b, c):
+    """Call the C function at address ``fn`` (void f(void*, void*, void*)) with the addresses a, b, c."""
+    for t in (fn, a, b, c):
+        if not isinstance(t, nb_types.Integer):
+            return None
+
+    def codegen(context, builder, signature, args):
+        vp = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [vp, vp, vp])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(x, vp) for x in args[1:]])
+        return context.get_dummy_value()
+
+    return nb_types.void(fn, a, b, c), codegen
+
+
+@numba.njit(cache=True)
+def daqp_quadprog_rows(fn, settings, H, f, A, bupper, blower, sense, x, lam, stats):
+    """Solve every row's QP ``min ½ xᵀ H[r] x + f[r]ᵀ x`` s.t. ``blower[r] ≤ A[r] x ≤ bupper[r]`` with daqp's C
+    ``daqp_quadprog`` at address ``fn`` (:func:`daqp_entry`), in place.
+
+    ``H`` ``(m, nx, nx)``, ``f`` ``(m, nx)``, ``A`` ``(m, nc, nx)``, ``bupper``/``blower`` ``(m, nc)`` (daqp's
+    infinity is 1e30), ``sense`` ``(nc,)`` int32 (shared by the rows, as daqp.solve's argument), all C-contiguous.
+    Writes ``x[r]`` ``(nx,)`` and the multipliers ``lam[r]`` ``(nc,)`` only where the exit flag is 1 (optimal),
+    and ``stats[r]`` = (exit flag, iterations, setup + solve time in s, optimal cost) ``(m, DAQP_STATS)``.
+    Each row is one ``daqp.solve(H[r], f[r], A[r], bupper[r], blower[r], sense)`` with its default settings.
+    """
+    if not (H.flags.c_contiguous and f.flags.c_contiguous and A.flags.c_contiguous and bupper.flags.c_contiguous
+            and blower.flags.c_contiguous and sense.flags.c_contiguous):
+        raise ValueError("daqp_quadprog_rows: H, f, A, bupper, blower and sense must be C-contiguous")
+    m, nx = f.shape
+    nc = bupper.shape[1]
+    prob = np.zeros(1, DAQP_PROBLEM)
+    res = np.zeros(1, DAQP_RESULT)
+    xs = np.empty(nx)
+    ls = np.empty(max(nc, 1))
+    p = prob[0]
+    r = res[0]
+    p.n = nx
+    p.m = nc
+    p.ms = nc - A.shape[1]
+    p.sense = sense.ctypes.data if nc > 0 else 0
+    for k in range(m):
+        p.H = H[k].ctypes.data
+        p.f = f[k].ctypes.data
+        p.A = A[k].ctypes.data if A.shape[1] > 0 else 0
+        p.bupper = bupper[k].ctypes.data if nc > 0 else 0
+        p.blower = blower[k].ctypes.data if nc > 0 else 0
+        r.x = xs.ctypes.data
+        r.lam = ls.ctypes.data if nc > 0 else 0
+        _call_ptr3(fn, res.ctypes.data, prob.ctypes.data, settings.ctypes.data)
+        stats[k, 0] = r.exitflag
+        stats[k, 1] = r.iter
+        stats[k, 2] = r.setup_time + r.solve_time
+        stats[k, 3] = r.fval
+        if r.exitflag == 1:
+            for i in range(nx):
+                x[k, i] = xs[i]
+            for i in range(nc):
+                lam[k, i] = ls[i]
+
+
+_DAQP_ENTRY: list = []  # [DaqpEntry or None] once looked up
+
+
+def daqp_entry() -> DaqpEntry | None:
+    """Return the :class:`DaqpEntry` of the installed daqp, or None (with one warning) where it cannot be used.
+
+    None when daqp's version is not one of DAQP_LAYOUT_VERSIONS, its library has no ``daqp_quadprog``, its
+    ``solve`` lacks a settings field, or one compiled solve does not reproduce ``daqp.solve``: callers then use
+    ``daqp.solve`` from Python (same answers, slower). Looked up once per process.
+    """
+    if not _DAQP_ENTRY:
+        entry, why = _load_daqp_entry()
+        if entry is None:
+            warnings.warn(f"daqp's C solver is not called from compiled code ({why}): using daqp.solve from Python",
+                          RuntimeWarning, stacklevel=2)
+        _DAQP_ENTRY.append(entry)
+    return _DAQP_ENTRY[0]
+
+
+@contextlib.contextmanager
+def daqp_from_python():
+    """Within this context :func:`daqp_entry` returns None, so callers solve with ``daqp.solve`` from Python (the
+    path it replaces): for benchmarks and cross-checks of the two."""
+    daqp_entry()  # look the entry up (and warn) outside, so leaving restores it
+    saved = _DAQP_ENTRY[0]
+    _DAQP_ENTRY[0] = None
+    try:
+        yield
+    finally:
+        _DAQP_ENTRY[0] = saved
+
+
+def _load_daqp_entry() -> tuple[DaqpEntry | None, str]:
+    import importlib.metadata
+    import inspect
+
+    import daqp  # lazy: the light entry points must not import it
+
+    version = importlib.metadata.version("daqp")
+    if version not in DAQP_LAYOUT_VERSIONS:
+        return None, f"daqp {version}: struct layout known only for {', '.join(DAQP_LAYOUT_VERSIONS)}"
+    try:
+        lib = ctypes.CDLL(daqp.__file__)
+        address = ctypes.cast(lib.daqp_quadprog, ctypes.c_void_p).value
+        params = inspect.signature(daqp.solve).parameters
+        settings = np.zeros(1, DAQP_SETTINGS)
+        for name in DAQP_SETTINGS.names:
+            settings[name] = params[name].default
+        entry = DaqpEntry(address=address or 0, settings=settings, library=lib)
+    except (OSError, AttributeError, KeyError, TypeError, ValueError) as e:
+        return None, f"{type(e).__name__}: {e}"
+    # One check solve (two rows, one constraint active): the compiled call must give daqp.solve's answer.
+    H = np.array([[[2.0, 0.5], [0.5, 1.0]], [[1.0, 0.0], [0.0, 3.0]]])
+    f = np.array([[-1.0, -1.0], [1.0, -2.0]])
+    A = np.array([[[1.0, 1.0], [1.0, -1.0], [0.0, 1.0]]] * 2)
+    bu = np.array([[0.5, 1.0, 1e30], [1.0, 2.0, 0.25]])
+    bl = np.array([[-1e30, -1.0, 0.0], [-1.0, -1e30, -1e30]])
+    sense = np.zeros(3, dtype=np.int32)
+    x, lam, stats = np.zeros((2, 2)), np.zeros((2, 3)), np.zeros((2, DAQP_STATS))
+    daqp_quadprog_rows(entry.address, entry.settings, H, f, A, bu, bl, sense, x, lam, stats)
+    for k in range(2):
+        xk, fval, flag, info = daqp.solve(H[k], f[k], A[k], bu[k], bl[k], sense)
+        if not (flag == stats[k, 0] == 1 and np.array_equal(xk, x[k]) and np.array_equal(info["lam"], lam[k])
+                and info["iterations"] == stats[k, 1] and fval == stats[k, 3]):
+            return None, f"the check solve differs from daqp.solve (row {k})"
+    return entry, ""
