@@ -409,6 +409,56 @@ def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocatio
     return [buf[spans[k][0] : spans[k][1]].reshape(spans[k][2]) for k in which]
 
 
+@functools.lru_cache(maxsize=32)
+def _layout_bounds(m: int, n: int) -> np.ndarray:
+    """Return the (start, stop) of every :func:`_layout` field of the exact QPs, ``(16, 2)`` int64, for
+    :func:`_exact_path`."""
+    out = np.array([(a, b) for a, b, _ in _layout(m, n, False)[1]], dtype=np.int64)
+    out.flags.writeable = False
+    return out
+
+
+@numba.njit(cache=True)
+def _exact_path(buf, spans, out, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s,
+                a_max_full, a_min, lam, Ws, row_scale, row_weight, eps, fn, settings, sense, R_AB, unloaded_w2,
+                cand_lower, cand_upper, full_range, zero_eps, lock_eps, home, lock_cos, w2_min, w2_max, W,
+                give_up_tol, lam_tol, clip_tol):
+    """The exact path of :func:`allocate_12_qp` in one compiled call: :func:`_qp_rows` into ``buf`` (zeroed,
+    ``spans`` = :func:`_layout_bounds`), every row's daqp solve through its C entry point ``fn``
+    (:func:`twisttilt.kernels.daqp_quadprog_rows`, same inputs and settings as ``daqp.solve``) into ``out``
+    (z, x_d, λ, :data:`~twisttilt.kernels.DAQP_STATS` columns), then, when every row is optimal, :func:`_post`
+    with no row degraded. Returns (floats, bools of :func:`_post`, any row degraded): with a degraded row the two
+    buffers have no rows and the caller finishes from ``buf`` and ``out``.
+    """
+    m, n = prev_in.shape[0], prev_in.shape[1]
+    nv, nr = 3 * n, 5 * n
+    _qp_rows(buf, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s, a_max_full, a_min, lam,
+             Ws, row_scale, row_weight, eps, False)
+    prev = buf[spans[0, 0] : spans[0, 1]].reshape((m, n, 2))
+    step_lo = buf[spans[1, 0] : spans[1, 1]].reshape((m, n, 2))
+    step_hi = buf[spans[2, 0] : spans[2, 1]].reshape((m, n, 2))
+    x0 = buf[spans[3, 0] : spans[3, 1]].reshape((m, nv))
+    A_z = buf[spans[8, 0] : spans[8, 1]].reshape((m, nr, 6))
+    lo_z = buf[spans[9, 0] : spans[9, 1]].reshape((m, nr))
+    hi_z = buf[spans[10, 0] : spans[10, 1]].reshape((m, nr))
+    H_z = buf[spans[11, 0] : spans[11, 1]].reshape((m, 6, 6))
+    f_z = buf[spans[12, 0] : spans[12, 1]].reshape((m, 6))
+    z = out[:, :6]
+    x_d = out[:, 6 : 6 + nv]
+    lam_rows = out[:, 6 + nv : 6 + nv + nr]
+    stats = out[:, 6 + nv + nr :]
+    kernels.daqp_quadprog_rows(fn, settings, H_z, f_z, A_z, hi_z, lo_z, sense, z, lam_rows, stats)
+    for k in range(m):
+        if stats[k, 0] != 1:
+            return np.empty((0, 9 * n + 6)), np.empty((0, 6 + 3 * n + 1 + _ROWS * n), dtype=np.bool_), True
+    degraded = np.zeros(m, dtype=np.bool_)
+    rewinding = np.zeros((m, n), dtype=np.bool_)
+    fl, bl = _post(x0, z, x_d, degraded, rewinding, N, s, R_AB, unloaded_w2, prev, lower_rad, upper_rad, cand_lower,
+                   cand_upper, full_range, zero_eps, lock_eps, home, step_rad, lock_cos, step_lo, step_hi, R_BA,
+                   w2_min, w2_max, W, U, give_up_tol, lam_rows, lam_tol, clip_tol)
+    return fl, bl, False
+
+
 def _dense(rows: np.ndarray) -> np.ndarray:
     """Return the ``(m, k n, 3n)`` block-diagonal matrix of per-arm rows ``(m, n, k, 3)``."""
     m, n, k, _ = rows.shape
@@ -479,53 +529,94 @@ def allocate_12_qp(
     ``wrench_residual = W q_B − U`` whatever ``thrust_vectors``; ``singular`` is False and
     ``phi_rad``/``theta_rad`` 0 (as :func:`allocate_12`).
     """
-    daqp = _daqp()
     base = model.base
     n = base.n_arms
     U = np.asarray(U, dtype=float)
     batch = U.shape[:-1]
     U2 = U.reshape(-1, 6)
     m = U2.shape[0]
-    prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model, False, _SOLVE_FIELDS)
-    sense = model.sense
-    # The solver's per-row outputs in one buffer (fewer allocations: each costs ~0.5 µs at batch shape ()).
-    nr = _ROWS * n
-    out = np.zeros((m, 6 + 3 * n + nr + 2))
-    z, x_d, lam_rows = out[:, :6], out[:, 6 : 6 + 3 * n], out[:, 6 + 3 * n : 6 + 3 * n + nr]
-    solve_time, iters_f = out[:, -2], out[:, -1]
-    degraded = np.zeros(m, dtype=bool)
-    solve = daqp.solve
-    any_degraded = False
-    for k in range(m):
-        zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
-        solve_time[k] = info["setup_time"] + info["solve_time"]
-        iters_f[k] = info["iterations"]
-        if flag == 1:
-            z[k] = zk
-            lam_rows[k] = info["lam"]
-        else:
-            degraded[k] = any_degraded = True
-    iters = iters_f.astype(np.int64)
-    rewinding = np.zeros((m, n), dtype=bool)
-    if any_degraded:
-        # W q = U is infeasible within the limits: the soft-wrench QP (torque before force), built for these rows.
-        idx = np.flatnonzero(degraded)
-        _, _, _, _, _, _, lower, upper, _, _, _, _, _, G, H_d, f_d = _build(U2[idx], prev[idx], model, True)
-        for j, k in enumerate(idx):
-            xk, _, flag, info = solve(H_d[j], f_d[j], G[j], np.minimum(upper[j], _BIG),
-                                      np.maximum(lower[j], -_BIG), sense)
-            solve_time[k] += info["setup_time"] + info["solve_time"]
-            iters[k] += info["iterations"]
-            if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
-                x_d[k] = xk
-                lam_rows[k] = info["lam"]
-        _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model, solve)
     lim = base.limits
-    fl, bl = _post(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB, model.unloaded_w2,
-                   prev, lim.lower_rad, lim.upper_rad, lim.cand_lower_rad, lim.cand_upper_rad, lim.full_range,
-                   ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
-                   step_lo, step_hi, base.arms.R_BA, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W, U2,
-                   model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
+    sense = model.sense
+    # The solver's per-row outputs in one buffer (fewer allocations: each costs ~0.5 µs at batch shape ()):
+    # z, x_d, λ, then daqp's (exit flag, iterations, setup + solve time, cost) (kernels.DAQP_STATS).
+    nr = _ROWS * n
+    out = np.zeros((m, 6 + 3 * n + nr + kernels.DAQP_STATS))
+    entry = kernels.daqp_entry()  # daqp's C solver called from compiled code (None: daqp.solve from Python)
+    if entry is not None:
+        # One compiled call: every row's exact QP, its solve and, when no row is degraded, the post-solve.
+        size, spans = _layout(m, n, False)
+        buf = np.zeros(size)
+        U2 = np.ascontiguousarray(U2)
+        prev_in = (np.zeros((m, n, 2)) if prev_joint_rad is None
+                   else np.ascontiguousarray(np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)))
+        fl, bl, any_degraded = _exact_path(
+            buf, _layout_bounds(m, n), out, U2, prev_in, lim.lower_rad, lim.upper_rad, model.step_rad,
+            MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, model.scale_rad2_s2, model.a_max_x, model.a_min_x,
+            model.motion_weight, model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS,
+            entry.address, entry.settings, sense, base.R_AB, model.unloaded_w2, lim.cand_lower_rad,
+            lim.cand_upper_rad, lim.full_range, ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad,
+            model.lock_homing_cos, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W, model.give_up_tol,
+            _LAM_TOL, _CLIP_TOL)
+    if entry is None or any_degraded:
+        daqp = _daqp()
+        solve = daqp.solve
+        z, x_d, lam_rows = out[:, :6], out[:, 6 : 6 + 3 * n], out[:, 6 + 3 * n : 6 + 3 * n + nr]
+        iters_f, solve_time = out[:, -3], out[:, -2]
+        if entry is not None:  # the exact solves are done (in buf and out); the degraded rows follow
+            prev, step_lo, step_hi, x0 = (buf[a:b].reshape(sh) for a, b, sh in spans[:4])
+            degraded = out[:, -4] != 1
+        else:
+            prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model, False,
+                                                                            _SOLVE_FIELDS)
+            degraded = np.zeros(m, dtype=bool)
+            any_degraded = False
+            for k in range(m):
+                zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
+                solve_time[k] = info["setup_time"] + info["solve_time"]
+                iters_f[k] = info["iterations"]
+                if flag == 1:
+                    z[k] = zk
+                    lam_rows[k] = info["lam"]
+                else:
+                    degraded[k] = any_degraded = True
+        iters = iters_f.astype(np.int64)
+        rewinding = np.zeros((m, n), dtype=bool)
+        if any_degraded:
+            # W q = U is infeasible within the limits: the soft-wrench QP (torque before force), built for these
+            # rows.
+            idx = np.flatnonzero(degraded)
+            _, _, _, _, _, _, lower, upper, _, _, _, _, _, G, H_d, f_d = _build(U2[idx], prev[idx], model, True)
+            if entry is not None:
+                x_j, lam_j = np.zeros((idx.size, 3 * n)), np.zeros((idx.size, nr))
+                stats_d = np.empty((idx.size, kernels.DAQP_STATS))
+                kernels.daqp_quadprog_rows(entry.address, entry.settings, H_d, f_d, G, np.minimum(upper, _BIG),
+                                           np.maximum(lower, -_BIG), sense, x_j, lam_j, stats_d)
+                solve_time[idx] += stats_d[:, 2]
+                iters[idx] += stats_d[:, 1].astype(np.int64)
+                ok = stats_d[:, 0] == 1  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
+                x_d[idx[ok]] = x_j[ok]
+                lam_rows[idx[ok]] = lam_j[ok]
+            else:
+                for j, k in enumerate(idx):
+                    xk, _, flag, info = solve(H_d[j], f_d[j], G[j], np.minimum(upper[j], _BIG),
+                                              np.maximum(lower[j], -_BIG), sense)
+                    solve_time[k] += info["setup_time"] + info["solve_time"]
+                    iters[k] += info["iterations"]
+                    if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
+                        x_d[k] = xk
+                        lam_rows[k] = info["lam"]
+            _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
+                    solve)
+        fl, bl = _post(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB, model.unloaded_w2,
+                       prev, lim.lower_rad, lim.upper_rad, lim.cand_lower_rad, lim.cand_upper_rad, lim.full_range,
+                       ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
+                       step_lo, step_hi, base.arms.R_BA, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W,
+                       U2, model.give_up_tol, lam_rows, _LAM_TOL, _CLIP_TOL)
+    else:  # no row degraded: _exact_path did it all
+        solve_time = out[:, -2]
+        iters = out[:, -3].astype(np.int64)
+        degraded = np.zeros(m, dtype=bool)
+        rewinding = np.zeros((m, n), dtype=bool)
     # Views of the two output buffers of _post, in its order (one boxed array each: see _fields); one vehicle
     # (batch shape ()) slices its single row, whose 1-D fields need no reshape.
     if batch == ():
