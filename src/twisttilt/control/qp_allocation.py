@@ -558,8 +558,6 @@ def allocate_12_qp(
             model.lock_homing_cos, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W, model.give_up_tol,
             _LAM_TOL, _CLIP_TOL)
     if entry is None or any_degraded:
-        daqp = _daqp()
-        solve = daqp.solve
         z, x_d, lam_rows = out[:, :6], out[:, 6 : 6 + 3 * n], out[:, 6 + 3 * n : 6 + 3 * n + nr]
         iters_f, solve_time = out[:, -3], out[:, -2]
         if entry is not None:  # the exact solves are done (in buf and out); the degraded rows follow
@@ -568,17 +566,10 @@ def allocate_12_qp(
         else:
             prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model, False,
                                                                             _SOLVE_FIELDS)
-            degraded = np.zeros(m, dtype=bool)
-            any_degraded = False
-            for k in range(m):
-                zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
-                solve_time[k] = info["setup_time"] + info["solve_time"]
-                iters_f[k] = info["iterations"]
-                if flag == 1:
-                    z[k] = zk
-                    lam_rows[k] = info["lam"]
-                else:
-                    degraded[k] = any_degraded = True
+            z[:], lam_rows[:], stats = _solve_rows(H_z, f_z, A_z, hi_z, lo_z, sense)
+            iters_f[:], solve_time[:] = stats[:, 1], stats[:, 2]
+            degraded = stats[:, 0] != 1
+            any_degraded = bool(degraded.any())
         iters = iters_f.astype(np.int64)
         rewinding = np.zeros((m, n), dtype=bool)
         if any_degraded:
@@ -586,27 +577,14 @@ def allocate_12_qp(
             # rows.
             idx = np.flatnonzero(degraded)
             _, _, _, _, _, _, lower, upper, _, _, _, _, _, G, H_d, f_d = _build(U2[idx], prev[idx], model, True)
-            if entry is not None:
-                x_j, lam_j = np.zeros((idx.size, 3 * n)), np.zeros((idx.size, nr))
-                stats_d = np.empty((idx.size, kernels.DAQP_STATS))
-                kernels.daqp_quadprog_rows(entry.address, entry.settings, H_d, f_d, G, np.minimum(upper, _BIG),
-                                           np.maximum(lower, -_BIG), sense, x_j, lam_j, stats_d)
-                solve_time[idx] += stats_d[:, 2]
-                iters[idx] += stats_d[:, 1].astype(np.int64)
-                ok = stats_d[:, 0] == 1  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
-                x_d[idx[ok]] = x_j[ok]
-                lam_rows[idx[ok]] = lam_j[ok]
-            else:
-                for j, k in enumerate(idx):
-                    xk, _, flag, info = solve(H_d[j], f_d[j], G[j], np.minimum(upper[j], _BIG),
-                                              np.maximum(lower[j], -_BIG), sense)
-                    solve_time[k] += info["setup_time"] + info["solve_time"]
-                    iters[k] += info["iterations"]
-                    if flag == 1:  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
-                        x_d[k] = xk
-                        lam_rows[k] = info["lam"]
+            x_j, lam_j, stats_d = _solve_rows(H_d, f_d, G, np.minimum(upper, _BIG), np.maximum(lower, -_BIG), sense)
+            solve_time[idx] += stats_d[:, 2]
+            iters[idx] += stats_d[:, 1].astype(np.int64)
+            ok = stats_d[:, 0] == 1  # (the limit rows alone are always feasible: a = a_min, b = c = 0)
+            x_d[idx[ok]] = x_j[ok]
+            lam_rows[idx[ok]] = lam_j[ok]
             _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
-                    solve)
+                    _daqp().solve)
         fl, bl = _post(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB, model.unloaded_w2,
                        prev, lim.lower_rad, lim.upper_rad, lim.cand_lower_rad, lim.cand_upper_rad, lim.full_range,
                        ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
@@ -637,6 +615,31 @@ def allocate_12_qp(
         active_limits=active, rate_clamped=rate_clamped, unloaded=unloaded, rewinding=rewinding.reshape(*batch, n),
         homing=homing, degraded=degraded.reshape(batch), given_up=given_up,
     )
+
+
+def _solve_rows(H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray, blower: np.ndarray,
+                sense: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return daqp's (x ``(m, nx)``, λ ``(m, nc)``, stats ``(m, DAQP_STATS)``) of every row's QP
+    ``min ½ xᵀ H x + fᵀ x`` s.t. ``blower ≤ A x ≤ bupper`` (C-contiguous rows; x and λ zero where not optimal).
+
+    One compiled call through daqp's C entry point (:func:`twisttilt.kernels.daqp_quadprog_rows`), or, where that
+    is not available, ``daqp.solve`` row by row: the same solver, inputs and settings either way.
+    """
+    m, nx = f.shape
+    nc = bupper.shape[1]
+    x, lam, stats = np.zeros((m, nx)), np.zeros((m, nc)), np.empty((m, kernels.DAQP_STATS))
+    entry = kernels.daqp_entry()
+    if entry is not None:
+        kernels.daqp_quadprog_rows(entry.address, entry.settings, H, f, A, bupper, blower, sense, x, lam, stats)
+        return x, lam, stats
+    solve = _daqp().solve
+    for k in range(m):
+        xk, fval, flag, info = solve(H[k], f[k], A[k], bupper[k], blower[k], sense)
+        stats[k] = flag, info["iterations"], info["setup_time"] + info["solve_time"], fval
+        if flag == 1:
+            x[k] = xk
+            lam[k] = info["lam"]
+    return x, lam, stats
 
 
 @functools.lru_cache(maxsize=64)
