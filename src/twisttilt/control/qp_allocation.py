@@ -584,7 +584,7 @@ def allocate_12_qp(
             x_d[idx[ok]] = x_j[ok]
             lam_rows[idx[ok]] = lam_j[ok]
             _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
-                    _daqp().solve)
+                    _solve_rows)
         fl, bl = _post(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB, model.unloaded_w2,
                        prev, lim.lower_rad, lim.upper_rad, lim.cand_lower_rad, lim.cand_upper_rad, lim.full_range,
                        ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
@@ -740,7 +740,7 @@ def _home_kernel(joint, unloaded, home, step, lock_cos):
 
 
 def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
-            solve) -> None:
+            solve_rows) -> None:
     """Degraded rows: unload one or two arms whose pseudo-inverse joints are far away (``REWIND_RAD``), in place.
 
     With every arm pinned on a joint limit (a flip past ±180°) no arm can follow the wrench. Unloading some lets
@@ -749,32 +749,35 @@ def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time
     arm and every pair of far arms is tried (a pair keeps the torque balanced on a symmetric vehicle) and the
     group with the lowest degraded cost wins; an arm mid-rewind points nowhere useful, so keeping it unloaded
     stays the cheapest choice and the group does not hop between ticks (no memory needed). ``rows`` are the
-    degraded rows of the batch; ``H_d, f_d, G, lower, upper`` hold their degraded QPs in that order.
+    degraded rows of the batch; ``H_d, f_d, G, lower, upper`` hold their degraded QPs in that order. Every
+    candidate group of every row is solved in one ``solve_rows`` call (:func:`_solve_rows`).
     """
     base = model.base
     n = base.n_arms
     q0_A = np.einsum("aij,maj->mai", base.R_AB, x0[rows].reshape(-1, n, 3) * model.scale_rad2_s2)
     target, _, _ = ik_xy(q0_A, prev[rows], base.limits)
     far = np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD  # (rows, n)
-    for j, k in enumerate(rows):
-        arms = np.flatnonzero(far[j])
-        if arms.size == 0:
-            continue
-        lo = np.maximum(lower[j], -_BIG)
-        best = None
-        for size in (1, 2):
-            for group in itertools.combinations(arms.tolist(), size):
-                up = np.minimum(upper[j], _BIG)
-                for a in group:
-                    up[_ROWS * a] = lower[j, _ROWS * a]  # thrust along the previous direction at its minimum
-                xk, fval, flag, info = solve(H_d[j], f_d[j], G[j], up, lo, model.sense)
-                solve_time[k] += info["setup_time"] + info["solve_time"]
-                iters[k] += info["iterations"]
-                if flag == 1 and (best is None or fval < best[0]):
-                    best = (fval, xk, info["lam"], group)
-        if best is not None:
-            x_d[k], lam_rows[k] = best[1], best[2]
-            rewinding[k, list(best[3])] = True
+    # Every row's candidate groups, in the order tried (single arms, then pairs), solved in one call.
+    cands = [(j, group) for j in range(len(rows)) for size in (1, 2)
+             for group in itertools.combinations(np.flatnonzero(far[j]).tolist(), size)]
+    if not cands:
+        return
+    js = np.array([j for j, _ in cands])
+    up = np.minimum(upper[js], _BIG)
+    for c, (j, group) in enumerate(cands):
+        for a in group:
+            up[c, _ROWS * a] = lower[j, _ROWS * a]  # thrust along the previous direction at its minimum
+    xs, lams, stats = solve_rows(H_d[js], f_d[js], G[js], up, np.maximum(lower[js], -_BIG), model.sense)
+    best: dict = {}
+    for c, (j, group) in enumerate(cands):
+        k = rows[j]
+        solve_time[k] += stats[c, 2]
+        iters[k] += int(stats[c, 1])
+        if stats[c, 0] == 1 and (j not in best or stats[c, 3] < best[j][0]):
+            best[j] = (stats[c, 3], c, group)
+    for j, (_, c, group) in best.items():
+        x_d[rows[j]], lam_rows[rows[j]] = xs[c], lams[c]
+        rewinding[rows[j], list(group)] = True
 
 
 @numba.njit(cache=True)
