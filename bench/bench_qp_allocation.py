@@ -130,7 +130,7 @@ def main() -> None:
           "hover allocations/s |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for key, label in (("compiled", "qp, daqp's C solver from compiled code"),
-                       ("python", "qp, daqp.solve from Python (before)"), ("pinv", "pseudo-inverse (eq. 5.11)")):
+                       ("python", "qp, daqp.solve from Python (the fallback)"), ("pinv", "pseudo-inverse (eq. 5.11)")):
         print(f"| {label} | {med[key] * us:.1f} | {p99[key] * us:.1f} | {n} | {row[key] * us:.2f} | "
               f"{1 / row[key]:,.0f} | {row[key + ' hover'] * us:.2f} | {1 / row[key + ' hover']:,.0f} |")
     print(f"python / compiled: one vehicle {med['python'] / med['compiled']:.2f}× (p99 "

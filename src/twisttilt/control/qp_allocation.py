@@ -566,10 +566,18 @@ def allocate_12_qp(
         else:
             prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model, False,
                                                                             _SOLVE_FIELDS)
-            z[:], lam_rows[:], stats = _solve_rows(H_z, f_z, A_z, hi_z, lo_z, sense)
-            iters_f[:], solve_time[:] = stats[:, 1], stats[:, 2]
-            degraded = stats[:, 0] != 1
-            any_degraded = bool(degraded.any())
+            solve = _daqp().solve
+            degraded = np.zeros(m, dtype=bool)
+            any_degraded = False
+            for k in range(m):  # (as _solve_rows does, without its buffers: this is the whole fallback path)
+                zk, _, flag, info = solve(H_z[k], f_z[k], A_z[k], hi_z[k], lo_z[k], sense)
+                solve_time[k] = info["setup_time"] + info["solve_time"]
+                iters_f[k] = info["iterations"]
+                if flag == 1:
+                    z[k] = zk
+                    lam_rows[k] = info["lam"]
+                else:
+                    degraded[k] = any_degraded = True
         iters = iters_f.astype(np.int64)
         rewinding = np.zeros((m, n), dtype=bool)
         if any_degraded:
