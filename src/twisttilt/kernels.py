@@ -1075,13 +1075,22 @@ class DaqpEntry:
 
     address: int  # the C function's address
     settings: np.ndarray  # (1,) DAQP_SETTINGS: daqp.solve's default settings
+    problem: np.ndarray  # (1,) DAQP_PROBLEM: scratch the compiled loop fills per row
+    result: np.ndarray  # (1,) DAQP_RESULT: scratch daqp writes per row
     library: object  # the ctypes handle that keeps the shared library loaded
 
     def __post_init__(self) -> None:
         if not self.address:
             raise ValueError("daqp_quadprog's address is null")
-        if self.settings.dtype != DAQP_SETTINGS or self.settings.shape != (1,):
-            raise ValueError(f"settings must be (1,) of DAQP_SETTINGS, got {self.settings.dtype} {self.settings.shape}")
+        for name, dtype in (("settings", DAQP_SETTINGS), ("problem", DAQP_PROBLEM), ("result", DAQP_RESULT)):
+            a = getattr(self, name)
+            if a.dtype != dtype or a.shape != (1,):
+                raise ValueError(f"{name} must be (1,) of its record dtype, got {a.dtype} {a.shape}")
+
+    @property
+    def args(self) -> tuple:
+        """The first four arguments of :func:`daqp_quadprog_rows`: (address, settings, problem, result)."""
+        return self.address, self.settings, self.problem, self.result
 
 
 @intrinsic
@@ -1102,9 +1111,11 @@ def _call_ptr3(typingctx, fn, a, b, c):
 
 
 @numba.njit(cache=True)
-def daqp_quadprog_rows(fn, settings, H, f, A, bupper, blower, sense, x, lam, stats):
+def daqp_quadprog_rows(fn, settings, problem, result, H, f, A, bupper, blower, sense, x, lam, stats):
     """Solve every row's QP ``min ½ xᵀ H[r] x + f[r]ᵀ x`` s.t. ``blower[r] ≤ A[r] x ≤ bupper[r]`` with daqp's C
-    ``daqp_quadprog`` at address ``fn`` (:func:`daqp_entry`), in place.
+    ``daqp_quadprog`` at address ``fn``, in place; ``fn, settings, problem, result`` = :attr:`DaqpEntry.args`
+    (the structs are arguments, not globals, so that a change of their layout changes this function's type
+    signature and no caller keeps stale machine code from numba's cache).
 
     ``H`` ``(m, nx, nx)``, ``f`` ``(m, nx)``, ``A`` ``(m, nc, nx)``, ``bupper``/``blower`` ``(m, nc)`` (daqp's
     infinity is 1e30), ``sense`` ``(nc,)`` int32 (shared by the rows, as daqp.solve's argument), all C-contiguous.
@@ -1117,25 +1128,34 @@ def daqp_quadprog_rows(fn, settings, H, f, A, bupper, blower, sense, x, lam, sta
         raise ValueError("daqp_quadprog_rows: H, f, A, bupper, blower and sense must be C-contiguous")
     m, nx = f.shape
     nc = bupper.shape[1]
-    prob = np.zeros(1, DAQP_PROBLEM)
-    res = np.zeros(1, DAQP_RESULT)
     xs = np.empty(nx)
     ls = np.empty(max(nc, 1))
-    p = prob[0]
-    r = res[0]
+    p = problem[0]
+    r = result[0]
     p.n = nx
     p.m = nc
     p.ms = nc - A.shape[1]
     p.sense = sense.ctypes.data if nc > 0 else 0
+    p.break_points = 0
+    p.nh = 0
+    p.problem_type = 0  # a QP (1: an affine variational inequality)
     for k in range(m):
         p.H = H[k].ctypes.data
         p.f = f[k].ctypes.data
         p.A = A[k].ctypes.data if A.shape[1] > 0 else 0
         p.bupper = bupper[k].ctypes.data if nc > 0 else 0
         p.blower = blower[k].ctypes.data if nc > 0 else 0
+        # daqp.solve's result: its buffers, every other field 0
         r.x = xs.ctypes.data
         r.lam = ls.ctypes.data if nc > 0 else 0
-        _call_ptr3(fn, res.ctypes.data, prob.ctypes.data, settings.ctypes.data)
+        r.fval = 0.0
+        r.soft_slack = 0.0
+        r.exitflag = 0
+        r.iter = 0
+        r.nodes = 0
+        r.solve_time = 0.0
+        r.setup_time = 0.0
+        _call_ptr3(fn, result.ctypes.data, problem.ctypes.data, settings.ctypes.data)
         stats[k, 0] = r.exitflag
         stats[k, 1] = r.iter
         stats[k, 2] = r.setup_time + r.solve_time
@@ -1195,7 +1215,8 @@ def _load_daqp_entry() -> tuple[DaqpEntry | None, str]:
         settings = np.zeros(1, DAQP_SETTINGS)
         for name in DAQP_SETTINGS.names:
             settings[name] = params[name].default
-        entry = DaqpEntry(address=address or 0, settings=settings, library=lib)
+        entry = DaqpEntry(address=address or 0, settings=settings, problem=np.zeros(1, DAQP_PROBLEM),
+                          result=np.zeros(1, DAQP_RESULT), library=lib)
     except (OSError, AttributeError, KeyError, TypeError, ValueError) as e:
         return None, f"{type(e).__name__}: {e}"
     # One check solve (two rows, one constraint active): the compiled call must give daqp.solve's answer.
@@ -1206,7 +1227,7 @@ def _load_daqp_entry() -> tuple[DaqpEntry | None, str]:
     bl = np.array([[-1e30, -1.0, 0.0], [-1.0, -1e30, -1e30]])
     sense = np.zeros(3, dtype=np.int32)
     x, lam, stats = np.zeros((2, 2)), np.zeros((2, 3)), np.zeros((2, DAQP_STATS))
-    daqp_quadprog_rows(entry.address, entry.settings, H, f, A, bu, bl, sense, x, lam, stats)
+    daqp_quadprog_rows(*entry.args, H, f, A, bu, bl, sense, x, lam, stats)
     for k in range(2):
         xk, fval, flag, info = daqp.solve(H[k], f[k], A[k], bu[k], bl[k], sense)
         if not (flag == stats[k, 0] == 1 and np.array_equal(xk, x[k]) and np.array_equal(info["lam"], lam[k])

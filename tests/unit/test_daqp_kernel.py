@@ -59,7 +59,7 @@ def test_compiled_solve_equals_daqp_solve(entry, nx, infeasible):
     H, f, A, bu, bl = _random_qps(rng, m, nx, nc, infeasible)
     sense = np.zeros(nc, dtype=np.int32)
     x, lam, stats = np.zeros((m, nx)), np.zeros((m, nc)), np.zeros((m, kernels.DAQP_STATS))
-    kernels.daqp_quadprog_rows(entry.address, entry.settings, H, f, A, bu, bl, sense, x, lam, stats)
+    kernels.daqp_quadprog_rows(*entry.args, H, f, A, bu, bl, sense, x, lam, stats)
     flags = []
     for k in range(m):
         xk, fval, flag, info = daqp.solve(H[k], f[k], A[k], bu[k], bl[k], sense)
@@ -92,7 +92,7 @@ def test_rejects_strided_input(entry):
     A = np.zeros((2, 1, 6))
     b = np.zeros((2, 1))
     with pytest.raises(ValueError, match="C-contiguous"):
-        kernels.daqp_quadprog_rows(entry.address, entry.settings, H, f, A, b, b, np.zeros(1, np.int32),
+        kernels.daqp_quadprog_rows(*entry.args, H, f, A, b, b, np.zeros(1, np.int32),
                                    np.zeros((2, 6)), np.zeros((2, 1)), np.zeros((2, kernels.DAQP_STATS)))
 
 

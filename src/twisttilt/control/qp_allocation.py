@@ -420,12 +420,13 @@ def _layout_bounds(m: int, n: int) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _exact_path(buf, spans, out, U, prev_in, lower_rad, upper_rad, step_rad, cap_rad, R_BA, W_pinv, N, s,
-                a_max_full, a_min, lam, Ws, row_scale, row_weight, eps, fn, settings, sense, R_AB, unloaded_w2,
-                cand_lower, cand_upper, full_range, zero_eps, lock_eps, home, lock_cos, w2_min, w2_max, W,
-                give_up_tol, lam_tol, clip_tol):
+                a_max_full, a_min, lam, Ws, row_scale, row_weight, eps, fn, settings, problem, result, sense, R_AB,
+                unloaded_w2, cand_lower, cand_upper, full_range, zero_eps, lock_eps, home, lock_cos, w2_min, w2_max,
+                W, give_up_tol, lam_tol, clip_tol):
     """The exact path of :func:`allocate_12_qp` in one compiled call: :func:`_qp_rows` into ``buf`` (zeroed,
-    ``spans`` = :func:`_layout_bounds`), every row's daqp solve through its C entry point ``fn``
-    (:func:`twisttilt.kernels.daqp_quadprog_rows`, same inputs and settings as ``daqp.solve``) into ``out``
+    ``spans`` = :func:`_layout_bounds`), every row's daqp solve through its C entry point (``fn, settings,
+    problem, result`` = ``DaqpEntry.args``, :func:`twisttilt.kernels.daqp_quadprog_rows`: same inputs and
+    settings as ``daqp.solve``) into ``out``
     (z, x_d, λ, :data:`~twisttilt.kernels.DAQP_STATS` columns), then, when every row is optimal, :func:`_post`
     with no row degraded. Returns (floats, bools of :func:`_post`, any row degraded): with a degraded row the two
     buffers have no rows and the caller finishes from ``buf`` and ``out``.
@@ -447,7 +448,7 @@ def _exact_path(buf, spans, out, U, prev_in, lower_rad, upper_rad, step_rad, cap
     x_d = out[:, 6 : 6 + nv]
     lam_rows = out[:, 6 + nv : 6 + nv + nr]
     stats = out[:, 6 + nv + nr :]
-    kernels.daqp_quadprog_rows(fn, settings, H_z, f_z, A_z, hi_z, lo_z, sense, z, lam_rows, stats)
+    kernels.daqp_quadprog_rows(fn, settings, problem, result, H_z, f_z, A_z, hi_z, lo_z, sense, z, lam_rows, stats)
     for k in range(m):
         if stats[k, 0] != 1:
             return np.empty((0, 9 * n + 6)), np.empty((0, 6 + 3 * n + 1 + _ROWS * n), dtype=np.bool_), True
@@ -553,7 +554,7 @@ def allocate_12_qp(
             buf, _layout_bounds(m, n), out, U2, prev_in, lim.lower_rad, lim.upper_rad, model.step_rad,
             MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, model.scale_rad2_s2, model.a_max_x, model.a_min_x,
             model.motion_weight, model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS,
-            entry.address, entry.settings, sense, base.R_AB, model.unloaded_w2, lim.cand_lower_rad,
+            *entry.args, sense, base.R_AB, model.unloaded_w2, lim.cand_lower_rad,
             lim.cand_upper_rad, lim.full_range, ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad,
             model.lock_homing_cos, model.omega2_min_rad2_s2, base.omega2_max_rad2_s2, base.W, model.give_up_tol,
             _LAM_TOL, _CLIP_TOL)
@@ -638,7 +639,7 @@ def _solve_rows(H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
     x, lam, stats = np.zeros((m, nx)), np.zeros((m, nc)), np.empty((m, kernels.DAQP_STATS))
     entry = kernels.daqp_entry()
     if entry is not None:
-        kernels.daqp_quadprog_rows(entry.address, entry.settings, H, f, A, bupper, blower, sense, x, lam, stats)
+        kernels.daqp_quadprog_rows(*entry.args, H, f, A, bupper, blower, sense, x, lam, stats)
         return x, lam, stats
     solve = _daqp().solve
     for k in range(m):
