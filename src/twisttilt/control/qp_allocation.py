@@ -49,7 +49,9 @@ mid-range (``homing``, :func:`_home_alpha_near_lock`); the step is clamped onto 
 
 ``saturated`` is true when a limit shapes the answer: a limit row with a nonzero multiplier, the degraded
 solve, a joint clamped by the IK or the rate box, or ω clipped. daqp is imported on the first call (the CLI
-does not import it).
+does not import it). Its C solver is called from compiled code (:func:`twisttilt.kernels.daqp_quadprog_rows`:
+the exact path of a whole batch is one compiled call, :func:`_exact_path`) where the installed daqp's struct
+layout is known, and ``daqp.solve`` from Python otherwise; both give the same answers bit for bit.
 """
 
 from __future__ import annotations
