@@ -769,8 +769,9 @@ def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time
     target, _, _ = ik_xy(q0_A, prev[rows], base.limits)
     far = np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD  # (rows, n)
     # Every row's candidate groups, in the order tried (single arms, then pairs), solved in one call.
-    cands = [(j, group) for j in range(len(rows)) for size in (1, 2)
-             for group in itertools.combinations(np.flatnonzero(far[j]).tolist(), size)]
+    far_arms = [[a for a, f in enumerate(row) if f] for row in far.tolist()]
+    cands = [(j, group) for j, arms in enumerate(far_arms) for size in (1, 2)
+             for group in itertools.combinations(arms, size)]
     if not cands:
         return
     js = np.array([j for j, _ in cands])
