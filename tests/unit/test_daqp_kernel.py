@@ -36,7 +36,7 @@ def _random_qps(rng, m, nx, nc, infeasible):
     upper_only = rng.random((m, nc)) < 0.5
     bl[one_sided & upper_only] = -BIG
     bu[one_sided & ~upper_only] = BIG
-    if infeasible:  # row 1 = −row 0 and both demand A_0 x ≥ 1 + A_0 x_in: no x satisfies both
+    if infeasible:  # row 0 asks A_0 x ≥ A_0 x_in + 1, row 1 = −row 0 asks A_0 x ≤ A_0 x_in − 1: no x does both
         A[:, 1] = -A[:, 0]
         bl[:, 0], bu[:, 0] = Ax[:, 0] + 1.0, BIG
         bl[:, 1], bu[:, 1] = -Ax[:, 0] + 1.0, BIG

@@ -428,10 +428,10 @@ def _exact_path(buf, spans, out, U, prev_in, lower_rad, upper_rad, step_rad, cap
     """The exact path of :func:`allocate_12_qp` in one compiled call: :func:`_qp_rows` into ``buf`` (zeroed,
     ``spans`` = :func:`_layout_bounds`), every row's daqp solve through its C entry point (``fn, settings,
     problem, result`` = ``DaqpEntry.args``, :func:`twisttilt.kernels.daqp_quadprog_rows`: same inputs and
-    settings as ``daqp.solve``) into ``out``
-    (z, x_d, λ, :data:`~twisttilt.kernels.DAQP_STATS` columns), then, when every row is optimal, :func:`_post`
-    with no row degraded. Returns (floats, bools of :func:`_post`, any row degraded): with a degraded row the two
-    buffers have no rows and the caller finishes from ``buf`` and ``out``.
+    settings as ``daqp.solve``) into ``out`` (z, x_d, λ, :data:`~twisttilt.kernels.DAQP_STATS` columns), then,
+    when every row is optimal, :func:`_post` with no row degraded. Returns (floats, bools of :func:`_post`, any
+    row degraded): with a degraded row the two buffers have no rows and the caller finishes from ``buf`` and
+    ``out``. Batch = single: each row's QP, solve and post-solve read only that row.
     """
     m, n = prev_in.shape[0], prev_in.shape[1]
     nv, nr = 3 * n, 5 * n
