@@ -64,8 +64,10 @@ GOAL = {"attitude_rms_deg": 3.0, "attitude_max_deg": 10.0, "position_rms_m": 0.0
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("name", ["flip-roll-180-fast", "hold-pitch-90"])
-@pytest.mark.parametrize("scheme", ["12-input", "6-input"])
+@pytest.mark.parametrize(("scheme", "name"), [
+    ("12-input", "flip-roll-180-fast"), ("12-input", "hold-pitch-90"), ("12-input", "flip-pitch-360"),
+    ("6-input", "flip-roll-180-fast"), ("6-input", "hold-pitch-90"),
+])
 def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(scheme, name, seed):
     """Both schemes with allocator "qp" (the 6-input scheme hands over to it past 65° of thrust tilt)."""
     vehicle = twisttilt.load_vehicle("twist-tilt-quad")
@@ -81,3 +83,5 @@ def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(scheme, nam
     # The manoeuvre was flown, not skipped: the vehicle reached the reference's largest turn from level.
     tilt = np.degrees(2 * np.arccos(np.clip(np.abs(frame["qw"].to_numpy()), 0, 1))).max()
     assert tilt > (175.0 if name.startswith("flip") else 85.0)
+    if name == "flip-pitch-360":  # arms 2 and 4 crossed to their twin branch (the transits), not pinned or rewound
+        assert frame["alloc_transiting"].max() >= 1

@@ -157,10 +157,13 @@ def test_zero_wrench_holds_the_joints(qm):
 
 
 def _flip(U_seq, prev, alloc):
-    joints, res = [], []
+    """Allocate ``U_seq`` in turn, each call from the joints (and the transits, when the allocator has them) the
+    previous one commanded, as the controller memory carries them."""
+    joints, res, transit = [], [], None
     for U in U_seq:
-        r = alloc(U, prev)
+        r = alloc(U, prev, transit)
         prev = r.joint_rad
+        transit = getattr(r, "transit_rad", None)
         joints.append(prev)
         res.append(r)
     return np.array(joints), res
@@ -172,10 +175,11 @@ def test_slow_pitch_flip_keeps_joint_commands_continuous(vehicle, qm, mg):
     K = 2000
     th = np.linspace(0.0, 2 * np.pi, K)
     U_seq = np.stack([-mg * np.sin(th), 0 * th, mg * np.cos(th), 0 * th, 0 * th, 0 * th], -1)
-    joints, res = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_12_qp(U, p, model=qm, thrust_vectors=False))
+    joints, res = _flip(U_seq, np.zeros((4, 2)),
+                        lambda U, p, t: allocate_12_qp(U, p, model=qm, thrust_vectors=False, transit_rad=t))
     steps = np.abs(np.diff(np.concatenate([np.zeros((1, 4, 2)), joints]), axis=0))
     assert steps.max() <= qm.joint_rate_rad_s.max() * DT + 1e-12
-    pinv, _ = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_12(U, p, model=qm.base))
+    pinv, _ = _flip(U_seq, np.zeros((4, 2)), lambda U, p, t: allocate_12(U, p, model=qm.base))
     assert np.abs(np.diff(pinv, axis=0)).max() > 3.0  # the pseudo-inverse path jumps by π or more
     # Honest status: a tick that misses the wrench says so (saturated or degraded), or drew α toward mid-range
     # at gimbal lock (homing), which costs little: the direction moves by |cos β| Δα at most.
@@ -289,8 +293,8 @@ def test_six_input_qp_slow_roll_flip_and_back_is_continuous_and_resumes_6_input(
     K = 2000
     th = np.concatenate([np.linspace(0.0, np.pi, K), np.linspace(np.pi, 0.0, K), np.zeros(200)])
     U_seq = np.stack([0 * th, -mg * np.sin(th), mg * np.cos(th), 0 * th, 0 * th, 0 * th], -1)
-    joints, res = _flip(U_seq, np.zeros((4, 2)), lambda U, p: allocate_6_qp(
-        U, p, model6=params6.allocation, model=params6.qp, thrust_vectors=False))
+    joints, res = _flip(U_seq, np.zeros((4, 2)), lambda U, p, t: allocate_6_qp(
+        U, p, model6=params6.allocation, model=params6.qp, thrust_vectors=False, transit_rad=t))
     steps = np.abs(np.diff(np.concatenate([np.zeros((1, 4, 2)), joints]), axis=0))
     assert steps.max() <= params6.qp.step_rad.max() * (1 + 1e-9)
     singular = np.array([bool(r.singular) for r in res])

@@ -41,6 +41,11 @@ axes whose residual exceeds ``GIVE_UP_TOL`` (relative to ``C_p ω²_max``). In a
 pseudo-inverse joints are more than ``REWIND_RAD`` away (pinned on a joint limit, e.g. past ±180° in a
 flip) may be unloaded so they can rewind (:func:`_rewind`, ``rewinding``).
 
+**Transits** (before the QP, :func:`_plan_transits`): an arm pinned on a limit the wrench has turned past crosses to
+its twin branch (α ± π, ±π − β), the same directions with both joints half a turn away, along a planned joint path
+at the rate limit while the QP keeps using its thrust; the crossing's target is controller memory
+(``transit_rad``). This is what lets a 360° pitch through: arms 2 and 4 must each cross once per turn.
+
 **After the QP**, per arm: the IK target is ``q_qp,i`` or, for an arm left (nearly) without thrust, the
 pseudo-inverse ``(W⁺U)_i`` (``unloaded``: near-zero thrust and rewinding arms turn toward where the
 unconstrained allocation wants them instead of holding); near gimbal lock a loaded arm's α is drawn toward
@@ -66,7 +71,7 @@ import numpy as np
 
 from twisttilt import kernels
 from twisttilt.control.allocation import AllocationModel, AllocationResult, allocate_6, allocation_model
-from twisttilt.kinematics import LOCK_EPS_RAD, ZERO_EPS_RAD2_S2, ik_xy
+from twisttilt.kinematics import LOCK_EPS_RAD, ZERO_EPS_RAD2_S2, ik_xy, thrust_direction
 from twisttilt.models.actuators import gearmotor_no_load_speed
 from twisttilt.vehicle.params import Vehicle
 
@@ -88,6 +93,17 @@ LOCK_HOMING_COS = math.sin(math.radians(10.0))
 """Within this |cos β| of gimbal lock (10°) a loaded arm's α is drawn toward the middle of its range."""
 REWIND_RAD = 0.5
 """Degraded solve: an arm whose pseudo-inverse joints are farther than this (rad, either joint) may be unloaded."""
+TRANSIT_MIN_ANGLE_RAD = math.radians(15.0)
+"""An arm blocked by a joint limit starts a transit once the pseudo-inverse direction is this far from where it
+points (chosen: beyond the few degrees by which noise pushes an arm resting on a ±180° limit, as in an inverted
+hold, so that resting arms stay)."""
+TRANSIT_COOLDOWN = 100
+"""Control periods after a transit during which the vehicle starts no other (1 s at 100 Hz; _plan_transits)."""
+TWIN_TOL_RAD = math.radians(20.0)
+"""A transit's target may point this far from the wanted direction (the QP corrects it on arrival)."""
+TRANSIT_DETOUR_RAD = 1.0
+"""An arm is blocked when reaching the pseudo-inverse direction takes this much more joint travel (rad) than the
+angle between the two directions: the short way is through a joint limit."""
 UNLOADED_FRACTION = 0.02
 """An arm whose QP thrust is below this fraction of ω²_max is steered toward the pseudo-inverse direction."""
 _ROWS = 5  # constraint rows per arm
@@ -391,8 +407,10 @@ _SOLVE_FIELDS = (0, 1, 2, 3, 8, 9, 10, 11, 12)
 
 
 def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocationModel, degraded: bool,
-           which: tuple[int, ...] | None = None) -> list:
-    """Return the :func:`_layout` fields of the QPs of ``U2`` ``(m, 6)`` (``which``: only those, in that order)."""
+           which: tuple[int, ...] | None = None, step_rad: np.ndarray | None = None) -> list:
+    """Return the :func:`_layout` fields of the QPs of ``U2`` ``(m, 6)`` (``which``: only those, in that order).
+
+    ``step_rad`` ``(n, 2)`` replaces the model's joint travel per period for every row (0: the joint is held)."""
     base = model.base
     n = base.n_arms
     m = U2.shape[0]
@@ -401,7 +419,7 @@ def _build(U2: np.ndarray, prev_joint_rad: np.ndarray | None, model: QPAllocatio
     buf = np.zeros(_layout(m, n, degraded)[0])
     _qp_rows(
         buf, np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad, base.limits.upper_rad,
-        model.step_rad, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
+        model.step_rad if step_rad is None else step_rad, MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, s,
         model.a_max_x, model.a_min_x, model.motion_weight,
         model.W_scaled, model.wrench_row_scale, model.row_weight, DEGRADED_EPS, degraded,
     )
@@ -498,6 +516,8 @@ class QPAllocationResult(AllocationResult):
     homing: np.ndarray  # (..., n) bool: near gimbal lock, α was drawn toward mid-range (``LOCK_HOMING_COS``)
     degraded: np.ndarray  # (...,) bool: W q = U was infeasible within the limits (torque before force)
     given_up: np.ndarray  # (..., 6) bool: wrench axes (Fx, Fy, Fz, τx, τy, τz) not produced by the QP
+    transiting: np.ndarray  # (..., n) bool: the arm's joints follow a planned transit to its twin branch
+    transit_rad: np.ndarray  # (..., n, 2) transit targets (NaN: none; (NaN, k): k periods of cool-down): memory
 
 
 _DAQP: list = []  # the daqp module once imported (an import statement costs ~14 µs a call even when cached)
@@ -512,7 +532,8 @@ def _daqp():
 
 
 def allocate_12_qp(
-    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: QPAllocationModel, thrust_vectors: bool = True
+    U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model: QPAllocationModel, thrust_vectors: bool = True,
+    transit_rad: np.ndarray | None = None,
 ) -> QPAllocationResult:
     """Return the constrained 12-input :class:`QPAllocationResult` for body wrenches ``U`` ``(..., 6)``.
 
@@ -527,6 +548,15 @@ def allocate_12_qp(
     * the step from ``prev_joint_rad`` clamped onto the exact rate and limit box (``rate_clamped``);
     * ``ω² = t · q_qp,i`` (the QP thrust projected on the commanded direction t, which is ``|q_qp,i|`` when
       unclamped), clipped to ``[ω²_min, ω²_max]``.
+
+    **Transits** (:func:`_plan_transits`): an arm *blocked* by a joint limit — the pseudo-inverse direction more
+    than ``TRANSIT_MIN_ANGLE_RAD`` from where it points, and its nearest joints within the limits more than
+    ``TRANSIT_DETOUR_RAD`` of extra travel away (a 360° pitch: arms 2 and 4 reach α = ±180° at 180° of pitch) —
+    moves both joints straight toward its twin branch at the rate limit, its direction planned rather than chosen,
+    while the QP still uses its thrust along the planned direction (``transiting``). ``transit_rad``
+    ``(..., n, 2)`` is the previous call's ``transit_rad`` output (None: nothing under way), which carries each
+    transit's target and the cool-down after it: controller memory, passed in and returned. Calls with a transit
+    to plan take the step-by-step solve (the same QPs; a few hundred milliseconds of a flip).
 
     ``q_B`` (``thrust_vectors=True``) are the thrusts of the commanded joints and speeds, rad²/s², and
     ``wrench_residual = W q_B − U`` whatever ``thrust_vectors``; ``singular`` is False and
@@ -545,6 +575,14 @@ def allocate_12_qp(
     nr = _ROWS * n
     out = np.zeros((m, 6 + 3 * n + nr + kernels.DAQP_STATS))
     entry = kernels.daqp_entry()  # daqp's C solver called from compiled code (None: daqp.solve from Python)
+    t_in = None if transit_rad is None else np.asarray(transit_rad, dtype=float).reshape(m, n, 2)
+    transit = np.full((m, n, 2), np.nan)
+    held = np.zeros((m, n), dtype=bool)
+    # Rare calls (an arm far off the pseudo-inverse direction, or a transit under way or cooling down) take the
+    # step-by-step path, which plans the transits (_plan_transits) before the solves.
+    planning = _may_transit(U2, prev_joint_rad, t_in, model)
+    if planning:
+        entry = None
     if entry is not None:
         # One compiled call: every row's exact QP, its solve and, when no row is degraded, the post-solve.
         size, spans = _layout(m, n, False)
@@ -569,6 +607,11 @@ def allocate_12_qp(
         else:
             prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z = _build(U2, prev_joint_rad, model, False,
                                                                             _SOLVE_FIELDS)
+            if planning:
+                fields_out = (prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z)
+                rows = np.flatnonzero(_candidates(prev, x0, t_in, base).any(axis=1))
+                _plan_transits(rows, x0, prev, t_in, transit, held, model)
+                _rebuild_held(np.flatnonzero(held.any(axis=1)), U2, held, model, fields_out)
             solve = _daqp().solve
             degraded = np.zeros(m, dtype=bool)
             any_degraded = False
@@ -588,6 +631,11 @@ def allocate_12_qp(
             # rows.
             idx = np.flatnonzero(degraded)
             _, _, _, _, _, _, lower, upper, _, _, _, _, _, G, H_d, f_d = _build(U2[idx], prev[idx], model, True)
+            for j, k in enumerate(idx):
+                if held[k].any():  # transiting arms keep their planned joints in the degraded solve too
+                    f = _build(U2[k : k + 1], prev[k : k + 1].copy(), model, True,
+                               step_rad=_held_steps(model, held[k]))
+                    lower[j], upper[j], G[j], H_d[j], f_d[j] = f[6][0], f[7][0], f[13][0], f[14][0], f[15][0]
             x_j, lam_j, stats_d = _solve_rows(H_d, f_d, G, np.minimum(upper, _BIG), np.maximum(lower, -_BIG), sense)
             solve_time[idx] += stats_d[:, 2]
             iters[idx] += stats_d[:, 1].astype(np.int64)
@@ -595,7 +643,7 @@ def allocate_12_qp(
             x_d[idx[ok]] = x_j[ok]
             lam_rows[idx[ok]] = lam_j[ok]
             _rewind(idx, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
-                    _solve_rows)
+                    _solve_rows, held)
         fl, bl = _post(x0, z, x_d, degraded, rewinding, model.N, model.scale_rad2_s2, base.R_AB, model.unloaded_w2,
                        prev, lim.lower_rad, lim.upper_rad, lim.cand_lower_rad, lim.cand_upper_rad, lim.full_range,
                        ZERO_EPS_RAD2_S2, LOCK_EPS_RAD, model.home_alpha_rad, model.step_rad, model.lock_homing_cos,
@@ -624,7 +672,8 @@ def allocate_12_qp(
         singular=np.zeros(batch, dtype=bool), phi_rad=zeros, theta_rad=zeros.copy(), q_qp_B=q_qp,
         wrench_residual=residual, solve_time_s=solve_time.reshape(batch), iterations=iters.reshape(batch),
         active_limits=active, rate_clamped=rate_clamped, unloaded=unloaded, rewinding=rewinding.reshape(*batch, n),
-        homing=homing, degraded=degraded.reshape(batch), given_up=given_up,
+        homing=homing, degraded=degraded.reshape(batch), given_up=given_up, transiting=held.reshape(*batch, n),
+        transit_rad=transit.reshape(*batch, n, 2),
     )
 
 
@@ -750,8 +799,187 @@ def _home_kernel(joint, unloaded, home, step, lock_cos):
     return moved
 
 
+def _candidates(prev, x0, t_in, base) -> np.ndarray:
+    """Return the ``(m, n)`` arms a transit may concern: turned far from the pseudo-inverse direction, in transit or
+    cooling down (:func:`_plan_transits`)."""
+    c = _turned_arms(prev, x0, base.R_AB, TRANSIT_MIN_ANGLE_RAD)
+    if t_in is not None:
+        c = c | np.isfinite(t_in[..., 0]) | (np.isnan(t_in[..., 0]) & np.isfinite(t_in[..., 1]))
+    return c
+
+
+def _may_transit(U2, prev_joint_rad, t_in, model) -> bool:
+    """Return whether some row may plan a transit: the cheap test before the compiled path."""
+    if t_in is not None and not np.all(np.isnan(t_in)):
+        return True
+    base = model.base
+    n = base.n_arms
+    prev = np.zeros((U2.shape[0], n, 2)) if prev_joint_rad is None else np.clip(
+        np.asarray(prev_joint_rad, dtype=float).reshape(-1, n, 2), base.limits.lower_rad, base.limits.upper_rad)
+    x0 = U2 @ (base.W_pinv.T / model.scale_rad2_s2)
+    return bool(_turned_arms(prev, x0, base.R_AB, TRANSIT_MIN_ANGLE_RAD).any())
+
+
+def _rebuild_held(rows, U2, held, model, fields_out) -> None:
+    """Rebuild the exact QPs of ``rows`` from their (planned) ``prev`` with the held arms' steps at zero, in place
+    in ``fields_out`` = (prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z)."""
+    prev = fields_out[0]
+    for k in rows:
+        fields = _build(U2[k : k + 1], prev[k : k + 1].copy(), model, False, _SOLVE_FIELDS,
+                        step_rad=_held_steps(model, held[k]))
+        for arr, f in zip(fields_out, fields, strict=True):
+            arr[k] = f[0]
+
+
+def _held_steps(model: QPAllocationModel, held: np.ndarray) -> np.ndarray:
+    """Return the ``(n, 2)`` joint travel per period with the ``held`` ``(n,)`` arms' set to zero."""
+    return np.where(held[:, None], 0.0, model.step_rad)
+
+
+def _plan_transits(rows, x0, prev, transit_in, transit, held, model) -> None:
+    """Plan the transits of the candidate ``rows``: fill ``transit`` ``(m, n, 2)`` and ``held`` ``(m, n)`` and
+    move the held arms' ``prev`` to their planned joints, in place (:func:`allocate_12_qp`).
+
+    Why: joints limited to ±180° (the wires) make "thrust along the direction just past the limit" reachable only
+    on the arm's twin branch ``(α ± π, ±π − β)``, the same direction with both joints half a turn away. Left to the
+    one-period QP, an arm on the limit stays there while the wrench turns away from it; in a 360° pitch arms 2 and
+    4 did so together, and the rewind that the degraded solve then forced unloaded both at once (two arms give
+    0.90 mg: the vehicle sank 30–46 cm). A transit moves both joints straight toward the twin at the rate limit:
+    for arms 2 and 4 at (∓180°, 0) the path (−π + s, s) keeps their thrust along ``(sin s, sin s cos s,
+    −cos² s)`` in the arm frame, on the side of the plane the wrench wants it, so the QP counts it as it goes
+    (the two arms' radial parts cancel, and their equal z parts keep the roll torque balanced). A transit is
+    started by a *blocked* arm (``TRANSIT_MIN_ANGLE_RAD``, ``TRANSIT_DETOUR_RAD``), with the blocked arms past half
+    that angle joining it (:func:`_twin_choice` picks each target); the target then follows the wrench on its
+    branch (:func:`_nearest_joints`, clipped to the limits) until the arm is within one period's travel. No
+    transit starts while one is under way. The degraded solve's rewind (:func:`_rewind`) stays the fallback and
+    is suppressed while a transit is under way.
+    After a transit the vehicle's arms ``TRANSIT_COOLDOWN`` periods start none (``transit`` = (NaN, periods left)):
+    once arms 2 and 4 had crossed, the sideways demands on arms 1 and 3 resting on α = ±180° started a second
+    group straight away, and the two undid each other.
+    """
+    base = model.base
+    n = base.n_arms
+    step = model.step_rad
+    q0_A = np.einsum("aij,maj->mai", base.R_AB, x0[rows].reshape(-1, n, 3) * model.scale_rad2_s2)
+    p = prev[rows].copy()
+    target, _, _ = ik_xy(q0_A, p, base.limits)
+    q_norm = np.linalg.norm(q0_A, axis=-1)
+    cos_angle = np.einsum("mai,mai->ma", thrust_direction(p), q0_A) / np.maximum(q_norm, 1e-300)
+    angle = np.arccos(np.clip(cos_angle, -1.0, 1.0))
+    travel = np.maximum(np.abs(target[..., 0] - p[..., 0]) * np.abs(np.cos(p[..., 1])),
+                        np.abs(target[..., 1] - p[..., 1]))
+    blocked = (travel > angle + TRANSIT_DETOUR_RAD) & (q_norm > model.unloaded_w2)
+    # A group starts when one arm is past the threshold; blocked arms past half of it go with it (arms 2 and 4 of
+    # a pitch flip reach it a period apart, and one arm of a symmetric pair in transit alone unbalances the roll).
+    moving = blocked & (angle > 0.5 * TRANSIT_MIN_ANGLE_RAD) & np.any(
+        blocked & (angle > TRANSIT_MIN_ANGLE_RAD), axis=-1, keepdims=True)
+    going = np.zeros_like(moving)
+    cooling = np.zeros(len(rows))
+    if transit_in is not None:
+        old = transit_in[rows]
+        going = np.isfinite(old[..., 0]) & np.isfinite(old[..., 1])
+        cooling = np.nanmax(np.where(np.isnan(old[..., 0]), old[..., 1], np.nan), axis=-1, initial=0.0)
+        if going.any():
+            follow = np.clip(_nearest_joints(q0_A, np.where(going[..., None], old, p)), base.limits.lower_rad,
+                             base.limits.upper_rad)
+            target = np.where(going[..., None], follow, target)
+    # One group at a time: no transit starts while another arm of the vehicle is in one (a transit costs the
+    # vehicle part of that arm's thrust; arms that start in the same period, as a symmetric pair, go together).
+    moving &= ~going.any(axis=-1, keepdims=True) & (cooling <= 0)[:, None]
+    for j, a in zip(*np.nonzero(moving), strict=True):
+        target[j, a] = _twin_choice(p[j, a], target[j, a], q0_A[j, a], base.limits.lower_rad[a],
+                                    base.limits.upper_rad[a])
+    moving |= going
+    left = target - p
+    hold = moving & ~np.all(np.abs(left) <= step * (1.0 + 1e-9), axis=-1)
+    planned = p + np.clip(left, -step, step)
+    arrived = going & ~hold
+    for j, k in enumerate(rows):
+        h = hold[j]
+        held[k] = h
+        transit[k, h] = target[j, h]
+        prev[k, h] = planned[j, h]
+        if not h.any():
+            left_over = TRANSIT_COOLDOWN if arrived[j].any() else cooling[j] - 1
+            if left_over > 0:
+                transit[k, :, 1] = left_over  # (NaN, periods left): cooling down
+
+
+def _nearest_joints(q_A: np.ndarray, ref_rad: np.ndarray) -> np.ndarray:
+    """Return the x–y joints ``(..., 2)`` pointing along ``q_A`` ``(..., 3)`` nearest ``ref_rad`` ``(..., 2)``,
+    ignoring the joint limits: of the two IK branches (α, β) and (α + π, π − β), each joint moved by whole turns
+    next to ``ref_rad``, the one with the smaller largest joint difference. A transit's target follows the
+    wrench with it: the limited IK (:func:`twisttilt.kinematics.ik_xy`) hops to the other branch as soon as the
+    wanted direction crosses a limit, and the target sits on one (the twin of an arm pinned on α = ±π is on
+    β = ±π); clipped instead, it stays on its branch."""
+    q = np.asarray(q_A, dtype=float)
+    r = np.linalg.norm(q, axis=-1)
+    b1 = np.arcsin(np.clip(q[..., 0] / np.maximum(r, 1e-300), -1.0, 1.0))
+    a1 = np.arctan2(-q[..., 1], q[..., 2])
+    two_pi = 2.0 * np.pi
+    best, best_d = None, None
+    for a, b in ((a1, b1), (a1 + np.pi, np.pi - b1)):
+        c = np.stack([a, b], -1)
+        c = c + two_pi * np.round((ref_rad - c) / two_pi)
+        d = np.max(np.abs(c - ref_rad), axis=-1)
+        if best is None:
+            best, best_d = c, d
+        else:
+            best = np.where((d < best_d)[..., None], c, best)
+            best_d = np.minimum(d, best_d)
+    return best
+
+
+def _twin_choice(p: np.ndarray, target: np.ndarray, q_A: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                 ) -> np.ndarray:
+    """Return the joints ``(2,)`` a new transit heads to: among the joints within the limits that point like
+    ``target`` (itself, α ± 2π, and the twins (α ± π, ±π − β)) and are within 0.2 rad of the least travel from
+    ``p``, the one whose path midpoint points most along the wanted thrust ``q_A`` plus the arm's outward radial
+    axis x_A. At the midpoint of a half-turn transit the thrust is along ±x_A or ±y_A whatever the twin; outward
+    (+x_A) on both arms of a symmetric pair cancels their sideways forces and torques (arms 2 and 4 in a pitch
+    flip), where the IK's tie-break sent both the same way in the body and the wrench became infeasible."""
+    a, b = float(target[0]), float(target[1])
+    cands = [(a, b), (a - 2 * np.pi, b), (a + 2 * np.pi, b)]
+    cands += [(a + da, sb * np.pi - b) for da in (-np.pi, np.pi) for sb in (-1.0, 1.0)]
+    # The same direction's joints sit on one side of the limit; their projections on either edge point within a
+    # few degrees of it and offer the other way round (the pair's outward crossing).
+    cands += [(x, e) for x, _ in list(cands) for e in (lower[1], upper[1])]
+    cands += [(e, y) for _, y in list(cands) for e in (lower[0], upper[0])]
+    c = np.array([x for x in cands if lower[0] - 1e-9 <= x[0] <= upper[0] + 1e-9
+                  and lower[1] - 1e-9 <= x[1] <= upper[1] + 1e-9])
+    c = np.clip(c, lower, upper)
+    q_hat = q_A / max(float(np.linalg.norm(q_A)), 1e-300)
+    c = c[thrust_direction(c) @ q_hat >= np.cos(TWIN_TOL_RAD)]
+    travel = np.max(np.abs(c - p), axis=-1)
+    c = c[travel <= travel.min() + 0.2]
+    want = q_hat + np.array([1.0, 0.0, 0.0])
+    score = thrust_direction(0.5 * (c + p)) @ want
+    return c[int(np.argmax(score))]
+
+
+@numba.njit(cache=True)
+def _turned_arms(prev, x0, R_AB, min_angle):
+    """Return ``(m, n)`` bool: arms whose previous thrust direction is more than ``min_angle`` (rad) from the
+    pseudo-inverse thrust ``x0`` (normalised units; arms with no pseudo-inverse thrust are never turned)."""
+    m, n = prev.shape[0], prev.shape[1]
+    out = np.zeros((m, n), dtype=np.bool_)
+    c_min = np.cos(min_angle)
+    for r in range(m):
+        for a in range(n):
+            sa, ca = np.sin(prev[r, a, 0]), np.cos(prev[r, a, 0])
+            sb, cb = np.sin(prev[r, a, 1]), np.cos(prev[r, a, 1])
+            t0, t1, t2 = sb, -sa * cb, ca * cb
+            dot, qq = 0.0, 0.0
+            for i in range(3):
+                qi = R_AB[a, i, 0] * x0[r, 3 * a] + R_AB[a, i, 1] * x0[r, 3 * a + 1] + R_AB[a, i, 2] * x0[r, 3 * a + 2]
+                qq += qi * qi
+                dot += qi * (t0 if i == 0 else (t1 if i == 1 else t2))
+            out[r, a] = qq > 1e-12 and dot < c_min * np.sqrt(qq)
+    return out
+
+
 def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
-            solve_rows) -> None:
+            solve_rows, held) -> None:
     """Degraded rows: unload one or two arms whose pseudo-inverse joints are far away (``REWIND_RAD``), in place.
 
     With every arm pinned on a joint limit (a flip past ±180°) no arm can follow the wrench. Unloading some lets
@@ -767,7 +995,9 @@ def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time
     n = base.n_arms
     q0_A = np.einsum("aij,maj->mai", base.R_AB, x0[rows].reshape(-1, n, 3) * model.scale_rad2_s2)
     target, _, _ = ik_xy(q0_A, prev[rows], base.limits)
-    far = np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD  # (rows, n)
+    # (rows, n); not while arms are in transit: the transit is the rewind, its planned path keeps the arm's thrust
+    # where the wrench wants it, and unloading the others then dropped the lift the pair in transit relies on
+    far = (np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD) & ~held[rows].any(axis=-1, keepdims=True)
     # Every row's candidate groups, in the order tried (single arms, then pairs), solved in one call.
     far_arms = [[a for a, f in enumerate(row) if f] for row in far.tolist()]
     cands = [(j, group) for j, arms in enumerate(far_arms) for size in (1, 2)
@@ -884,7 +1114,7 @@ def handover_angle_rad(model6: AllocationModel) -> float:
 
 def allocate_6_qp(
     U: np.ndarray, prev_joint_rad: np.ndarray | None, *, model6: AllocationModel, model: QPAllocationModel,
-    thrust_vectors: bool = True,
+    thrust_vectors: bool = True, transit_rad: np.ndarray | None = None,
 ) -> QPAllocationResult:
     """Return the 6-input scheme's :class:`QPAllocationResult` with the constrained allocator past φ = π/2.
 
@@ -925,17 +1155,20 @@ def allocate_6_qp(
         "active_limits": np.zeros((*batch, n, _ROWS), dtype=bool), "rate_clamped": np.zeros((*batch, n), dtype=bool),
         "unloaded": np.zeros((*batch, n), dtype=bool), "rewinding": np.zeros((*batch, n), dtype=bool),
         "homing": np.zeros((*batch, n), dtype=bool), "degraded": np.zeros(batch, dtype=bool),
-        "given_up": np.zeros((*batch, 6), dtype=bool),
+        "given_up": np.zeros((*batch, 6), dtype=bool), "transiting": np.zeros((*batch, n), dtype=bool),
+        "transit_rad": np.full((*batch, n, 2), np.nan),
     }
     if np.any(hand):
         if batch == ():
-            qp = allocate_12_qp(U, prev_joint_rad, model=model, thrust_vectors=True)
+            qp = allocate_12_qp(U, prev_joint_rad, model=model, thrust_vectors=True, transit_rad=transit_rad)
             fields = {k: getattr(qp, k) for k in fields} | {
                 "singular": np.array(True), "phi_rad": six.phi_rad, "theta_rad": six.theta_rad}
         else:
             rows = np.flatnonzero(hand.reshape(-1))
+            t_rows = None if transit_rad is None else np.broadcast_to(
+                np.asarray(transit_rad, dtype=float), (*batch, n, 2)).reshape(-1, n, 2)[rows]
             qp = allocate_12_qp(U.reshape(-1, 6)[rows], prev.reshape(-1, n, 2)[rows], model=model,
-                                thrust_vectors=True)
+                                thrust_vectors=True, transit_rad=t_rows)
             merged = {}
             for k, v in fields.items():
                 flat = np.array(v).reshape(-1, *np.shape(v)[len(batch):])

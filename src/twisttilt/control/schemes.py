@@ -80,6 +80,8 @@ class ControllerMemory:
     attitude_integral_rad_s: np.ndarray  # (..., 3)
     joint_rad: np.ndarray  # (..., n_arms, n_joints): last commanded joint angles (IK continuity)
     rate_error_filtered_rad_s: np.ndarray  # (..., 3): the attitude law's low-passed rate error ē_Ω (laws.py)
+    # (..., n_arms, n_joints): allocator "qp", the joint targets of arms in transit to their twin branch (NaN: none)
+    transit_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +146,7 @@ def initial_memory(params: ControllerParams, batch_shape: tuple[int, ...] = ()) 
         attitude_integral_rad_s=np.zeros((*batch_shape, 3)),
         joint_rad=np.zeros((*batch_shape, n, n_joints)),
         rate_error_filtered_rad_s=np.zeros((*batch_shape, 3)),
+        transit_rad=np.full((*batch_shape, n, n_joints), np.nan) if params.allocator == "qp" else None,
     )
 
 
@@ -168,9 +171,11 @@ def controller_step(
     U = np.concatenate([u_F, u_tau], axis=-1)
     if params.qp is not None and params.allocator == "qp":
         if params.scheme is Scheme.TWELVE_INPUT:
-            res = allocate_12_qp(U, memory.joint_rad, model=params.qp, thrust_vectors=False)
+            res = allocate_12_qp(U, memory.joint_rad, model=params.qp, thrust_vectors=False,
+                                 transit_rad=memory.transit_rad)
         else:
-            res = allocate_6_qp(U, memory.joint_rad, model6=params.allocation, model=params.qp, thrust_vectors=False)
+            res = allocate_6_qp(U, memory.joint_rad, model6=params.allocation, model=params.qp, thrust_vectors=False,
+                                transit_rad=memory.transit_rad)
     else:
         allocate = allocate_12 if params.scheme is Scheme.TWELVE_INPUT else allocate_6
         res = allocate(U, memory.joint_rad, model=params.allocation, thrust_vectors=False)
@@ -178,7 +183,8 @@ def controller_step(
         joint_rad=res.joint_rad, omega_rad_s=res.omega_rad_s, wrench_B=U, saturated=res.saturated,
         singular=res.singular, diagnostics=qp_diagnostics(res) if isinstance(res, QPAllocationResult) else None,
     )
-    return cmd, ControllerMemory(pos_int, att_int, res.joint_rad, rate_f)
+    transit = res.transit_rad if isinstance(res, QPAllocationResult) else memory.transit_rad
+    return cmd, ControllerMemory(pos_int, att_int, res.joint_rad, rate_f, transit)
 
 
 WRENCH_AXES = ("Fx", "Fy", "Fz", "tx", "ty", "tz")
@@ -191,13 +197,15 @@ def qp_diagnostics(res: QPAllocationResult) -> dict[str, np.ndarray]:
     ``alloc_solve_time_s`` (daqp setup + solve, s), ``alloc_iterations``, ``alloc_residual_<axis>_N`` /
     ``_N_m`` (W q − U of the commanded actuators), ``alloc_active_limits`` (limit rows with a nonzero
     multiplier, summed over arms), ``alloc_degraded`` (W q = U infeasible within the limits) and
-    ``alloc_gave_up_<axis>`` (the axes the degraded solve did not produce).
+    ``alloc_gave_up_<axis>`` (the axes the degraded solve did not produce) and ``alloc_transiting`` (arms in transit
+    to their twin branch).
     """
     out = {"alloc_solve_time_s": res.solve_time_s, "alloc_iterations": res.iterations.astype(float)}
     for k, axis in enumerate(WRENCH_AXES):
         out[f"alloc_residual_{axis}_{'N' if k < 3 else 'N_m'}"] = res.wrench_residual[..., k]
     out["alloc_active_limits"] = res.active_limits.sum(axis=(-2, -1)).astype(float)
     out["alloc_degraded"] = res.degraded
+    out["alloc_transiting"] = res.transiting.sum(axis=-1).astype(float)
     for k, axis in enumerate(WRENCH_AXES):
         out[f"alloc_gave_up_{axis}"] = res.given_up[..., k]
     return out

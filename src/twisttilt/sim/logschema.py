@@ -20,7 +20,7 @@ A flight log (:func:`twisttilt.sim.loop.fly`) has, in this order::
       has them: wind_x_m_s wind_y_m_s wind_z_m_s drag_x_N drag_y_N drag_z_N (air velocity and drag at B, in W),
       payload_kg (mass attached so far)), then the controller's diagnostics (12-input with allocator "qp":
       alloc_solve_time_s, alloc_iterations, alloc_residual_Fx_N … alloc_residual_tz_N_m, alloc_active_limits,
-      alloc_degraded, alloc_gave_up_Fx … alloc_gave_up_tz)
+      alloc_degraded, alloc_transiting, alloc_gave_up_Fx … alloc_gave_up_tz)
     saturated singular                                                      allocator flags
 
 A real-time flight log (:func:`twisttilt.link.runtime.run_realtime`) is a flight log followed by the timing
