@@ -37,13 +37,14 @@ def _workload(mg: float, calls: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _single(alloc, U_seq: np.ndarray) -> tuple[np.ndarray, list]:
-    prev = np.zeros((4, 2))
+    """Each call from the joints (and the transits, as the controller memory) the previous one commanded."""
+    prev, transit = np.zeros((4, 2)), None
     times, results = np.empty(len(U_seq)), []
     for k, U in enumerate(U_seq):
         t0 = time.perf_counter()
-        r = alloc(U, prev)
+        r = alloc(U, prev, transit)
         times[k] = time.perf_counter() - t0
-        prev = r.joint_rad
+        prev, transit = r.joint_rad, getattr(r, "transit_rad", None)
         results.append(r)
     return times, results
 
@@ -71,10 +72,10 @@ def main() -> None:
     rng = np.random.default_rng(0)
     U_seq = _workload(mg, args.calls, rng)
 
-    def qp(U, p):
-        return allocate_12_qp(U, p, model=qm, thrust_vectors=False)
+    def qp(U, p, t=None):
+        return allocate_12_qp(U, p, model=qm, thrust_vectors=False, transit_rad=t)
 
-    def pinv(U, p):
+    def pinv(U, p, t=None):
         return allocate_12(U, p, model=qm.base, thrust_vectors=False)
 
     if kernels.daqp_entry() is None:
@@ -91,10 +92,11 @@ def main() -> None:
     _, res = _single(qp, U_seq)
     idx = rng.integers(0, len(U_seq) - 1, size=n)
     prev_all = np.stack([np.zeros((4, 2))] + [r.joint_rad for r in res])[idx]
+    transit_all = np.stack([np.full((4, 2), np.nan)] + [r.transit_rad for r in res])[idx]
     U_b = U_seq[idx]
     U_h = U_seq[rng.integers(len(U_seq) // 2, len(U_seq) - 1, size=n)]
     prev_h = pinv(U_h, np.zeros((n, 4, 2))).joint_rad
-    b_deg = qp(U_b, prev_all)
+    b_deg = qp(U_b, prev_all, transit_all)
 
     single: dict[str, list[np.ndarray]] = {"compiled": [], "python": [], "pinv": []}
     batch: dict[str, list[float]] = {k: [] for k in ("compiled", "python", "pinv", "compiled hover", "python hover",
@@ -106,8 +108,8 @@ def main() -> None:
                 single[name].append(t)
                 if name == "compiled":
                     res = res_path
-                qp(U_b, prev_all)
-                batch[name] += _wall(lambda: qp(U_b, prev_all), args.repeats)
+                qp(U_b, prev_all, transit_all)
+                batch[name] += _wall(lambda: qp(U_b, prev_all, transit_all), args.repeats)
                 qp(U_h, prev_h)
                 batch[f"{name} hover"] += _wall(lambda: qp(U_h, prev_h), args.repeats)
         t, _ = _single(pinv, U_seq)

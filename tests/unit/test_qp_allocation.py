@@ -318,3 +318,28 @@ def test_six_input_qp_batch_equals_single_calls(params6, mg):
         for name in ("joint_rad", "omega_rad_s", "q_B", "wrench_residual", "saturated", "singular", "degraded",
                      "iterations", "active_limits", "phi_rad"):
             np.testing.assert_array_equal(getattr(batch, name)[k], getattr(one, name), err_msg=name)
+
+
+def test_a_batch_with_rows_in_transit_equals_single_calls(qm, mg):
+    """Rows planning a transit take the step-by-step path and the others the compiled one: each row still equals
+    its own call (batch = single), with the transit memory carried per row."""
+    K = 2000
+    th = np.linspace(0.0, 2 * np.pi, K)
+    U_seq = np.stack([-mg * np.sin(th), 0 * th, mg * np.cos(th), 0 * th, 0 * th, 0 * th], -1)
+    prev, transit, rows = np.zeros((4, 2)), None, []
+    for U in U_seq:
+        r = allocate_12_qp(U, prev, model=qm, transit_rad=transit)
+        rows.append((U, prev, np.full((4, 2), np.nan) if transit is None else transit))
+        prev, transit = r.joint_rad, r.transit_rad
+    moving = [k for k in range(K) if np.isfinite(rows[k][2]).any()]
+    assert moving  # some calls were made mid-transit
+    pick = [*moving[:3], 10, 500, 1500, K - 1]
+    U_b = np.stack([rows[k][0] for k in pick])
+    p_b = np.stack([rows[k][1] for k in pick])
+    t_b = np.stack([rows[k][2] for k in pick])
+    batch = allocate_12_qp(U_b, p_b, model=qm, transit_rad=t_b)
+    for j, k in enumerate(pick):
+        one = allocate_12_qp(rows[k][0], rows[k][1], model=qm, transit_rad=rows[k][2])
+        for name in ("joint_rad", "omega_rad_s", "q_B", "wrench_residual", "saturated", "degraded", "transiting",
+                     "transit_rad", "rewinding", "iterations"):
+            np.testing.assert_array_equal(getattr(batch, name)[j], getattr(one, name), err_msg=name)

@@ -61,6 +61,7 @@ layout is known, and ``daqp.solve`` from Python otherwise; both give the same an
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import math
@@ -580,7 +581,11 @@ def allocate_12_qp(
     held = np.zeros((m, n), dtype=bool)
     # Rare calls (an arm far off the pseudo-inverse direction, or a transit under way or cooling down) take the
     # step-by-step path, which plans the transits (_plan_transits) before the solves.
-    planning = _may_transit(U2, prev_joint_rad, t_in, model)
+    plan_rows = _may_transit(U2, prev_joint_rad, t_in, model)
+    planning = bool(plan_rows.any())
+    if planning and m > 1 and not plan_rows.all():
+        # Only those rows take the step-by-step path (rows are independent: batch = single).
+        return _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors)
     if planning:
         entry = None
     if entry is not None:
@@ -808,16 +813,79 @@ def _candidates(prev, x0, t_in, base) -> np.ndarray:
     return c
 
 
-def _may_transit(U2, prev_joint_rad, t_in, model) -> bool:
-    """Return whether some row may plan a transit: the cheap test before the compiled path."""
-    if t_in is not None and not np.all(np.isnan(t_in)):
-        return True
+def _may_transit(U2, prev_joint_rad, t_in, model) -> np.ndarray:
+    """Return ``(m,)`` bool: the rows that may plan a transit (an arm turned far from the pseudo-inverse direction,
+    or a transit under way or cooling down), the cheap test before the compiled path."""
     base = model.base
     n = base.n_arms
-    prev = np.zeros((U2.shape[0], n, 2)) if prev_joint_rad is None else np.clip(
-        np.asarray(prev_joint_rad, dtype=float).reshape(-1, n, 2), base.limits.lower_rad, base.limits.upper_rad)
-    x0 = U2 @ (base.W_pinv.T / model.scale_rad2_s2)
-    return bool(_turned_arms(prev, x0, base.R_AB, TRANSIT_MIN_ANGLE_RAD).any())
+    m = U2.shape[0]
+    prev = np.zeros((m, n, 2)) if prev_joint_rad is None else np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)
+    return _turned_rows(np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad,
+                        base.limits.upper_rad, base.W_pinv, model.scale_rad2_s2, base.R_AB, TRANSIT_MIN_ANGLE_RAD,
+                        _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None)
+
+
+_NO_TRANSIT = np.full((1, 1, 2), np.nan)  # _turned_rows' transit argument when there is none
+
+
+@numba.njit(cache=True)
+def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has_t):
+    """Return ``(m,)`` bool: rows with a transit entry in ``t_in`` (``has_t``), or with an arm whose previous
+    direction (joints clipped into the limits) is more than ``min_angle`` from its pseudo-inverse thrust ``W⁺U``
+    (:func:`_turned_arms`, fused with x0's product)."""
+    m, n = prev_in.shape[0], prev_in.shape[1]
+    out = np.zeros(m, dtype=np.bool_)
+    c_min = np.cos(min_angle)
+    q = np.empty(3)
+    for r in range(m):
+        if has_t:
+            for a in range(n):
+                if not (np.isnan(t_in[r, a, 0]) and np.isnan(t_in[r, a, 1])):
+                    out[r] = True
+            if out[r]:
+                continue
+        for a in range(n):
+            al = min(max(prev_in[r, a, 0], lower[a, 0]), upper[a, 0])
+            be = min(max(prev_in[r, a, 1], lower[a, 1]), upper[a, 1])
+            sa, ca, sb, cb = np.sin(al), np.cos(al), np.sin(be), np.cos(be)
+            for i in range(3):
+                acc = 0.0
+                for j in range(6):
+                    acc += W_pinv[3 * a + i, j] * U[r, j]
+                q[i] = acc / s
+            dot, qq = 0.0, 0.0
+            for i in range(3):
+                qi = R_AB[a, i, 0] * q[0] + R_AB[a, i, 1] * q[1] + R_AB[a, i, 2] * q[2]
+                qq += qi * qi
+                dot += qi * (sb if i == 0 else (-sa * cb if i == 1 else ca * cb))
+            if qq > 1e-12 and dot < c_min * np.sqrt(qq):
+                out[r] = True
+    return out
+
+
+def _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors) -> QPAllocationResult:
+    """Return :func:`allocate_12_qp` of a batch whose ``plan_rows`` ``(m,)`` take the step-by-step path and whose
+    other rows take the compiled one, merged row by row."""
+    n = model.base.n_arms
+    batch = np.shape(U)[:-1]
+    U2 = np.asarray(U, dtype=float).reshape(-1, 6)
+    m = U2.shape[0]
+    prev = np.zeros((m, n, 2)) if prev_joint_rad is None else np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)
+    t2 = np.full((m, n, 2), np.nan) if t_in is None else t_in
+    parts = []
+    for rows in (np.flatnonzero(plan_rows), np.flatnonzero(~plan_rows)):
+        parts.append((rows, allocate_12_qp(U2[rows], prev[rows], model=model, thrust_vectors=True,
+                                           transit_rad=t2[rows])))
+    merged = {}
+    for name in (f.name for f in dataclasses.fields(QPAllocationResult)):
+        first = getattr(parts[0][1], name)
+        out = np.empty((m, *np.shape(first)[1:]), dtype=np.asarray(first).dtype)
+        for rows, res in parts:
+            out[rows] = getattr(res, name)
+        merged[name] = out.reshape(*batch, *out.shape[1:])
+    if not thrust_vectors:
+        merged["q_B"] = None
+    return QPAllocationResult(**merged)
 
 
 def _rebuild_held(rows, U2, held, model, fields_out) -> None:
