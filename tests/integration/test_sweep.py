@@ -159,9 +159,11 @@ def _rows_stored(path) -> int:
     if not path.exists():
         return 0
     try:
-        with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5) as db:
+        # A short busy timeout: a poll that waits on the writer's lock for seconds let a fast sweep finish all its
+        # runs before the SIGINT (exit 0, not 130); busy now reads as "not yet", and the loop polls again.
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=0.05) as db:
             return db.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
-    except sqlite3.OperationalError:  # the store is being created
+    except sqlite3.OperationalError:  # the store is being created, or the writer holds it this instant
         return 0
 
 
@@ -169,9 +171,9 @@ def _interrupt_and_resume(tmp_path, workers: int, stop_after: int, runs: int = 4
     """Run the CLI sweep in a subprocess, SIGINT it once ``stop_after`` rows are stored, then resume it; return
     (exit code, stderr, rows stored at the stop, the resumed table, the exit code of the resume)."""
     scen = tmp_path / "s.toml"
-    # 2 s runs (~0.1 s each on the design model): with 0.5 s ones a quiet machine finished all 40 before the SIGINT
+    # 4 s runs (~0.2 s each on the design model): with 0.5 s ones a quiet machine finished all 40 before the SIGINT
     # landed, and the test read exit 0 instead of 130.
-    scen.write_text(SHORT.format(d=2.0))
+    scen.write_text(SHORT.format(d=4.0))
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "twisttilt", "sweep", "--scenario", str(scen), "--runs", str(runs),
            "--vary", "mass=±5%", "--vary", "com_x=±5mm", "--fidelity", "design", "--seed", "4",
