@@ -297,11 +297,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="MuJoCo integrator (implicitfast: about 3× faster)")
     rea.add_argument("--hardware-file", type=Path, default=None,
                      help="a hardware .toml (e.g. twisttilt calibrate's hardware-fitted.toml) for the hardware columns")
+    rea.add_argument("--gains", default="dissertation", choices=("dissertation", "default"),
+                     help="controller flown: dissertation (Table 5.1, as the hardware flew; default) or default")
 
     cal = sub.add_parser("calibrate", help="fit the hardware effects' uncertain parameters to chapter 6 (Optuna, Dask)")
     cal.add_argument("--trials", type=_TRIALS, default=8)
     cal.add_argument("--seed", type=_SEED, default=0, help="sampler and flight seed")
-    cal.add_argument("--controller", default="12-input", choices=SCHEMES)
+    cal.add_argument("--controller", default=None, choices=SCHEMES, help="fit one scheme (default: both)")
+    cal.add_argument("--fit", default="single-axis", choices=("single-axis", "all"),
+                     help="single-axis: fit hover/roll/pitch/yaw, then predict rpy (the held-out check); "
+                          "all: fit every row")
+    cal.add_argument("--gains", default="dissertation", choices=("dissertation", "default"),
+                     help="controller flown: dissertation (Table 5.1, as the hardware flew; default) or default")
     cal.add_argument("--workers", type=_WORKERS, default=2, help="local Dask workers (0: serial)")
     cal.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
     cal.add_argument("--integrator", default="implicitfast", choices=INTEGRATORS)
@@ -481,16 +488,21 @@ def _run(args: argparse.Namespace, command: str) -> int:
         hw = load_hardware(args.hardware_file) if args.hardware_file is not None else None
         cols = columns(seeds=max(args.seeds, 1), schemes=(args.scheme,) if args.scheme else REALISM_SCHEMES,
                        ablate=args.ablate, integrator=args.integrator, hardware=hw,
-                       label="dissertation-2022" if hw is None else args.hardware_file.stem,
+                       label="dissertation-2022" if hw is None else args.hardware_file.stem, gains=args.gains,
                        progress=lambda s: print(f"flying {s} …", file=sys.stderr, flush=True))
         print(format_table(cols))
         return EXIT_OK
     if args.command == "calibrate":
-        from twisttilt.studies.calibrate import run_calibration, values_table
+        from twisttilt.studies.calibrate import check_table, run_calibration, values_table
+        from twisttilt.studies.realism import SCHEMES as REALISM_SCHEMES
 
-        c = run_calibration(args.out, trials=max(args.trials, 1), seed=args.seed, scheme=args.controller,
-                            workers=args.workers, scheduler=args.scheduler, integrator=args.integrator)
+        c = run_calibration(args.out, trials=max(args.trials, 1), seed=args.seed,
+                            schemes=(args.controller,) if args.controller else REALISM_SCHEMES,
+                            workers=args.workers, scheduler=args.scheduler, integrator=args.integrator, fit=args.fit,
+                            gains=args.gains, progress=lambda line: print(line, file=sys.stderr, flush=True))
         print(values_table(c.trials))
+        print()
+        print(check_table(c.best))
         print(f"best trial {c.best['number']} (cost {c.best['cost']:.3g}); wrote {c.path} "
               f"(twisttilt realism --hardware-file {c.path})")
         return EXIT_OK

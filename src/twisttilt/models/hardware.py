@@ -21,6 +21,10 @@ name) turns them all on or off. The effects:
   delay (Gaussian jitter, rounded to sensor ticks) and is lost in Gilbert–Elliott bursts; the MyRIO uses the newest
   sample that has arrived and holds it otherwise (:class:`PoseTransport`).
 * ``rotor_spread``: per-arm thrust-coefficient and ESC-gain factors ``1 + σ N(0, 1)``, drawn per vehicle.
+* ``rotor_drag``: a rotor moving edgewise through the air tilts its wake and flaps its blades back: an in-plane
+  drag (the H-force and induced drag) ``F = −κ (T / (ω R)) v⊥ = −κ (C_p ω / R) v⊥`` against the hub's velocity
+  component ``v⊥`` perpendicular to the rotor axis (:func:`rotor_drag_W`); κ is dimensionless (momentum theory:
+  order 1). On a vehicle whose rotors sit r from the centre it damps yaw with ``Σ κ C_p ω r² / R`` N·m·s/rad.
 * ``ground_effect``: the thrust gain ``T/T∞ = 1 / (1 − (R / 4z)²)`` of a rotor of radius R at height z above the
   floor (Cheeseman and Bennett's image-vortex result), with z held ≥ ``min_height_rotor_radii`` R
   (:func:`ground_effect_gain`).
@@ -85,6 +89,7 @@ class HardwareParams:
     thrust_coefficient_std: float
     esc_gain_std: float
     ground_min_height_rotor_radii: float
+    rotor_drag_ratio: float = 0.0  # κ of rotor_drag_W (dimensionless); 0: a file without [rotor_drag]
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -95,7 +100,7 @@ class HardwareParams:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("flex_damping_N_m_s_rad", "tether_attach_radius_m", "tether_linear_density_kg_m", "tether_pull_N",
                      "snag_rate_per_s", "snag_torque_N_m", "wifi_latency_s", "wifi_jitter_s",
-                     "thrust_coefficient_std", "esc_gain_std"):
+                     "thrust_coefficient_std", "esc_gain_std", "rotor_drag_ratio"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {v!r}")
@@ -123,8 +128,15 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
                                    "loss_leave_probability", "max_delay_ticks"},
                 "rotor_spread": {"thrust_coefficient_std", "esc_gain_std"},
                 "ground_effect": {"min_height_rotor_radii"}}
-    r.only(doc, {"schema", "name", "description", *sections}, "")
+    # Sections added after the first files were written: optional, absent meaning the effect's no-op value, so a
+    # hardware file written before them (a calibration's output) still reads.
+    optional = {"rotor_drag": {"drag_ratio"}}
+    r.only(doc, {"schema", "name", "description", *sections, *optional}, "")
     t = {s: r.table(doc, s, "") for s in sections}
+    for s, keys in optional.items():
+        if s in doc:
+            t[s] = r.table(doc, s, "")
+            r.only(t[s], keys, f"{s}.")
     for s, keys in sections.items():
         r.only(t[s], keys, f"{s}.")
     d = math.radians
@@ -165,6 +177,8 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
             esc_gain_std=num("rotor_spread", "esc_gain_std", lo=0, hi=0.5, unit="fraction"),
             ground_min_height_rotor_radii=num("ground_effect", "min_height_rotor_radii", lo=0, lo_open=True, hi=100,
                                               unit="rotor radii"),
+            rotor_drag_ratio=(num("rotor_drag", "drag_ratio", lo=0, hi=100, unit="dimensionless")
+                              if "rotor_drag" in t else 0.0),
             provenance=dict(r.provenance),
         )
     except ValueError as e:
@@ -195,6 +209,23 @@ def ground_effect_gain(height_m: np.ndarray, rotor_radius_m: np.ndarray | float,
     R = np.asarray(rotor_radius_m, dtype=float)
     z = np.maximum(np.asarray(height_m, dtype=float), min_height_rotor_radii * R)
     return 1.0 / (1.0 - (R / (4.0 * z)) ** 2)
+
+
+def rotor_drag_W(v_hub_W_m_s: np.ndarray, axis_W: np.ndarray, omega_rad_s: np.ndarray,
+                 thrust_coefficient_N_s2: np.ndarray, rotor_radius_m: np.ndarray, *, drag_ratio: float) -> np.ndarray:
+    """Return each rotor's in-plane drag ``(..., n_arms, 3)`` N in W: ``−κ (C_p |ω| / R) v⊥``.
+
+    ``v_hub_W_m_s`` ``(..., n_arms, 3)``: the hub's velocity through still air; ``axis_W`` ``(..., n_arms, 3)``: the
+    rotor axes (unit); ``omega_rad_s`` ``(..., n_arms)``; ``thrust_coefficient_N_s2`` and ``rotor_radius_m``
+    broadcast to ``(..., n_arms)``. ``v⊥ = v − (v·n) n``. With ``T = C_p ω²`` this is ``κ T / (ω R)`` per m/s: the
+    rotor drag of the blade-flapping and induced-drag models, linear in the edgewise speed while it is small
+    against the tip speed ``ω R`` (advance ratio ≪ 1).
+    """
+    v = np.asarray(v_hub_W_m_s, dtype=float)
+    n = np.asarray(axis_W, dtype=float)
+    v_perp = v - np.sum(v * n, axis=-1, keepdims=True) * n
+    c = drag_ratio * np.asarray(thrust_coefficient_N_s2) * np.abs(omega_rad_s) / np.asarray(rotor_radius_m)
+    return -c[..., None] * v_perp
 
 
 def tether_attach_points_B(hw: HardwareParams, arm_azimuths_rad: Sequence[float]) -> np.ndarray:

@@ -67,13 +67,30 @@ class ScenarioErrors:
     completed: np.ndarray
 
 
+GAINS = ("dissertation", "default")
+"""The controllers the table can fly: ``dissertation`` (Table 5.1 with the ESC map at its nominal voltage: what the
+hardware of chapter 6 flew, so the default) or ``default`` (the gains of issue 13 with supply compensation)."""
+
+
+def run_config(scheme: str, effects: Effects, *, integrator: str = "RK4", hardware=None, first_seed: int = 0,
+               gains: str = "dissertation") -> RunConfig:
+    """Return the :class:`RunConfig` of a realism flight: multibody, ``gains`` one of :data:`GAINS`."""
+    if gains not in GAINS:
+        raise ValueError(f"gains must be one of {GAINS}, got {gains!r}")
+    from twisttilt.control.laws import HighLevelGains
+
+    hardware_controller = gains == "dissertation"
+    return RunConfig(scheme=scheme, fidelity="multibody", effects=effects, integrator=integrator, hardware=hardware,
+                     seed=first_seed, gains=HighLevelGains.table_5_1() if hardware_controller else None,
+                     supply_compensation=not hardware_controller)
+
+
 def fly_errors(scenario: str, scheme: str, effects: Effects, *, seeds: int, integrator: str = "RK4",
-               threads: int = 0, hardware=None, first_seed: int = 0) -> ScenarioErrors:
+               threads: int = 0, hardware=None, first_seed: int = 0, gains: str = "dissertation") -> ScenarioErrors:
     """Fly ``seeds`` vehicles (seeds ``first_seed`` …) of ``scenario`` and return their tracking errors;
-    ``hardware``: the hardware effects' parameters (None: the shipped set)."""
+    ``hardware``: the hardware effects' parameters (None: the shipped set); ``gains``: one of :data:`GAINS`."""
     veh, scen = load_vehicle(), load_scenario(scenario)
-    cfg = RunConfig(scheme=scheme, fidelity="multibody", effects=effects, integrator=integrator, hardware=hardware,
-                    seed=first_seed)
+    cfg = run_config(scheme, effects, integrator=integrator, hardware=hardware, first_seed=first_seed, gains=gains)
     r = fly_multibody_batch(veh, scen, cfg, n=seeds, threads=threads)
     ref = r.reference
     return ScenarioErrors(t_s=r.t_s, p_err_m=r.p_WB_m - ref.p_W_m[:, None],
@@ -110,16 +127,17 @@ def table_values(errors: dict[str, ScenarioErrors]) -> dict[str, np.ndarray]:
 
 
 def measure(effects: Effects, scheme: str, *, seeds: int, integrator: str = "RK4", scenarios=SCENARIOS,
-            threads: int = 0, hardware=None) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+            threads: int = 0, hardware=None, gains: str = "dissertation",
+            ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Return (each row's per-seed values, each scenario's count of completed runs) for one effects set and scheme."""
     errors = {s: fly_errors(s, scheme, effects, seeds=seeds, integrator=integrator, threads=threads,
-                            hardware=hardware) for s in scenarios}
+                            hardware=hardware, gains=gains) for s in scenarios}
     return table_values(errors), {s: int(e.completed.sum()) for s, e in errors.items()}
 
 
 def columns(*, seeds: int = 1, schemes: Sequence[str] = SCHEMES, ablate: bool = False, integrator: str = "RK4",
             threads: int = 0, progress=None, hardware=None, label: str = "dissertation-2022",
-            ) -> dict[str, tuple[dict[str, np.ndarray], dict[str, int]]]:
+            gains: str = "dissertation") -> dict[str, tuple[dict[str, np.ndarray], dict[str, int]]]:
     """Return the table's columns, keyed ``"<hardware or ablation> <scheme>"``: ideal, dissertation-2022 and, with
     ``ablate``, dissertation-2022 without each hardware effect in turn; ``hardware``: the hardware parameters
     (None: the shipped dissertation-2022 set), whose columns are headed ``label``."""
@@ -134,7 +152,7 @@ def columns(*, seeds: int = 1, schemes: Sequence[str] = SCHEMES, ablate: bool = 
             if progress:
                 progress(f"{label} {scheme}")
             out[f"{label} {scheme}"] = measure(eff, scheme, seeds=seeds, integrator=integrator, threads=threads,
-                                               hardware=hardware)
+                                               hardware=hardware, gains=gains)
     return out
 
 

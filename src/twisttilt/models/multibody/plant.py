@@ -254,6 +254,13 @@ class MultibodyPlant:
             self._rotor_B_m = np.array([a.p_BA_m for a in self.arms])  # (n_arms, 3) rotor centres in B
             self._rotor_radius_m = np.array([0.5 * a.rotor.diameter_m for a in self.arms])
         self._hardware_forces = self._tether is not None
+        self._rotor_drag = None
+        if e.rotor_drag and free and hw.rotor_drag_ratio > 0:
+            # the thrust sites' positions and axes (MuJoCo outputs, fresh after every step), bound only here: a
+            # plant without the effect registers no extra output
+            self._site_xpos, self._site_xmat = self.batch.bind("site_xpos"), self.batch.bind("site_xmat")
+            self._rotor_drag = (np.array([0.5 * a.rotor.diameter_m for a in self.arms]),
+                                self.C_p * self.thrust_spread)
 
     def hardware_forces_W(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the tether's total force ``(n, 3)`` N in W and its moment about B ``(n, 3)`` N·m in W at the
@@ -268,6 +275,22 @@ class MultibodyPlant:
         F = hwm.tether_force_W(g[:, None, :3] + arm_W, rest_W, self.floor_z_m, hw=self.hw,
                                gravity_m_s2=self.vehicle.gravity_m_s2)
         return F.sum(1), np.cross(arm_W, F).sum(1)
+
+    def rotor_drag_forces_W(self) -> np.ndarray:
+        """Return each rotor's in-plane drag ``(n, n_arms, 3)`` N in W at the present state
+        (:func:`~twisttilt.models.hardware.rotor_drag_W`: the hub's velocity from the frame's twist, the axis from
+        the thrust site); zeros without the effect."""
+        if self._rotor_drag is None:
+            return np.zeros((self.n, self.n_arms, 3))
+        radius_m, C_p = self._rotor_drag
+        ix = self.index
+        g = self.batch.state[:, self._free]
+        R = quat_wxyz2mat(g[:, None, 3:7] / np.linalg.norm(g[:, 3:7], axis=-1)[:, None, None])[:, 0]
+        w_W = np.einsum("nij,nj->ni", R, g[:, 10:13])
+        hub_W = self._site_xpos[:, ix.thrust_site] - g[:, None, :3]  # (n, n_arms, 3) from B
+        v_hub = g[:, None, 7:10] + np.cross(w_W[:, None, :], hub_W)
+        axis = self._site_xmat[:, ix.thrust_site].reshape(self.n, self.n_arms, 3, 3)[..., :, 2]  # z column
+        return hwm.rotor_drag_W(v_hub, axis, self.rotor_speeds(), C_p, radius_m, drag_ratio=self.hw.rotor_drag_ratio)
 
     def ground_effect_gain(self) -> np.ndarray:
         """Return each rotor's ground-effect thrust gain ``(n, n_arms)`` at the present state (ones without it)."""
@@ -703,6 +726,9 @@ class MultibodyPlant:
                     g[:, None, 3:7] / np.linalg.norm(g[:, 3:7], axis=-1)[:, None, None])[:, 0], self._frame_com_m)
                 self.xfrc_applied[:, ix.frame_body, :3] += F
                 self.xfrc_applied[:, ix.frame_body, 3:] += M - np.cross(com_W, F)
+            if self._rotor_drag is not None:
+                # at each propeller body's centre of mass, which is the hub's (the thrust site) to within mm
+                self.xfrc_applied[:, ix.prop_body, :3] = self.rotor_drag_forces_W()
             if self._ground:
                 self._arm_par[..., ll.A_C_P] = self.C_p * self.thrust_spread * self.ground_effect_gain()
             self._low_level()
