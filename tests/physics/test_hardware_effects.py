@@ -310,3 +310,101 @@ def test_the_shipped_calibration_reads_with_fitted_sources():
                 "zero_offsets.beta_std_deg", "pose_transport.wifi_jitter_ms", "tether.pull_N"):
         assert fitted.provenance[key].startswith("fitted to section 6.4"), key
     assert fitted.provenance["tether.cables"].startswith("dissertation")
+
+
+# ------------------------------------------------------------------------------------------------ rotor drag
+
+
+def test_rotor_drag_is_perpendicular_to_the_axis_and_dissipates():
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(5, 4, 3))
+    axis = rng.normal(size=(5, 4, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    w = rng.uniform(300, 500, size=(5, 4))
+    F = hwm.rotor_drag_W(v, axis, w, 8.3e-5, 0.2286, drag_ratio=1.5)
+    np.testing.assert_allclose(np.sum(F * axis, -1), 0.0, atol=1e-12)  # in the rotor plane
+    assert np.all(np.sum(F * v, -1) <= 1e-15)  # it only ever takes power out of the motion
+    v_perp = v - np.sum(v * axis, -1, keepdims=True) * axis
+    # magnitude κ T / (ω R) |v⊥| with T = C_p ω²
+    np.testing.assert_allclose(np.linalg.norm(F, axis=-1),
+                               1.5 * 8.3e-5 * w**2 / (w * 0.2286) * np.linalg.norm(v_perp, axis=-1), rtol=1e-12)
+    np.testing.assert_allclose(hwm.rotor_drag_W(axis * 2.0, axis, w, 8.3e-5, 0.2286, drag_ratio=1.5), 0.0,
+                               atol=1e-12)  # climbing along the axis: no in-plane drag
+
+
+def _spinning_plant(vehicle, effects, *, v_W, yaw_rate_rad_s, omega_rad_s=410.0):
+    plant = _plant(vehicle, effects, pose=(0.0, 0.0, 1.0))
+    ix = plant.index
+    plant.qvel[:, ix.prop_qvel] = omega_rad_s * np.sign(plant.qvel[:, ix.prop_qvel] + 1.0)
+    plant.qvel[:, ix.free_qvel[:3]] = v_W
+    plant.qvel[:, ix.free_qvel[3:]] = [0.0, 0.0, yaw_rate_rad_s]
+    plant.batch.forward()
+    plant._truth_now = None
+    return plant
+
+
+def test_rotor_drag_damps_yaw_by_the_rotors_squared_radius(vehicle):
+    """A yawing vehicle: each hub moves ψ̇ r edgewise, so the drag's moment about B is −Σ κ (C_p ω / R) r² ψ̇
+    (r: the hub's horizontal distance from B), and a translating one feels −Σ κ C_p ω / R per m/s."""
+    kappa = HW.rotor_drag_ratio
+    assert kappa > 0
+    plant = _spinning_plant(vehicle, Effects(rotor_drag=True), v_W=[0.0, 0.0, 0.0], yaw_rate_rad_s=0.5)
+    F = plant.rotor_drag_forces_W()[0]
+    hubs = plant._site_xpos[0, plant.index.thrust_site] - plant.qpos[0, plant.index.free_qpos[:3]]
+    w = np.abs(plant.rotor_speeds()[0])
+    C_p = np.array([a.rotor.thrust_coefficient_N_s2 for a in vehicle.arms])
+    R = np.array([0.5 * a.rotor.diameter_m for a in vehicle.arms])
+    c = kappa * C_p * w / R  # N·s/m per rotor
+    r2 = np.sum(hubs[:, :2] ** 2, -1)
+    M_z = np.cross(hubs, F)[:, 2].sum()
+    assert M_z == pytest.approx(-np.sum(c * r2) * 0.5, rel=1e-9)
+    assert np.abs(F.sum(0)).max() < 1e-9 * np.abs(F).max()  # a pure yaw: the four forces cancel
+    # the vehicle's rotors 0.66 m out at hover speed: a yaw damping of the order of Table 5.1's yaw rate gain
+    assert 0.1 < np.sum(c * r2) < 1.0
+    moving = _spinning_plant(vehicle, Effects(rotor_drag=True), v_W=[0.3, -0.2, 0.5], yaw_rate_rad_s=0.0)
+    np.testing.assert_allclose(moving.rotor_drag_forces_W()[0].sum(0), -np.sum(c) * np.array([0.3, -0.2, 0.0]),
+                               rtol=1e-9, atol=1e-12)  # rotors level: the climb rate is axial
+    off = _spinning_plant(vehicle, Effects(), v_W=[0.3, 0.0, 0.0], yaw_rate_rad_s=0.5)
+    np.testing.assert_array_equal(off.rotor_drag_forces_W(), 0.0)
+
+
+def test_rotor_drag_section_is_optional(tmp_path):
+    text = hwm.hardware_path("dissertation-2022").read_text()
+    old = tmp_path / "old.toml"
+    old.write_text(text[:text.index("[rotor_drag]")])  # a file written before the effect existed
+    assert hwm.load_hardware(old).rotor_drag_ratio == 0.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("drag_ratio = { value = 1.0", "drag_ratio = { value = -1.0"))
+    with pytest.raises(hwm.HardwareFileError, match=r"bad\.toml: key 'rotor_drag\.drag_ratio'"):
+        hwm.load_hardware(bad)
+
+
+# ------------------------------------------------------------------------------------------------ sensor mount
+
+
+def test_sensor_mount_reports_the_body_turned_by_the_drawn_misalignment(vehicle):
+    """The sensors turn with the frame: they report R_WB R_m (R_m the seed's draw), and the same angular velocity
+    in the world (R_meas w_meas = R_WB w_B), in their own axes."""
+    from twisttilt.rotations import mat2euler_zyx
+
+    quiet = Effects(sensor_noise=False, latency=False, dropouts=False)
+    on = replace(quiet, sensor_mount=True)
+    plants = [_plant(vehicle, e, pose=(0.0, 0.0, 1.0), seed=4, n=2) for e in (quiet, on)]
+    for p in plants:
+        p.qvel[:, p.index.free_qvel[3:]] = [0.2, -0.1, 0.3]
+        p._truth_now = None
+    ref, mis = (p.observe() for p in plants)
+    Rm = np.stack([hwm.draw_mount_misalignment(hwm.mount_rng(s), HW.mount_std_rad) for s in (4, 5)])
+    np.testing.assert_allclose(mis.R_WB, ref.R_WB @ Rm, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", mis.R_WB, mis.w_WB_B_rad_s),
+                               np.einsum("nij,nj->ni", ref.R_WB, ref.w_WB_B_rad_s), atol=1e-12)
+    np.testing.assert_array_equal(mis.p_WB_m, ref.p_WB_m)
+    # a level body: the sensors read the drawn tilt, of the file's size (σ 0.5°: |angle| < 4σ for these seeds)
+    angles = mat2euler_zyx(mis.R_WB)
+    assert np.all(np.abs(angles) < 4 * np.array(HW.mount_std_rad)) and np.abs(angles).max() > 0
+    assert not np.allclose(Rm[0], Rm[1])  # a draw per vehicle
+    # its own stream: the other hardware draws of the seed are those of a plant without the effect
+    full = Effects.for_hardware("dissertation-2022")
+    a, b = (_plant(vehicle, e, pose=(0.0, 0.0, 1.0), seed=4) for e in (full, replace(full, sensor_mount=False)))
+    np.testing.assert_array_equal(a.zero_offset_rad, b.zero_offset_rad)
+    np.testing.assert_array_equal(a.thrust_spread, b.thrust_spread)

@@ -35,6 +35,7 @@ class Effects:
     rotor_spread: bool = False  # per-arm thrust-coefficient and ESC-gain spread, seeded
     ground_effect: bool = False  # thrust gain near the floor, 1/(1 - (R/4z)^2)
     rotor_drag: bool = False  # each rotor's in-plane drag (H-force) against its hub's edgewise velocity
+    sensor_mount: bool = False  # the pose sensors sit tilted on the frame: a fixed attitude error per run, seeded
     ideal_actuators: bool = False  # joints track commands through stiff servos and ω = command (no gyroscopics)
     # Ideal actuators only: the servos are critically damped at this bandwidth (an explicit servo of bandwidth ω_s
     # needs physics steps well under 2/ω_s: 1 kHz serves the default, faster servos need faster physics).
@@ -75,5 +76,5 @@ class Effects:
 
 
 HARDWARE_EFFECTS = ("frame_flex", "tether", "zero_offsets", "backlash", "joint_wires", "pose_transport",
-                    "rotor_spread", "ground_effect", "rotor_drag")
+                    "rotor_spread", "ground_effect", "rotor_drag", "sensor_mount")
 """The switches of the hardware's flaws (:mod:`twisttilt.models.hardware`), which a vehicle's ``hardware`` sets."""

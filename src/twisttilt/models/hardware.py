@@ -25,6 +25,11 @@ name) turns them all on or off. The effects:
   drag (the H-force and induced drag) ``F = −κ (T / (ω R)) v⊥ = −κ (C_p ω / R) v⊥`` against the hub's velocity
   component ``v⊥`` perpendicular to the rotor axis (:func:`rotor_drag_W`); κ is dimensionless (momentum theory:
   order 1). On a vehicle whose rotors sit r from the centre it damps yaw with ``Σ κ C_p ω r² / R`` N·m·s/rad.
+* ``sensor_mount``: the pose sensors are not mounted flush on the frame (section 6.7), so the attitude they report
+  is the body's turned by a fixed misalignment ``R_m`` per run: ``R_meas = R_WB R_m``, ``w_meas = R_mᵀ w_B``, with
+  ``R_m`` the ZYX rotation of angles drawn ``N(0, σ²)`` (roll, pitch, yaw) from a stream of its own
+  (:func:`draw_mount_misalignment`). The controller levels the sensors, so the body hangs tilted by ``−R_m``: a
+  level-hover thrust tilt that pushes the vehicle sideways, turning with its yaw.
 * ``ground_effect``: the thrust gain ``T/T∞ = 1 / (1 − (R / 4z)²)`` of a rotor of radius R at height z above the
   floor (Cheeseman and Bennett's image-vortex result), with z held ≥ ``min_height_rotor_radii`` R
   (:func:`ground_effect_gain`).
@@ -90,6 +95,7 @@ class HardwareParams:
     esc_gain_std: float
     ground_min_height_rotor_radii: float
     rotor_drag_ratio: float = 0.0  # κ of rotor_drag_W (dimensionless); 0: a file without [rotor_drag]
+    mount_std_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw; 0: a file without [sensor_mount]
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -104,6 +110,8 @@ class HardwareParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {v!r}")
+        if len(self.mount_std_rad) != 3 or not all(math.isfinite(v) and v >= 0 for v in self.mount_std_rad):
+            raise ValueError(f"mount_std_rad must be 3 finite numbers ≥ 0, got {self.mount_std_rad!r}")
         for name in ("loss_enter_probability", "loss_leave_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be a probability, got {getattr(self, name)!r}")
@@ -130,7 +138,7 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
                 "ground_effect": {"min_height_rotor_radii"}}
     # Sections added after the first files were written: optional, absent meaning the effect's no-op value, so a
     # hardware file written before them (a calibration's output) still reads.
-    optional = {"rotor_drag": {"drag_ratio"}}
+    optional = {"rotor_drag": {"drag_ratio"}, "sensor_mount": {"roll_std_deg", "pitch_std_deg", "yaw_std_deg"}}
     r.only(doc, {"schema", "name", "description", *sections, *optional}, "")
     t = {s: r.table(doc, s, "") for s in sections}
     for s, keys in optional.items():
@@ -179,6 +187,8 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
                                               unit="rotor radii"),
             rotor_drag_ratio=(num("rotor_drag", "drag_ratio", lo=0, hi=100, unit="dimensionless")
                               if "rotor_drag" in t else 0.0),
+            mount_std_rad=(tuple(d(num("sensor_mount", f"{a}_std_deg", lo=0, hi=45, unit="deg"))
+                                 for a in ("roll", "pitch", "yaw")) if "sensor_mount" in t else (0.0, 0.0, 0.0)),
             provenance=dict(r.provenance),
         )
     except ValueError as e:
@@ -195,6 +205,20 @@ def draw_zero_offsets(rng: np.random.Generator, std_rad: Sequence[float], n_arms
     """Return one run's hand-set joint zero offsets ``(n_arms, n_joints)`` rad, ``N(0, std_rad[j]²)``."""
     std = np.asarray(std_rad, dtype=float)
     return rng.standard_normal((n_arms, std.size)) * std
+
+
+def mount_rng(seed: int) -> np.random.Generator:
+    """Return the generator of one vehicle's sensor-mount misalignment for ``seed``: a stream of its own, so the
+    effect leaves every other hardware draw of the seed as it was before the effect existed."""
+    return np.random.default_rng([int(seed), _STREAM, 1])
+
+
+def draw_mount_misalignment(rng: np.random.Generator, std_rad: Sequence[float]) -> np.ndarray:
+    """Return one run's sensor-mount misalignment ``R_m`` ``(3, 3)``: the ZYX rotation of (roll, pitch, yaw)
+    angles ``N(0, std_rad²)`` rad."""
+    from twisttilt.rotations import euler_zyx2mat
+
+    return euler_zyx2mat(rng.standard_normal(3) * np.asarray(std_rad, dtype=float))
 
 
 def draw_spread(rng: np.random.Generator, std: float, n_arms: int) -> np.ndarray:

@@ -13,6 +13,7 @@ best parameters are written as a hardware file whose fitted values say so in the
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import dataclass, replace
@@ -61,11 +62,12 @@ class Parameter:
     log: bool
     section: str
     key: str
+    also: tuple[str, ...] = ()  # more keys of the section that take the same value (backlash: β as α)
 
 
 SPACE = (
     Parameter("stiffness_N_m_rad", 20.0, 400.0, True, "frame_flex", "stiffness_N_m_rad"),
-    Parameter("backlash_deg", 0.2, 4.0, True, "backlash", "alpha_deg"),
+    Parameter("backlash_deg", 0.2, 4.0, True, "backlash", "alpha_deg", ("beta_deg",)),
     Parameter("alpha_offset_std_deg", 0.1, 2.0, True, "zero_offsets", "alpha_std_deg"),
     Parameter("beta_offset_std_deg", 0.5, 6.0, True, "zero_offsets", "beta_std_deg"),
     Parameter("wifi_latency_ms", 2.0, 40.0, True, "pose_transport", "wifi_latency_ms"),
@@ -74,6 +76,7 @@ SPACE = (
     Parameter("thrust_coefficient_std", 0.005, 0.1, True, "rotor_spread", "thrust_coefficient_std"),
     Parameter("esc_gain_std", 0.005, 0.1, True, "rotor_spread", "esc_gain_std"),
     Parameter("rotor_drag_ratio", 0.2, 5.0, True, "rotor_drag", "drag_ratio"),
+    Parameter("mount_tilt_std_deg", 0.05, 2.0, True, "sensor_mount", "roll_std_deg", ("pitch_std_deg",)),
 )
 """The fitted parameters and their ranges: the few the dissertation does not measure and the flights depend on."""
 
@@ -95,6 +98,7 @@ def apply_params(base: hwm.HardwareParams, params: dict[str, float]) -> hwm.Hard
         "thrust_coefficient_std": lambda v: {"thrust_coefficient_std": v},
         "esc_gain_std": lambda v: {"esc_gain_std": v},
         "rotor_drag_ratio": lambda v: {"rotor_drag_ratio": v},
+        "mount_tilt_std_deg": lambda v: {"mount_std_rad": (d(v), d(v), out.mount_std_rad[2])},
     }
     for par in SPACE:
         if par.name in p:
@@ -110,7 +114,8 @@ def shipped_params() -> dict[str, float]:
            "alpha_offset_std_deg": d(hw.zero_offset_std_rad[0]), "beta_offset_std_deg": d(hw.zero_offset_std_rad[1]),
            "wifi_latency_ms": 1e3 * hw.wifi_latency_s, "wifi_jitter_ms": 1e3 * hw.wifi_jitter_s,
            "tether_pull_N": hw.tether_pull_N, "thrust_coefficient_std": hw.thrust_coefficient_std,
-           "esc_gain_std": hw.esc_gain_std, "rotor_drag_ratio": hw.rotor_drag_ratio}
+           "esc_gain_std": hw.esc_gain_std, "rotor_drag_ratio": hw.rotor_drag_ratio,
+           "mount_tilt_std_deg": d(hw.mount_std_rad[0])}
     return {p.name: min(max(now[p.name], p.low), p.high) for p in SPACE}
 
 
@@ -182,6 +187,10 @@ def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, schemes: tuple
     def lost(args: tuple, exc: BaseException) -> dict:
         return {"completed": False, "cost": 1000.0, "failure": f"{type(exc).__name__}: {exc}"}
 
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "trials.jsonl"  # each trial as it is told: a study cut short still leaves what it flew
+    log.write_text("")
     ctx = dask_client(scheduler, workers=workers) if (scheduler or workers > 0) else contextlib.nullcontext(None)
     with ctx as client:
         while len(rows) < trials:
@@ -195,6 +204,8 @@ def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, schemes: tuple
                 rows.append({"number": t.number, **t.params, "cost": c,
                              "completed": all(r["completed"] for r in per.values()),
                              **{f"{key} {sc}": r.get(key, math.nan) for sc, r in per.items() for key in targets}})
+                with log.open("a") as f:
+                    f.write(json.dumps(rows[-1], default=float) + "\n")
                 say(f"trial {t.number}: cost {c:.3g}")
         best = min(rows, key=lambda r: r["cost"])
         params = {p.name: best[p.name] for p in SPACE}
@@ -206,8 +217,6 @@ def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, schemes: tuple
                                client=client, on_error=lost)
             best["held_out"] = {sc: {k: r.get(k, math.nan) for k in held_out} for sc, r in zip(schemes, checks,
                                                                                              strict=True)}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     path = out / "hardware-fitted.toml"
     fitted = ", ".join(f"{k} {TARGETS[k]:g}" for k in targets)
     write_hardware(path, params, note=(
@@ -238,12 +247,13 @@ def check_table(best: dict[str, Any]) -> str:
 
 def write_hardware(path: Path, params: dict[str, float], *, note: str) -> None:
     """Write the shipped hardware file with the :data:`SPACE` values ``params`` and source ``note`` in their keys
-    (backlash on α and β); every other value keeps its own source."""
+    (and their ``also`` keys: backlash on α and β, the mount tilt on roll and pitch); every other value keeps its
+    own source."""
     text = hwm.hardware_path("dissertation-2022").read_text()
     for p in SPACE:
         if p.name not in params:
             continue
-        keys = [p.key] + (["beta_deg"] if p.section == "backlash" else [])
+        keys = [p.key, *p.also]
         for key in keys:
             pattern = re.compile(rf'^({re.escape(key)} = \{{ value = )[^,]+(, source = )"[^"]*"( }})', re.M)
             section = re.search(rf"^\[{p.section}\].*?(?=^\[|\Z)", text, re.M | re.S)

@@ -214,7 +214,7 @@ class MultibodyPlant:
         self.zero_offset_rad = np.zeros((n, na, nj))
         self.thrust_spread = np.ones((n, na))
         self.esc_gain = np.ones((n, na))
-        self._snags = self._transport = self._tether = None
+        self._snags = self._transport = self._tether = self._rotor_drag = self._mount = None
         self._ground = self._hardware_forces = False
         self._frame_com_m = np.array([v.body.com_m for v in self.vehicles], dtype=float)
         if hw is None:
@@ -254,7 +254,8 @@ class MultibodyPlant:
             self._rotor_B_m = np.array([a.p_BA_m for a in self.arms])  # (n_arms, 3) rotor centres in B
             self._rotor_radius_m = np.array([0.5 * a.rotor.diameter_m for a in self.arms])
         self._hardware_forces = self._tether is not None
-        self._rotor_drag = None
+        if e.sensor_mount and free and any(hw.mount_std_rad):
+            self._mount = np.stack([hwm.draw_mount_misalignment(hwm.mount_rng(s), hw.mount_std_rad) for s in seeds])
         if e.rotor_drag and free and hw.rotor_drag_ratio > 0:
             # the thrust sites' positions and axes (MuJoCo outputs, fresh after every step), bound only here: a
             # plant without the effect registers no extra output
@@ -658,6 +659,11 @@ class MultibodyPlant:
                     self.failures[i] = Failure(self.time_s, FailureKind.SENSORS_SILENT,
                                                value=int(info.stale_ticks[i]), limit=MAX_STALE_TICKS)
         self.last_measurement = meas
+        if self._mount is not None:
+            # the sensors' frame is the body's turned by R_m: they report R_WB R_m and rates in their own axes
+            Rm = self._mount
+            meas = Measurement(meas.p_WB_m, meas.v_WB_m_s, meas.R_WB @ Rm,
+                               np.einsum("nji,nj->ni", Rm, meas.w_WB_B_rad_s))
         if self._transport is not None:
             # LabVIEW + Wi-Fi to the MyRIO: the fused pose as a packed sample, delayed, perhaps lost, held
             packed = np.concatenate([meas.p_WB_m, meas.v_WB_m_s, meas.R_WB.reshape(self.n, 9), meas.w_WB_B_rad_s], -1)
