@@ -1,6 +1,7 @@
 """The hardware effects of section 6.7 (twisttilt.models.hardware, issue 17), each against the physics it must obey.
 
-* tether: the cables' static tension is the weight of their hanging length, λ g h each, plus the pull;
+* tether: the cables' static tension is the weight of their hanging length, λ g h each, plus the pull; their
+  winding is a yaw couple of the twist stiffness times the yaw from the start;
 * backlash: a slow bench sweep of β shows a dead band of the set width between the motor side and the output;
 * frame flexibility: a known load at the rotor bends the arm root by torque / stiffness;
 * pose transport: the delivered samples' latency, jitter, loss rate and burst length match the parameters, and the
@@ -8,7 +9,10 @@
 * ground effect: the thrust gain at known heights is Cheeseman–Bennett's 1 / (1 − (R/4z)²);
 * zero offsets: each joint settles at its drawn offset from the commanded angle;
 * joint wires: the wire range limits the compiled joints (not with slip rings); snags start at their rate;
-* rotor spread: the thrust coefficients and ESC duties carry the drawn factors.
+* rotor spread: the thrust coefficients and ESC duties carry the drawn factors;
+* rotor drag: in the rotor plane, dissipative, of size κ T/(ω R) per m/s, and on the vehicle a yaw damping of
+  Σ κ (C_p ω / R) r² and a translational one of Σ κ C_p ω / R;
+* sensor mount: the sensors report the body turned by the drawn misalignment and the same world angular velocity.
 """
 
 from dataclasses import replace
@@ -408,3 +412,26 @@ def test_sensor_mount_reports_the_body_turned_by_the_drawn_misalignment(vehicle)
     a, b = (_plant(vehicle, e, pose=(0.0, 0.0, 1.0), seed=4) for e in (full, replace(full, sensor_mount=False)))
     np.testing.assert_array_equal(a.zero_offset_rad, b.zero_offset_rad)
     np.testing.assert_array_equal(a.thrust_spread, b.thrust_spread)
+
+
+def test_tether_twist_is_a_yaw_couple_of_its_stiffness_times_the_winding(vehicle):
+    """Yawing the vehicle winds the cables: the couple is −k_ψ (ψ − ψ_start) about the vertical, on top of the
+    hanging cables' own forces, and no force."""
+    from twisttilt.rotations import euler_zyx2mat, mat2quat_wxyz
+
+    k = HW.tether_twist_N_m_rad
+    assert k > 0
+    yaw = np.radians([30.0, -170.0])
+    out = []
+    for hw in (HW, replace(HW, tether_twist_N_m_rad=0.0)):
+        plant = _plant(vehicle, Effects(tether=True), pose=(0.0, 0.0, 1.0), n=2, hardware=hw)
+        ix = plant.index
+        plant.qpos[:, ix.free_qpos[3:]] = mat2quat_wxyz(euler_zyx2mat(np.stack([0 * yaw, 0 * yaw, yaw], -1)))
+        plant._truth_now = None
+        out.append(plant.hardware_forces_W())
+    (F, M), (F0, M0) = out
+    np.testing.assert_allclose(F, F0, atol=1e-12)
+    np.testing.assert_allclose(M - M0, np.stack([0 * yaw, 0 * yaw, -k * yaw], -1), atol=1e-12)
+    # the winding angle wraps: a turn and a bit is the bit
+    R = euler_zyx2mat(np.array([0.0, 0.0, np.radians(200.0)]))
+    assert hwm.tether_twist_moment_W(R, 0.0, hw=HW)[2] == pytest.approx(-k * np.radians(-160.0))

@@ -55,3 +55,30 @@ def test_fitted_hardware_file_reads_back_with_fitted_sources(tmp_path):
     assert hw.provenance["backlash.beta_deg"].startswith("fitted")
     assert hw.provenance["tether.cables"].startswith("dissertation")  # not fitted: its own source
     assert calibrate.apply_params(hwm.load_hardware(), params) == hw
+
+
+def test_single_axis_fit_flies_hover_roll_pitch_yaw_and_holds_rpy_out():
+    assert calibrate.scenarios_for(calibrate.SINGLE_AXIS) == ("hover", "roll", "pitch", "yaw")
+    assert calibrate.scenarios_for(calibrate.HELD_OUT) == ("rpy",)
+    assert set(calibrate.SINGLE_AXIS) | set(calibrate.HELD_OUT) == set(calibrate.TARGETS)
+    assert not set(calibrate.SINGLE_AXIS) & set(calibrate.HELD_OUT)
+    # the single-axis cost does not see the superimposed rows, however far off they are
+    values = {k: 2 * v for k, v in calibrate.TARGETS.items()}
+    values |= {k: 100 * calibrate.TARGETS[k] for k in calibrate.HELD_OUT}
+    assert calibrate.cost(values, calibrate.SINGLE_AXIS) == pytest.approx(3 * math.log(2) ** 2)
+
+
+def test_check_table_puts_fit_and_prediction_next_to_the_hardware():
+    best = {"fitted": {"6-input": {"yaw_alone_deg": 4.0}, "12-input": {"yaw_alone_deg": 5.0}},
+            "held_out": {"6-input": {"yaw_rpy_deg": 12.0}, "12-input": {"yaw_rpy_deg": 8.0}}}
+    text = calibrate.check_table(best)
+    assert "| yaw oscillation alone (yaw), ± deg | fitted | ±5 | 4.00 (0.80) | 5.00 (1.00) |" in text
+    assert "| yaw oscillation superimposed (rpy), ± deg | held out | ±10 | 12.00 (1.20) | 8.00 (0.80) |" in text
+
+
+def test_warm_start_values_of_a_hardware_file_are_held_in_the_space():
+    hw = hwm.load_hardware()
+    params = calibrate.shipped_params(hw)
+    assert set(params) == {p.name for p in calibrate.SPACE}
+    assert all(p.low <= params[p.name] <= p.high for p in calibrate.SPACE)
+    assert calibrate.apply_params(hw, params) == hw  # the shipped values are inside every range

@@ -313,6 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
     cal.add_argument("--integrator", default="implicitfast", choices=INTEGRATORS)
     cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
+    cal.add_argument("--start", type=Path, action="append", default=[], metavar="HARDWARE_FILE",
+                     help="also fly this hardware file's values as an early trial (a warm start; repeatable)")
 
     run = sub.add_parser("run", help="fly a scenario in real time (simulator paced to wall time, or a vehicle link)")
     run.add_argument("--scenario", default="hover", help="built-in name or a .toml file")
@@ -493,13 +495,15 @@ def _run(args: argparse.Namespace, command: str) -> int:
         print(format_table(cols))
         return EXIT_OK
     if args.command == "calibrate":
-        from twisttilt.studies.calibrate import check_table, run_calibration, values_table
+        from twisttilt.models.hardware import load_hardware
+        from twisttilt.studies.calibrate import check_table, run_calibration, shipped_params, values_table
         from twisttilt.studies.realism import SCHEMES as REALISM_SCHEMES
 
         c = run_calibration(args.out, trials=max(args.trials, 1), seed=args.seed,
                             schemes=(args.controller,) if args.controller else REALISM_SCHEMES,
                             workers=args.workers, scheduler=args.scheduler, integrator=args.integrator, fit=args.fit,
-                            gains=args.gains, progress=lambda line: print(line, file=sys.stderr, flush=True))
+                            gains=args.gains, progress=lambda line: print(line, file=sys.stderr, flush=True),
+                            start=tuple(shipped_params(load_hardware(f)) for f in args.start))
         print(values_table(c.trials))
         print()
         print(check_table(c.best))

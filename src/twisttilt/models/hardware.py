@@ -10,7 +10,8 @@ name) turns them all on or off. The effects:
   against the arms by torque / stiffness.
 * ``tether``: the power cables hang from the frame to the floor: each adds the weight of its hanging length
   ``λ g h`` and a horizontal restoring force ``λ g`` per metre of travel (a slack hanging chain), plus a constant
-  pull towards the batteries (:func:`tether_force_W`).
+  pull towards the batteries (:func:`tether_force_W`); yawing the vehicle winds the cables, which run together
+  to the batteries, about one another: a restoring yaw couple ``−k_ψ (ψ − ψ_start)`` (:func:`tether_twist_moment_W`).
 * ``zero_offsets``: each joint's encoder zero is set by hand each run: joint j of arm a flies at ``ref + δ_aj``,
   ``δ ~ N(0, σ_j²)``, drawn per vehicle from its seed (:func:`draw_zero_offsets`).
 * ``backlash``: a dead band between the gearhead's motor side (the encoder and the motor) and the output, a
@@ -95,6 +96,7 @@ class HardwareParams:
     esc_gain_std: float
     ground_min_height_rotor_radii: float
     rotor_drag_ratio: float = 0.0  # κ of rotor_drag_W (dimensionless); 0: a file without [rotor_drag]
+    tether_twist_N_m_rad: float = 0.0  # the cables' yaw winding stiffness; 0: a file without tether.twist_...
     mount_std_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw; 0: a file without [sensor_mount]
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
 
@@ -106,7 +108,7 @@ class HardwareParams:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("flex_damping_N_m_s_rad", "tether_attach_radius_m", "tether_linear_density_kg_m", "tether_pull_N",
                      "snag_rate_per_s", "snag_torque_N_m", "wifi_latency_s", "wifi_jitter_s",
-                     "thrust_coefficient_std", "esc_gain_std", "rotor_drag_ratio"):
+                     "thrust_coefficient_std", "esc_gain_std", "rotor_drag_ratio", "tether_twist_N_m_rad"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {v!r}")
@@ -145,8 +147,9 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
         if s in doc:
             t[s] = r.table(doc, s, "")
             r.only(t[s], keys, f"{s}.")
+    optional_keys = {"tether": {"twist_stiffness_N_m_rad"}}  # keys added later: absent, the effect's no-op value
     for s, keys in sections.items():
-        r.only(t[s], keys, f"{s}.")
+        r.only(t[s], keys | optional_keys.get(s, set()), f"{s}.")
     d = math.radians
 
     def num(s: str, k: str, **kw) -> float:
@@ -166,6 +169,8 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
             tether_linear_density_kg_m=num("tether", "linear_density_kg_m", lo=0, hi=10, unit="kg/m"),
             tether_pull_N=num("tether", "pull_N", lo=0, hi=1000, unit="N"),
             tether_pull_azimuth_rad=d(num("tether", "pull_azimuth_deg", lo=-360, hi=360, unit="deg")),
+            tether_twist_N_m_rad=(num("tether", "twist_stiffness_N_m_rad", lo=0, hi=1000, unit="N·m/rad")
+                                  if "twist_stiffness_N_m_rad" in t["tether"] else 0.0),
             zero_offset_std_rad=(d(num("zero_offsets", "alpha_std_deg", lo=0, hi=90, unit="deg")),
                                  d(num("zero_offsets", "beta_std_deg", lo=0, hi=90, unit="deg"))),
             backlash_rad=(d(num("backlash", "alpha_deg", lo=0, hi=90, unit="deg")),
@@ -279,6 +284,17 @@ def tether_force_W(attach_W_m: np.ndarray, rest_W_m: np.ndarray, floor_z_m: np.n
     F[..., 1] += hw.tether_pull_N * math.sin(hw.tether_pull_azimuth_rad)
     F[..., 2] = -lam_g * h
     return F
+
+
+def tether_twist_moment_W(R_WB: np.ndarray, start_yaw_rad: np.ndarray, *, hw: HardwareParams) -> np.ndarray:
+    """Return the cables' winding couple ``(..., 3)`` N·m in W: ``(0, 0, −k_ψ wrap(ψ − ψ_start))``, ψ the heading of
+    the body's x axis in W (``atan2(R[1, 0], R[0, 0])``) and ψ_start its heading at the start, ``R_WB``
+    ``(..., 3, 3)``, ``start_yaw_rad`` ``(...)``. Linear in the winding angle (the cables' twist stiffness)."""
+    psi = np.arctan2(R_WB[..., 1, 0], R_WB[..., 0, 0])
+    d = (psi - start_yaw_rad + np.pi) % (2 * np.pi) - np.pi
+    M = np.zeros((*d.shape, 3))
+    M[..., 2] = -hw.tether_twist_N_m_rad * d
+    return M
 
 
 class SnagProcess:

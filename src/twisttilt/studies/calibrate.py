@@ -1,14 +1,15 @@
 """Calibrate the uncertain hardware-effect parameters to chapter 6's flights (issue 17, part 2).
 
 A seeded Optuna study (TPE) over the parameters the dissertation does not measure (:data:`SPACE`: arm-root
-stiffness, gearhead backlash, the joint-zero spreads, the Wi-Fi latency and jitter, the tether's pull, the rotor and
-ESC spreads, the rotors' in-plane drag), each trial flown on the multibody model with every hardware effect on and
-the controller the hardware flew (Table 5.1; :func:`calibration_run`, one task per scheme), its cost the squared
-log-ratios of the model's oscillations to the hardware's (:data:`TARGETS`, section 6.4). By default it fits the
-single-axis flights only (hover, roll, pitch, yaw) and then predicts the superimposed rpy flight's oscillations
-with the best parameters, without refitting: the held-out check (:func:`check_table`). Trials run on Dask like
-the tuner's (:func:`~twisttilt.studies.engine.run_tasks`); the
-best parameters are written as a hardware file whose fitted values say so in their source.
+stiffness, gearhead backlash, the joint-zero spreads, the Wi-Fi latency and jitter, the tether's pull and twist
+stiffness, the rotor and ESC spreads, the rotors' in-plane drag, the sensors' mount tilt), each trial flown on the
+multibody model with every hardware effect on and the controller the hardware flew (Table 5.1;
+:func:`calibration_run`, one task per scheme), its cost the squared log-ratios of the model's oscillations to the
+hardware's (:data:`TARGETS`, section 6.4). By default it fits the single-axis flights only (hover, roll, pitch,
+yaw) and then predicts the superimposed rpy flight's oscillations with the best parameters, without refitting: the
+held-out check (:func:`check_table`). Trials run on Dask like the tuner's
+(:func:`~twisttilt.studies.engine.run_tasks`); the best parameters are written as a hardware file whose fitted
+values say so in their source.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ SPACE = (
     Parameter("wifi_latency_ms", 2.0, 40.0, True, "pose_transport", "wifi_latency_ms"),
     Parameter("wifi_jitter_ms", 1.0, 40.0, True, "pose_transport", "wifi_jitter_ms"),
     Parameter("tether_pull_N", 0.05, 2.0, True, "tether", "pull_N"),
+    Parameter("tether_twist_N_m_rad", 0.02, 3.0, True, "tether", "twist_stiffness_N_m_rad"),
     Parameter("thrust_coefficient_std", 0.005, 0.1, True, "rotor_spread", "thrust_coefficient_std"),
     Parameter("esc_gain_std", 0.005, 0.1, True, "rotor_spread", "esc_gain_std"),
     Parameter("rotor_drag_ratio", 0.2, 5.0, True, "rotor_drag", "drag_ratio"),
@@ -95,6 +97,7 @@ def apply_params(base: hwm.HardwareParams, params: dict[str, float]) -> hwm.Hard
         "wifi_latency_ms": lambda v: {"wifi_latency_s": 1e-3 * v},
         "wifi_jitter_ms": lambda v: {"wifi_jitter_s": 1e-3 * v},
         "tether_pull_N": lambda v: {"tether_pull_N": v},
+        "tether_twist_N_m_rad": lambda v: {"tether_twist_N_m_rad": v},
         "thrust_coefficient_std": lambda v: {"thrust_coefficient_std": v},
         "esc_gain_std": lambda v: {"esc_gain_std": v},
         "rotor_drag_ratio": lambda v: {"rotor_drag_ratio": v},
@@ -106,14 +109,16 @@ def apply_params(base: hwm.HardwareParams, params: dict[str, float]) -> hwm.Hard
     return out
 
 
-def shipped_params() -> dict[str, float]:
-    """Return the :data:`SPACE` values of the shipped dissertation-2022 set, held within each range."""
-    hw = hwm.load_hardware()
+def shipped_params(hw: hwm.HardwareParams | None = None) -> dict[str, float]:
+    """Return the :data:`SPACE` values of ``hw`` (default: the shipped dissertation-2022 set), held within each
+    range."""
+    hw = hw if hw is not None else hwm.load_hardware()
     d = math.degrees
     now = {"stiffness_N_m_rad": hw.flex_stiffness_N_m_rad, "backlash_deg": d(hw.backlash_rad[0]),
            "alpha_offset_std_deg": d(hw.zero_offset_std_rad[0]), "beta_offset_std_deg": d(hw.zero_offset_std_rad[1]),
            "wifi_latency_ms": 1e3 * hw.wifi_latency_s, "wifi_jitter_ms": 1e3 * hw.wifi_jitter_s,
-           "tether_pull_N": hw.tether_pull_N, "thrust_coefficient_std": hw.thrust_coefficient_std,
+           "tether_pull_N": hw.tether_pull_N, "tether_twist_N_m_rad": hw.tether_twist_N_m_rad,
+           "thrust_coefficient_std": hw.thrust_coefficient_std,
            "esc_gain_std": hw.esc_gain_std, "rotor_drag_ratio": hw.rotor_drag_ratio,
            "mount_tilt_std_deg": d(hw.mount_std_rad[0])}
     return {p.name: min(max(now[p.name], p.low), p.high) for p in SPACE}
@@ -154,14 +159,17 @@ class CalibrationOutcome:
 
 def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, schemes: tuple[str, ...] = ("6-input", "12-input"),
                     workers: int = 2, scheduler: str | None = None, integrator: str = "implicitfast",
-                    fit: str = "single-axis", gains: str = "dissertation", progress=None) -> CalibrationOutcome:
+                    fit: str = "single-axis", gains: str = "dissertation", progress=None,
+                    start: tuple[dict[str, float], ...] = ()) -> CalibrationOutcome:
     """Run the study and write the best parameters as ``out/hardware-fitted.toml``; return the outcome.
 
     Each trial flies the targets of ``fit`` (:data:`FIT_MODES`) for every scheme of ``schemes`` (one Dask task per
     scheme; ``trials`` trials asked in batches of ``max(workers, 1)``, the TPE sampler seeded with ``seed``) and
     costs the mean over the schemes of :func:`cost`. Then the best parameters fly the held-out rows (those of
     :data:`TARGETS` not fitted: the rpy flight in the ``single-axis`` mode) once per scheme, without refitting:
-    ``best["held_out"][scheme]`` holds those predictions and ``best["fitted"][scheme]`` the fitted rows.
+    ``best["held_out"][scheme]`` holds those predictions and ``best["fitted"][scheme]`` the fitted rows. The first
+    trials fly the shipped values and then each of ``start`` (a warm start: :data:`SPACE` values, e.g. an earlier
+    study's best, :func:`shipped_params` of its file).
     """
     import contextlib
 
@@ -180,6 +188,8 @@ def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, schemes: tuple
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
     # the first trial flies the shipped (assumed) values, so the best is never worse than what the file held
     study.enqueue_trial(shipped_params())
+    for params in start:
+        study.enqueue_trial({p.name: min(max(params[p.name], p.low), p.high) for p in SPACE if p.name in params})
     rows: list[dict[str, Any]] = []
     batch = max(workers, 1)
     say = progress or (lambda line: None)

@@ -248,7 +248,7 @@ class MultibodyPlant:
             attach = hwm.tether_attach_points_B(hw, [a.azimuth_rad for a in self.arms])
             p, _, R, _ = self._truth()
             self._truth_now = None
-            self._tether = (attach, p[:, None, :] + attach @ R.swapaxes(-1, -2))
+            self._tether = (attach, p[:, None, :] + attach @ R.swapaxes(-1, -2), np.arctan2(R[:, 1, 0], R[:, 0, 0]))
         if e.ground_effect and free:
             self._ground = True
             self._rotor_B_m = np.array([a.p_BA_m for a in self.arms])  # (n_arms, 3) rotor centres in B
@@ -269,13 +269,16 @@ class MultibodyPlant:
         out_F, out_M = np.zeros((self.n, 3)), np.zeros((self.n, 3))
         if self._tether is None:
             return out_F, out_M
-        attach_B, rest_W = self._tether
+        attach_B, rest_W, start_yaw = self._tether
         g = self.batch.state[:, self._free]
         R = quat_wxyz2mat(g[:, None, 3:7] / np.linalg.norm(g[:, 3:7], axis=-1)[:, None, None])[:, 0]
         arm_W = attach_B @ R.swapaxes(-1, -2)  # (n, k, 3)
         F = hwm.tether_force_W(g[:, None, :3] + arm_W, rest_W, self.floor_z_m, hw=self.hw,
                                gravity_m_s2=self.vehicle.gravity_m_s2)
-        return F.sum(1), np.cross(arm_W, F).sum(1)
+        M = np.cross(arm_W, F).sum(1)
+        if self.hw.tether_twist_N_m_rad > 0:  # the cables wound about one another: a couple
+            M = M + hwm.tether_twist_moment_W(R, start_yaw, hw=self.hw)
+        return F.sum(1), M
 
     def rotor_drag_forces_W(self) -> np.ndarray:
         """Return each rotor's in-plane drag ``(n, n_arms, 3)`` N in W at the present state
