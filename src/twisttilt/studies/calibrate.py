@@ -148,6 +148,24 @@ def calibration_run(params: dict[str, float], scheme: str, seed: int, integrator
     return {**values, "completed": done, "cost": cost(values, targets) if done else 1000.0}
 
 
+def warm_up(schemes: tuple[str, ...], integrator: str, gains: str = "dissertation") -> None:
+    """Fly 0.1 s of hover per scheme with every hardware effect on, in this process: it compiles the numba kernels
+    the trials use into their on-disk cache (``cache=True``), so the Dask workers load them instead of each
+    compiling them at once (minutes on a busy two-core machine, which looked like a hung study)."""
+    from dataclasses import replace as _replace
+
+    from twisttilt.scenarios import load_scenario
+    from twisttilt.sim.multibody_batch import fly_multibody_batch
+    from twisttilt.studies.realism import run_config
+    from twisttilt.vehicle import load_vehicle
+
+    scenario = _replace(load_scenario("hover"), duration_s=0.1)
+    for scheme in schemes:
+        cfg = run_config(scheme, Effects.for_hardware("dissertation-2022"), integrator=integrator,
+                         hardware=hwm.load_hardware(), gains=gains)
+        fly_multibody_batch(load_vehicle(), scenario, cfg, n=1)
+
+
 @dataclass(frozen=True, slots=True)
 class CalibrationOutcome:
     """The study's trials (one dict each: params, values, cost), the best trial and the hardware file written."""
@@ -201,6 +219,9 @@ def run_calibration(out: Path, *, trials: int = 8, seed: int = 0, schemes: tuple
     out.mkdir(parents=True, exist_ok=True)
     log = out / "trials.jsonl"  # each trial as it is told: a study cut short still leaves what it flew
     log.write_text("")
+    if scheduler or workers > 0:
+        say("compiling the kernels once, before the workers start")
+        warm_up(schemes, integrator, gains)
     ctx = dask_client(scheduler, workers=workers) if (scheduler or workers > 0) else contextlib.nullcontext(None)
     with ctx as client:
         while len(rows) < trials:
