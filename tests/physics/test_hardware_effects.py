@@ -310,10 +310,16 @@ def test_the_shipped_calibration_reads_with_fitted_sources():
 
     path = resources.files("twisttilt.models") / "data" / "hardware-dissertation-2022-fitted.toml"
     fitted = hwm.load_hardware(str(path))
-    for key in ("frame_flex.stiffness_N_m_rad", "backlash.alpha_deg", "backlash.beta_deg",
-                "zero_offsets.beta_std_deg", "pose_transport.wifi_jitter_ms", "tether.pull_N"):
+    from twisttilt.studies.calibrate import SPACE
+
+    keys = [f"{p.section}.{k}" for p in SPACE for k in (p.key, *p.also)]
+    assert "rotor_drag.drag_ratio" in keys and "tether.twist_stiffness_N_m_rad" in keys
+    for key in keys:
         assert fitted.provenance[key].startswith("fitted to section 6.4"), key
     assert fitted.provenance["tether.cables"].startswith("dissertation")
+    # every value not in the search space is the assumed set's, with its source
+    shipped = hwm.load_hardware()
+    assert all(fitted.provenance[k] == shipped.provenance[k] for k in shipped.provenance if k not in keys)
 
 
 # ------------------------------------------------------------------------------------------------ rotor drag
