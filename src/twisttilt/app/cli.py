@@ -298,7 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     rea.add_argument("--hardware-file", type=Path, default=None,
                      help="a hardware .toml (e.g. twisttilt calibrate's hardware-fitted.toml) for the hardware columns")
     rea.add_argument("--gains", default="dissertation", choices=("dissertation", "default"),
-                     help="controller flown: dissertation (Table 5.1, as the hardware flew; default) or default")
+                     help="controller flown: dissertation (Table 5.1, as the hardware flew) or default (issue 13's); "
+                          "default: dissertation")
 
     cal = sub.add_parser("calibrate", help="fit the hardware effects' uncertain parameters to chapter 6 (Optuna, Dask)")
     cal.add_argument("--trials", type=_TRIALS, default=8)
@@ -306,9 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--controller", default=None, choices=SCHEMES, help="fit one scheme (default: both)")
     cal.add_argument("--fit", default="single-axis", choices=("single-axis", "all"),
                      help="single-axis: fit hover/roll/pitch/yaw, then predict rpy (the held-out check); "
-                          "all: fit every row")
+                          "all: fit every row; default: single-axis")
     cal.add_argument("--gains", default="dissertation", choices=("dissertation", "default"),
-                     help="controller flown: dissertation (Table 5.1, as the hardware flew; default) or default")
+                     help="controller flown: dissertation (Table 5.1, as the hardware flew) or default (issue 13's); "
+                          "default: dissertation")
     cal.add_argument("--workers", type=_WORKERS, default=2, help="local Dask workers (0: serial)")
     cal.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster)")
     cal.add_argument("--integrator", default="implicitfast", choices=INTEGRATORS)
