@@ -51,7 +51,9 @@ EXPENSIVE_BASE = {
     "run": ["run", "--scenario", "{scen}", "--fidelity", "design", "--duration", "0.3"],
     "sim-vehicle": ["sim-vehicle", "--scenario", "{scen}", "--fidelity", "design", "--duration", "0.2", "--port", "0"],
     "realism": ["realism", "--seeds", "1"],
-    "calibrate": ["calibrate", "--trials", "1", "--workers", "0"],
+    # one scheme: a trial flies hover, roll, pitch and yaw per scheme, then the held-out rpy (both schemes ran past
+    # the case limit on the busy two-core machine)
+    "calibrate": ["calibrate", "--trials", "1", "--workers", "0", "--controller", "12-input"],
 }
 # Values of the expensive commands' options that must be refused (no valid run can follow).
 MUST_REFUSE_NUMBERS = ("", "-1", "0", "nan", "inf", "abc", "1e309", "0x10")
