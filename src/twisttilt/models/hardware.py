@@ -10,7 +10,8 @@ name) turns them all on or off. The effects:
   against the arms by torque / stiffness.
 * ``tether``: the power cables hang from the frame to the floor: each adds the weight of its hanging length
   ``λ g h`` and a horizontal restoring force ``λ g`` per metre of travel (a slack hanging chain), plus a constant
-  pull towards the batteries (:func:`tether_force_W`).
+  pull towards the batteries (:func:`tether_force_W`); yawing the vehicle winds the cables, which run together
+  to the batteries, about one another: a restoring yaw couple ``−k_ψ (ψ − ψ_start)`` (:func:`tether_twist_moment_W`).
 * ``zero_offsets``: each joint's encoder zero is set by hand each run: joint j of arm a flies at ``ref + δ_aj``,
   ``δ ~ N(0, σ_j²)``, drawn per vehicle from its seed (:func:`draw_zero_offsets`).
 * ``backlash``: a dead band between the gearhead's motor side (the encoder and the motor) and the output, a
@@ -21,6 +22,15 @@ name) turns them all on or off. The effects:
   delay (Gaussian jitter, rounded to sensor ticks) and is lost in Gilbert–Elliott bursts; the MyRIO uses the newest
   sample that has arrived and holds it otherwise (:class:`PoseTransport`).
 * ``rotor_spread``: per-arm thrust-coefficient and ESC-gain factors ``1 + σ N(0, 1)``, drawn per vehicle.
+* ``rotor_drag``: a rotor moving edgewise through the air tilts its wake and flaps its blades back: an in-plane
+  drag (the H-force and induced drag) ``F = −κ (T / (ω R)) v⊥ = −κ (C_p ω / R) v⊥`` against the hub's velocity
+  component ``v⊥`` perpendicular to the rotor axis (:func:`rotor_drag_W`); κ is dimensionless (momentum theory:
+  order 1). On a vehicle whose rotors sit r from the centre it damps yaw with ``Σ κ C_p ω r² / R`` N·m·s/rad.
+* ``sensor_mount``: the pose sensors are not mounted flush on the frame (section 6.7), so the attitude they report
+  is the body's turned by a fixed misalignment ``R_m`` per run: ``R_meas = R_WB R_m``, ``w_meas = R_mᵀ w_B``, with
+  ``R_m`` the ZYX rotation of angles drawn ``N(0, σ²)`` (roll, pitch, yaw) from a stream of its own
+  (:func:`draw_mount_misalignment`). The controller levels the sensors, so the body hangs tilted by ``−R_m``: a
+  level-hover thrust tilt that pushes the vehicle sideways, turning with its yaw.
 * ``ground_effect``: the thrust gain ``T/T∞ = 1 / (1 − (R / 4z)²)`` of a rotor of radius R at height z above the
   floor (Cheeseman and Bennett's image-vortex result), with z held ≥ ``min_height_rotor_radii`` R
   (:func:`ground_effect_gain`).
@@ -85,6 +95,9 @@ class HardwareParams:
     thrust_coefficient_std: float
     esc_gain_std: float
     ground_min_height_rotor_radii: float
+    rotor_drag_ratio: float = 0.0  # κ of rotor_drag_W (dimensionless); 0: a file without [rotor_drag]
+    tether_twist_N_m_rad: float = 0.0  # the cables' yaw winding stiffness; 0: a file without tether.twist_...
+    mount_std_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw; 0: a file without [sensor_mount]
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -95,10 +108,12 @@ class HardwareParams:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("flex_damping_N_m_s_rad", "tether_attach_radius_m", "tether_linear_density_kg_m", "tether_pull_N",
                      "snag_rate_per_s", "snag_torque_N_m", "wifi_latency_s", "wifi_jitter_s",
-                     "thrust_coefficient_std", "esc_gain_std"):
+                     "thrust_coefficient_std", "esc_gain_std", "rotor_drag_ratio", "tether_twist_N_m_rad"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {v!r}")
+        if len(self.mount_std_rad) != 3 or not all(math.isfinite(v) and v >= 0 for v in self.mount_std_rad):
+            raise ValueError(f"mount_std_rad must be 3 finite numbers ≥ 0, got {self.mount_std_rad!r}")
         for name in ("loss_enter_probability", "loss_leave_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be a probability, got {getattr(self, name)!r}")
@@ -123,10 +138,18 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
                                    "loss_leave_probability", "max_delay_ticks"},
                 "rotor_spread": {"thrust_coefficient_std", "esc_gain_std"},
                 "ground_effect": {"min_height_rotor_radii"}}
-    r.only(doc, {"schema", "name", "description", *sections}, "")
+    # Sections added after the first files were written: optional, absent meaning the effect's no-op value, so a
+    # hardware file written before them (a calibration's output) still reads.
+    optional = {"rotor_drag": {"drag_ratio"}, "sensor_mount": {"roll_std_deg", "pitch_std_deg", "yaw_std_deg"}}
+    r.only(doc, {"schema", "name", "description", *sections, *optional}, "")
     t = {s: r.table(doc, s, "") for s in sections}
+    for s, keys in optional.items():
+        if s in doc:
+            t[s] = r.table(doc, s, "")
+            r.only(t[s], keys, f"{s}.")
+    optional_keys = {"tether": {"twist_stiffness_N_m_rad"}}  # keys added later: absent, the effect's no-op value
     for s, keys in sections.items():
-        r.only(t[s], keys, f"{s}.")
+        r.only(t[s], keys | optional_keys.get(s, set()), f"{s}.")
     d = math.radians
 
     def num(s: str, k: str, **kw) -> float:
@@ -146,6 +169,8 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
             tether_linear_density_kg_m=num("tether", "linear_density_kg_m", lo=0, hi=10, unit="kg/m"),
             tether_pull_N=num("tether", "pull_N", lo=0, hi=1000, unit="N"),
             tether_pull_azimuth_rad=d(num("tether", "pull_azimuth_deg", lo=-360, hi=360, unit="deg")),
+            tether_twist_N_m_rad=(num("tether", "twist_stiffness_N_m_rad", lo=0, hi=1000, unit="N·m/rad")
+                                  if "twist_stiffness_N_m_rad" in t["tether"] else 0.0),
             zero_offset_std_rad=(d(num("zero_offsets", "alpha_std_deg", lo=0, hi=90, unit="deg")),
                                  d(num("zero_offsets", "beta_std_deg", lo=0, hi=90, unit="deg"))),
             backlash_rad=(d(num("backlash", "alpha_deg", lo=0, hi=90, unit="deg")),
@@ -165,6 +190,10 @@ def load_hardware(name_or_path: str | Path = "dissertation-2022") -> HardwarePar
             esc_gain_std=num("rotor_spread", "esc_gain_std", lo=0, hi=0.5, unit="fraction"),
             ground_min_height_rotor_radii=num("ground_effect", "min_height_rotor_radii", lo=0, lo_open=True, hi=100,
                                               unit="rotor radii"),
+            rotor_drag_ratio=(num("rotor_drag", "drag_ratio", lo=0, hi=100, unit="dimensionless")
+                              if "rotor_drag" in t else 0.0),
+            mount_std_rad=(tuple(d(num("sensor_mount", f"{a}_std_deg", lo=0, hi=45, unit="deg"))
+                                 for a in ("roll", "pitch", "yaw")) if "sensor_mount" in t else (0.0, 0.0, 0.0)),
             provenance=dict(r.provenance),
         )
     except ValueError as e:
@@ -183,6 +212,20 @@ def draw_zero_offsets(rng: np.random.Generator, std_rad: Sequence[float], n_arms
     return rng.standard_normal((n_arms, std.size)) * std
 
 
+def mount_rng(seed: int) -> np.random.Generator:
+    """Return the generator of one vehicle's sensor-mount misalignment for ``seed``: a stream of its own, so the
+    effect leaves every other hardware draw of the seed as it was before the effect existed."""
+    return np.random.default_rng([int(seed), _STREAM, 1])
+
+
+def draw_mount_misalignment(rng: np.random.Generator, std_rad: Sequence[float]) -> np.ndarray:
+    """Return one run's sensor-mount misalignment ``R_m`` ``(3, 3)``: the ZYX rotation of (roll, pitch, yaw)
+    angles ``N(0, std_rad²)`` rad."""
+    from twisttilt.rotations import euler_zyx2mat
+
+    return euler_zyx2mat(rng.standard_normal(3) * np.asarray(std_rad, dtype=float))
+
+
 def draw_spread(rng: np.random.Generator, std: float, n_arms: int) -> np.ndarray:
     """Return per-arm factors ``(n_arms,)`` ``1 + std N(0, 1)``, held ≥ 0.5 (a rotor or ESC is never half off)."""
     return np.maximum(1.0 + std * rng.standard_normal(n_arms), 0.5)
@@ -195,6 +238,23 @@ def ground_effect_gain(height_m: np.ndarray, rotor_radius_m: np.ndarray | float,
     R = np.asarray(rotor_radius_m, dtype=float)
     z = np.maximum(np.asarray(height_m, dtype=float), min_height_rotor_radii * R)
     return 1.0 / (1.0 - (R / (4.0 * z)) ** 2)
+
+
+def rotor_drag_W(v_hub_W_m_s: np.ndarray, axis_W: np.ndarray, omega_rad_s: np.ndarray,
+                 thrust_coefficient_N_s2: np.ndarray, rotor_radius_m: np.ndarray, *, drag_ratio: float) -> np.ndarray:
+    """Return each rotor's in-plane drag ``(..., n_arms, 3)`` N in W: ``−κ (C_p |ω| / R) v⊥``.
+
+    ``v_hub_W_m_s`` ``(..., n_arms, 3)``: the hub's velocity through still air; ``axis_W`` ``(..., n_arms, 3)``: the
+    rotor axes (unit); ``omega_rad_s`` ``(..., n_arms)``; ``thrust_coefficient_N_s2`` and ``rotor_radius_m``
+    broadcast to ``(..., n_arms)``. ``v⊥ = v − (v·n) n``. With ``T = C_p ω²`` this is ``κ T / (ω R)`` per m/s: the
+    rotor drag of the blade-flapping and induced-drag models, linear in the edgewise speed while it is small
+    against the tip speed ``ω R`` (advance ratio ≪ 1).
+    """
+    v = np.asarray(v_hub_W_m_s, dtype=float)
+    n = np.asarray(axis_W, dtype=float)
+    v_perp = v - np.sum(v * n, axis=-1, keepdims=True) * n
+    c = drag_ratio * np.asarray(thrust_coefficient_N_s2) * np.abs(omega_rad_s) / np.asarray(rotor_radius_m)
+    return -c[..., None] * v_perp
 
 
 def tether_attach_points_B(hw: HardwareParams, arm_azimuths_rad: Sequence[float]) -> np.ndarray:
@@ -224,6 +284,17 @@ def tether_force_W(attach_W_m: np.ndarray, rest_W_m: np.ndarray, floor_z_m: np.n
     F[..., 1] += hw.tether_pull_N * math.sin(hw.tether_pull_azimuth_rad)
     F[..., 2] = -lam_g * h
     return F
+
+
+def tether_twist_moment_W(R_WB: np.ndarray, start_yaw_rad: np.ndarray, *, hw: HardwareParams) -> np.ndarray:
+    """Return the cables' winding couple ``(..., 3)`` N·m in W: ``(0, 0, −k_ψ wrap(ψ − ψ_start))``, ψ the heading of
+    the body's x axis in W (``atan2(R[1, 0], R[0, 0])``) and ψ_start its heading at the start, ``R_WB``
+    ``(..., 3, 3)``, ``start_yaw_rad`` ``(...)``. Linear in the winding angle (the cables' twist stiffness)."""
+    psi = np.arctan2(R_WB[..., 1, 0], R_WB[..., 0, 0])
+    d = (psi - start_yaw_rad + np.pi) % (2 * np.pi) - np.pi
+    M = np.zeros((*d.shape, 3))
+    M[..., 2] = -hw.tether_twist_N_m_rad * d
+    return M
 
 
 class SnagProcess:
