@@ -28,6 +28,11 @@ SHOVE = ('schema = 1\nname = "shove"\ndescription = "diverges"\nduration_s = 3.0
          '[[disturbances]]\nt_start_s = 0.5\nforce_N = [1000.0, 0.0, 0.0]\n')
 
 
+def _default_sigint() -> None:
+    """In the child, before exec: SIGINT back to its default (Python then installs KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
     def make(duration_s: float):
@@ -178,7 +183,10 @@ def _interrupt_and_resume(tmp_path, workers: int, stop_after: int, runs: int = 4
     cmd = [sys.executable, "-m", "twisttilt", "sweep", "--scenario", str(scen), "--runs", str(runs),
            "--vary", "mass=±5%", "--vary", "com_x=±5mm", "--fidelity", "design", "--seed", "4",
            "--workers", str(workers), "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # The child gets SIGINT's default disposition, as a terminal's command does: some earlier test of the suite
+    # leaves SIGINT ignored in this process, and an ignored SIGINT is inherited (the sweep then ran to its end).
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     deadline = time.monotonic() + 300
     while _rows_stored(out / "runs.sqlite") < stop_after and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)

@@ -24,6 +24,11 @@ SHORT = ('schema = 1\nname = "short"\ndescription = "test"\nduration_s = 3.0\n[s
          'yaw_rad_s = 0.15\n[[setpoints]]\nt_s = 0.2\nx_m = 0.1\nz_m = 0.2\nyaw_deg = 10.0\n')
 
 
+def _default_sigint() -> None:
+    """In the child, before exec: SIGINT back to its default (Python then installs KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture
 def scen(tmp_path):
     p = tmp_path / "short.toml"
@@ -119,7 +124,10 @@ def test_an_interrupted_tune_keeps_its_trials_and_resumes_to_the_full_study(scen
     cmd = [sys.executable, "-m", "twisttilt", "tune", "--controller", "6-input", "--scenario", str(scen),
            "--fidelity", "design", "--trials", "12", "--batch", "2", "--seeds", "1", "--duration", "3",
            "--workers", "0", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # The child gets SIGINT's default disposition, as a terminal's command does: some earlier test of the suite
+    # leaves SIGINT ignored in this process, and an ignored SIGINT is inherited (the sweep then ran to its end).
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     store = out / "6-input-trials.sqlite"
 
     def stored() -> list:
