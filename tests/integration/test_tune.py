@@ -134,7 +134,9 @@ def test_an_interrupted_tune_keeps_its_trials_and_resumes_to_the_full_study(scen
         if not store.exists():
             return []
         try:
-            with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5) as db:
+            # A short busy timeout (as the sweep test's): a poll waiting seconds on the writer's lock let the study
+            # finish before the SIGINT; busy reads as "not yet" and the loop polls again.
+            with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=0.05) as db:
                 return db.execute("SELECT idx, row FROM runs ORDER BY idx").fetchall()
         except sqlite3.OperationalError:
             return []
