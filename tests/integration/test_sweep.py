@@ -260,3 +260,22 @@ def test_draws_the_vehicle_file_could_not_hold_are_refused_before_any_run(vehicl
             run_sweep(scenario=short(0.5), runs=2, vary=[spec], out=tmp_path / "o", fidelity="design",
                       vehicle=vehicle, workers=0)
         assert not (tmp_path / "o").exists()
+
+
+def test_interrupts_are_held_through_bookkeeping_and_raised_after_it():
+    """A SIGINT inside :func:`interrupts_deferred` waits for the block's end (the block finishes its work), then
+    raises KeyboardInterrupt; the handlers in force before are back."""
+    import os
+
+    from twisttilt.studies.sweep import interrupts_deferred
+
+    before = signal.getsignal(signal.SIGINT)
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+            done.append(True)  # not cut short
+    assert done == [True] and signal.getsignal(signal.SIGINT) is before
+    with interrupts_deferred():
+        pass  # nothing caught: nothing raised

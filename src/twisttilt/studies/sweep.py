@@ -238,6 +238,31 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+@contextlib.contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM are held and raised as KeyboardInterrupt when it ends (main thread).
+
+    For the bookkeeping a study must not be stopped in the middle of: Optuna's journal takes a file lock by a
+    rename, and a SIGINT landing inside it left a FileNotFoundError (an "internal error", exit 3, instead of
+    exit 130), or a trial told to Optuna but not yet in the run store."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum: int, frame: Any) -> None:
+        caught.append(signum)
+
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    if caught:
+        raise KeyboardInterrupt(f"signal {caught[0]}")
+
+
 def _fly_and_write(store: RunStore, task: SweepTask, *, scheduler: str | None, workers: int, progress: bool,
                    resumed_by: str = "") -> SweepOutcome:
     """Fly the runs of ``store`` that are missing, each stored as it finishes; then write the sweep's files.

@@ -71,7 +71,7 @@ from twisttilt.studies.engine import (
     tracking_cost,
 )
 from twisttilt.studies.store import RunStore
-from twisttilt.studies.sweep import shortened, sigterm_as_interrupt
+from twisttilt.studies.sweep import interrupts_deferred, shortened, sigterm_as_interrupt
 from twisttilt.vehicle import Vehicle, load_vehicle
 
 
@@ -308,23 +308,25 @@ def _tune_and_write(store: RunStore, study, d: TuneDefinition, *, scheduler: str
             with progress_bar(d.trials, desc=f"tune {controller}", unit="trial", enabled=progress,
                               initial=stored) as bar:
                 while stored < d.trials:
-                    asked = [study.ask(dists) for _ in range(min(d.batch, d.trials - stored))]
+                    with interrupts_deferred():  # the journal's lock and our store: never half-done
+                        asked = [study.ask(dists) for _ in range(min(d.batch, d.trials - stored))]
                     args = [(d.vehicle, scen, d.config, dict(t.params), s, d.base) for t in asked for s in seeds]
                     rows = run_tasks(objective_run, args, client=client, on_error=lost)
                     for j, trial in enumerate(asked):
                         mine = rows[j * len(seeds):(j + 1) * len(seeds)]
                         value = float(np.mean([r["cost"] for r in mine]))
-                        study.tell(trial, value)
-                        store.add(trial.number, {
-                            "number": trial.number, **{f"param_{k}": v for k, v in trial.params.items()},
-                            "value": value, "failed_runs": sum(not r["completed"] for r in mine),
-                            **{f"cost_seed_{s}": r["cost"] for s, r in zip(seeds, mine, strict=True)},
-                            "rms_position_cm": float(np.mean([r["rms_position_cm"] for r in mine])),
-                            "rms_attitude_deg": float(np.mean([r["rms_attitude_deg"] for r in mine])),
-                            "failures": "; ".join(r["failure"] for r in mine if r["failure"]) or None,
-                            "baseline": bool(trial.user_attrs.get("baseline", False)),
-                        })
-                        stored += 1
+                        with interrupts_deferred():
+                            study.tell(trial, value)
+                            store.add(trial.number, {
+                                "number": trial.number, **{f"param_{k}": v for k, v in trial.params.items()},
+                                "value": value, "failed_runs": sum(not r["completed"] for r in mine),
+                                **{f"cost_seed_{s}": r["cost"] for s, r in zip(seeds, mine, strict=True)},
+                                "rms_position_cm": float(np.mean([r["rms_position_cm"] for r in mine])),
+                                "rms_attitude_deg": float(np.mean([r["rms_attitude_deg"] for r in mine])),
+                                "failures": "; ".join(r["failure"] for r in mine if r["failure"]) or None,
+                                "baseline": bool(trial.user_attrs.get("baseline", False)),
+                            })
+                            stored += 1
                         bar.update(1)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted after {stored} of {d.trials} trials; every finished trial is in "
