@@ -614,7 +614,7 @@ def allocate_12_qp(
                                                                             _SOLVE_FIELDS)
             if planning:
                 fields_out = (prev, step_lo, step_hi, x0, A_z, lo_z, hi_z, H_z, f_z)
-                rows = np.flatnonzero(_candidates(prev, x0, t_in, base).any(axis=1))
+                rows = np.flatnonzero(plan_rows)  # (the same test on the same bits as _build's)
                 _plan_transits(rows, x0, prev, t_in, transit, held, model)
                 _rebuild_held(np.flatnonzero(held.any(axis=1)), U2, held, model, fields_out)
             solve = _daqp().solve
@@ -804,15 +804,6 @@ def _home_kernel(joint, unloaded, home, step, lock_cos):
     return moved
 
 
-def _candidates(prev, x0, t_in, base) -> np.ndarray:
-    """Return the ``(m, n)`` arms a transit may concern: turned far from the pseudo-inverse direction, in transit or
-    cooling down (:func:`_plan_transits`)."""
-    c = _turned_arms(prev, x0, base.R_AB, TRANSIT_MIN_ANGLE_RAD)
-    if t_in is not None:
-        c = c | np.isfinite(t_in[..., 0]) | (np.isnan(t_in[..., 0]) & np.isfinite(t_in[..., 1]))
-    return c
-
-
 def _may_transit(U2, prev_joint_rad, t_in, model) -> np.ndarray:
     """Return ``(m,)`` bool: the rows that may plan a transit (an arm turned far from the pseudo-inverse direction,
     or a transit under way or cooling down), the cheap test before the compiled path."""
@@ -832,7 +823,7 @@ _NO_TRANSIT = np.full((1, 1, 2), np.nan)  # _turned_rows' transit argument when 
 def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has_t):
     """Return ``(m,)`` bool: rows with a transit entry in ``t_in`` (``has_t``), or with an arm whose previous
     direction (joints clipped into the limits) is more than ``min_angle`` from its pseudo-inverse thrust ``W⁺U``
-    (:func:`_turned_arms`, fused with x0's product)."""
+    (computed as :func:`_qp_rows` computes x0 and the clipped joints)."""
     m, n = prev_in.shape[0], prev_in.shape[1]
     out = np.zeros(m, dtype=np.bool_)
     c_min = np.cos(min_angle)
@@ -1023,27 +1014,6 @@ def _twin_choice(p: np.ndarray, target: np.ndarray, q_A: np.ndarray, lower: np.n
     want = q_hat + np.array([1.0, 0.0, 0.0])
     score = thrust_direction(0.5 * (c + p)) @ want
     return c[int(np.argmax(score))]
-
-
-@numba.njit(cache=True)
-def _turned_arms(prev, x0, R_AB, min_angle):
-    """Return ``(m, n)`` bool: arms whose previous thrust direction is more than ``min_angle`` (rad) from the
-    pseudo-inverse thrust ``x0`` (normalised units; arms with no pseudo-inverse thrust are never turned)."""
-    m, n = prev.shape[0], prev.shape[1]
-    out = np.zeros((m, n), dtype=np.bool_)
-    c_min = np.cos(min_angle)
-    for r in range(m):
-        for a in range(n):
-            sa, ca = np.sin(prev[r, a, 0]), np.cos(prev[r, a, 0])
-            sb, cb = np.sin(prev[r, a, 1]), np.cos(prev[r, a, 1])
-            t0, t1, t2 = sb, -sa * cb, ca * cb
-            dot, qq = 0.0, 0.0
-            for i in range(3):
-                qi = R_AB[a, i, 0] * x0[r, 3 * a] + R_AB[a, i, 1] * x0[r, 3 * a + 1] + R_AB[a, i, 2] * x0[r, 3 * a + 2]
-                qq += qi * qi
-                dot += qi * (t0 if i == 0 else (t1 if i == 1 else t2))
-            out[r, a] = qq > 1e-12 and dot < c_min * np.sqrt(qq)
-    return out
 
 
 def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time, iters, rewinding, model,
