@@ -7,10 +7,10 @@ or "completing"; the constrained allocator flies the same flip to the end with t
 
 The goal (issue 12): every effect on, after lift-off, geodesic attitude error RMS ≤ 3° and max ≤ 10°, position
 error RMS ≤ 5 cm and max ≤ 15 cm. Measured with ``bench/attitude_runs.py`` (3 seeds, both schemes, both 12-input
-allocators), the constrained allocator meets it on the 180° roll at 0.5 rad/s and at 0.1 rad/s and on the 90°
-pitch hold; the slow tier asserts the two shorter ones for every seed the bench flies (the 82 s slow roll is
-left to the bench). The 360° pitch and every inverted or 360° manoeuvre of the 6-input scheme and of the
-pseudo-inverse do not meet it (docs/attitude.md).
+allocators), the constrained allocator meets it for both schemes on the 360° pitch, the 180° roll at 0.5 rad/s
+and at 0.1 rad/s and the 90° pitch hold; the slow tier asserts all but the 82 s slow roll (left to the bench) for
+every seed the bench flies. The pseudo-inverse allocator does not meet it on any inverted or 360° manoeuvre
+(docs/attitude.md).
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ GOAL = {"attitude_rms_deg": 3.0, "attitude_max_deg": 10.0, "position_rms_m": 0.0
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize(("scheme", "name"), [
     ("12-input", "flip-roll-180-fast"), ("12-input", "hold-pitch-90"), ("12-input", "flip-pitch-360"),
-    ("6-input", "flip-roll-180-fast"), ("6-input", "hold-pitch-90"),
+    ("6-input", "flip-roll-180-fast"), ("6-input", "hold-pitch-90"), ("6-input", "flip-pitch-360"),
 ])
 def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(scheme, name, seed):
     """Both schemes with allocator "qp" (the 6-input scheme hands over to it past 65° of thrust tilt)."""

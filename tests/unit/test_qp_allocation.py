@@ -343,3 +343,44 @@ def test_a_batch_with_rows_in_transit_equals_single_calls(qm, mg):
         for name in ("joint_rad", "omega_rad_s", "q_B", "wrench_residual", "saturated", "degraded", "transiting",
                      "transit_rad", "rewinding", "iterations"):
             np.testing.assert_array_equal(getattr(batch, name)[j], getattr(one, name), err_msg=name)
+
+
+def test_lock_branch_finishes_an_alpha_swing_with_the_same_thrust_direction(qm):
+    """At gimbal lock a far-branch IK target (|β| > 90°) of an arm whose α has swung away from mid-range is moved
+    to its twin (α ± π, ±π − β): brute-forced against the thrust direction, the twin points the same way (exactly
+    inside the limits, within |cos β| times the clipped excess on the α limit); an arm resting near mid-range (a
+    90° hold), a twin too far past the limit or farther than π − LOCK_BRANCH_RAD, and targets on the near branch
+    or away from the lock are left alone."""
+    from twisttilt.control.qp_allocation import LOCK_BRANCH_RAD, _lock_branch
+    from twisttilt.kinematics import thrust_direction
+
+    lim = qm.base.limits
+    home = qm.home_alpha_rad
+    cos_lock = qm.lock_homing_cos
+    d = np.radians
+    cases = [  # (prev α, prev β), far-branch target (α, β), expected to move
+        ((d(-60), d(-90.0)), (d(10.0), d(-90.4)), True),  # 6-input 360° seed 2: α at −60° when β crossed
+        ((d(-60), d(-90.0)), (d(-5.0), d(-90.4)), True),  # twin at −185°: taken clipped onto −180°
+        ((d(5.0), d(-90.0)), (d(10.0), d(-90.4)), False),  # resting near mid-range: continuous branch kept
+        ((d(40.0), d(-90.0)), (d(10.0), d(-90.4)), True),  # swinging the other way: twin 190° clipped to 180°
+        ((d(-60), d(-90.0)), (d(-40.0), d(-90.4)), False),  # twins −220° (40° past the limit) and 140° (200° away)
+        ((d(-60), d(-80.0)), (d(-60.0), d(-80.0)), False),  # near branch already
+        ((d(-60), d(-120.0)), (d(0.0), d(-120.0)), False),  # far from the lock: |cos β| = 0.5
+    ]
+    for (p, target, moves) in cases:
+        joint = np.zeros((1, 4, 2))
+        joint[0, 0] = target
+        prev = np.zeros((1, 4, 2))
+        prev[0, 0] = p
+        clamped = np.zeros((1, 4), dtype=bool)
+        _lock_branch(joint, clamped, prev, home, lim.lower_rad, lim.upper_rad, cos_lock)
+        out = joint[0, 0]
+        if not moves:
+            np.testing.assert_array_equal(out, target)
+            continue
+        assert abs(out[1]) < np.pi / 2 and abs(out[0] - p[0]) < np.pi - LOCK_BRANCH_RAD
+        excess = abs(out[0] - (target[0] - np.pi))  # the clip onto the α limit, rad
+        angle = np.arccos(np.clip(thrust_direction(out) @ thrust_direction(np.array(target)), -1, 1))
+        assert angle <= abs(np.cos(target[1])) * excess + 1e-12
+        assert bool(clamped[0, 0]) == (excess > 0)
+        np.testing.assert_array_equal(joint[0, 1:], 0.0)  # other arms untouched

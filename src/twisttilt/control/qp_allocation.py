@@ -105,6 +105,9 @@ TWIN_TOL_RAD = math.radians(20.0)
 TRANSIT_DETOUR_RAD = 1.0
 """An arm is blocked when reaching the pseudo-inverse direction takes this much more joint travel (rad) than the
 angle between the two directions: the short way is through a joint limit."""
+LOCK_BRANCH_RAD = math.radians(30.0)
+"""Near gimbal lock an IK target on the far β branch whose α is farther than this from mid-range is moved to the
+near branch (:func:`_lock_branch`): a half-turn swing of α under way is finished, not reversed."""
 UNLOADED_FRACTION = 0.02
 """An arm whose QP thrust is below this fraction of ω²_max is steered toward the pseudo-inverse direction."""
 _ROWS = 5  # constraint rows per arm
@@ -748,6 +751,7 @@ def _post(x0, z, x_d, degraded, rewinding, N, s, R_AB, unloaded_w2, prev, lower,
     joint, _, clamped = kernels.ik_branches(P, np.arctan2(num, den), r, lower, upper, cand_lower, cand_upper,
                                             full_range, zero_eps)
     if lock_cos > 0:
+        _lock_branch(joint, clamped, P, home, lower, upper, lock_cos)
         homing = _home_kernel(joint, unloaded, home, step, lock_cos)
     else:
         homing = np.zeros((m, n), dtype=np.bool_)
@@ -774,6 +778,48 @@ def _post(x0, z, x_d, degraded, rewinding, N, s, R_AB, unloaded_w2, prev, lower,
         for k in range(_ROWS * n):
             bl[r_, 7 + 3 * n + k] = abs(lam_rows[r_, k]) > lam_tol
     return fl, bl
+
+
+@numba.njit(cache=True)
+def _lock_branch(joint, clamped, prev, home, lower, upper, lock_cos):
+    """Near gimbal lock, move an IK target that crossed onto the far β branch (|β| > π/2), of an arm whose α
+    (``prev``, clipped) is more than ``LOCK_BRANCH_RAD`` from mid-range, to its twin ``(α ± π, ±π − β)`` (the same
+    direction, |β| < π/2), in place, where the twin is within the limits (α up to ``LOCK_BRANCH_RAD`` past one,
+    clipped onto it) and less than π − LOCK_BRANCH_RAD of α away (the swing's way on, not back through
+    mid-range).
+
+    Why: a direction passing through the lock is reached either by β running on past ±π/2 (α kept) or by α
+    swinging half a turn (β kept on its side), and the IK's nearest-joint rule decides by where α happens to be
+    when the direction crosses. An arm whose α was already swinging (a flip: seed 2 of the 6-input 360° pitch
+    had arm 1 at α = −60° when its direction crossed, arm 3 at +89°) turned back onto the far branch, ended
+    pinned on the β limit at 180° of pitch and later had to cross a half turn in both joints while its partner
+    had gone the other way. At the lock the swing costs almost no thrust direction (|cos β| small), so a swing
+    under way is finished. An arm resting at the lock (a 90° hold) keeps α near mid-range (α homing) and its
+    continuous branch."""
+    m, n = joint.shape[0], joint.shape[1]
+    half = 0.5 * np.pi
+    for r in range(m):
+        for a in range(n):
+            al, be = joint[r, a, 0], joint[r, a, 1]
+            ap = prev[r, a, 0]
+            if abs(be) <= half or abs(np.cos(be)) >= lock_cos or abs(ap - home[a]) <= LOCK_BRANCH_RAD:
+                continue
+            b2 = (np.pi - be) if be > 0.0 else (-np.pi - be)
+            best, best_d, cut = 0.0, np.pi - LOCK_BRANCH_RAD, False  # (a twin behind mid-range: no swing)
+            for da in (-np.pi, np.pi):
+                # (a twin just past the α limit is taken clipped onto it: at the lock that turns the thrust by
+                # |cos β| times the excess, under 5°)
+                a2 = al + da
+                if a2 < lower[a, 0] - LOCK_BRANCH_RAD or a2 > upper[a, 0] + LOCK_BRANCH_RAD:
+                    continue
+                a2c = min(max(a2, lower[a, 0]), upper[a, 0])
+                d = abs(a2c - ap)
+                if lower[a, 1] <= b2 <= upper[a, 1] and d < best_d:
+                    best, best_d, cut = a2c, d, a2c != a2
+            if best_d < np.pi - LOCK_BRANCH_RAD:
+                joint[r, a, 0] = best
+                joint[r, a, 1] = b2
+                clamped[r, a] = cut
 
 
 def _home_alpha_near_lock(joint: np.ndarray, unloaded: np.ndarray, model: QPAllocationModel) -> np.ndarray:
