@@ -580,13 +580,19 @@ def allocate_12_qp(
     out = np.zeros((m, 6 + 3 * n + nr + kernels.DAQP_STATS))
     entry = kernels.daqp_entry()  # daqp's C solver called from compiled code (None: daqp.solve from Python)
     t_in = None if transit_rad is None else np.asarray(transit_rad, dtype=float).reshape(m, n, 2)
-    transit = np.full((m, n, 2), np.nan)
+    transit = np.empty((m, n, 2))
+    transit.fill(np.nan)
     held = np.zeros((m, n), dtype=bool)
+    U2 = np.ascontiguousarray(U2)
+    prev_in = (np.zeros((m, n, 2)) if prev_joint_rad is None
+               else np.ascontiguousarray(np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)))
     # Rare calls (an arm far off the pseudo-inverse direction, or a transit under way or cooling down) take the
     # step-by-step path, which plans the transits (_plan_transits) before the solves.
-    plan_rows = _may_transit(U2, prev_joint_rad, t_in, model)
-    planning = bool(plan_rows.any())
-    if planning and m > 1 and not plan_rows.all():
+    plan_rows, n_plan = _turned_rows(U2, prev_in, lim.lower_rad, lim.upper_rad, base.W_pinv, model.scale_rad2_s2,
+                                     base.R_AB, TRANSIT_MIN_ANGLE_RAD,
+                                     _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None)
+    planning = n_plan > 0
+    if planning and n_plan < m:
         # Only those rows take the step-by-step path (rows are independent: batch = single).
         return _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors)
     if planning:
@@ -595,9 +601,6 @@ def allocate_12_qp(
         # One compiled call: every row's exact QP, its solve and, when no row is degraded, the post-solve.
         size, spans = _layout(m, n, False)
         buf = np.zeros(size)
-        U2 = np.ascontiguousarray(U2)
-        prev_in = (np.zeros((m, n, 2)) if prev_joint_rad is None
-                   else np.ascontiguousarray(np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)))
         fl, bl, any_degraded = _exact_path(
             buf, _layout_bounds(m, n), out, U2, prev_in, lim.lower_rad, lim.upper_rad, model.step_rad,
             MAX_STEP_RAD, base.arms.R_BA, base.W_pinv, model.N, model.scale_rad2_s2, model.a_max_x, model.a_min_x,
@@ -850,26 +853,14 @@ def _home_kernel(joint, unloaded, home, step, lock_cos):
     return moved
 
 
-def _may_transit(U2, prev_joint_rad, t_in, model) -> np.ndarray:
-    """Return ``(m,)`` bool: the rows that may plan a transit (an arm turned far from the pseudo-inverse direction,
-    or a transit under way or cooling down), the cheap test before the compiled path."""
-    base = model.base
-    n = base.n_arms
-    m = U2.shape[0]
-    prev = np.zeros((m, n, 2)) if prev_joint_rad is None else np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)
-    return _turned_rows(np.ascontiguousarray(U2), np.ascontiguousarray(prev), base.limits.lower_rad,
-                        base.limits.upper_rad, base.W_pinv, model.scale_rad2_s2, base.R_AB, TRANSIT_MIN_ANGLE_RAD,
-                        _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None)
-
-
 _NO_TRANSIT = np.full((1, 1, 2), np.nan)  # _turned_rows' transit argument when there is none
 
 
 @numba.njit(cache=True)
 def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has_t):
-    """Return ``(m,)`` bool: rows with a transit entry in ``t_in`` (``has_t``), or with an arm whose previous
-    direction (joints clipped into the limits) is more than ``min_angle`` from its pseudo-inverse thrust ``W⁺U``
-    (computed as :func:`_qp_rows` computes x0 and the clipped joints)."""
+    """Return (``(m,)`` bool, their count): rows with a transit entry in ``t_in`` (``has_t``), or with an arm whose
+    previous direction (joints clipped into the limits) is more than ``min_angle`` from its pseudo-inverse thrust
+    ``W⁺U`` (computed as :func:`_qp_rows` computes x0 and the clipped joints)."""
     m, n = prev_in.shape[0], prev_in.shape[1]
     out = np.zeros(m, dtype=np.bool_)
     c_min = np.cos(min_angle)
@@ -897,7 +888,7 @@ def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has
                 dot += qi * (sb if i == 0 else (-sa * cb if i == 1 else ca * cb))
             if qq > 1e-12 and dot < c_min * np.sqrt(qq):
                 out[r] = True
-    return out
+    return out, int(out.sum())
 
 
 def _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors) -> QPAllocationResult:
