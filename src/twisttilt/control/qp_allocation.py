@@ -586,12 +586,15 @@ def allocate_12_qp(
     U2 = np.ascontiguousarray(U2)
     prev_in = (np.zeros((m, n, 2)) if prev_joint_rad is None
                else np.ascontiguousarray(np.asarray(prev_joint_rad, dtype=float).reshape(m, n, 2)))
-    # Rare calls (an arm far off the pseudo-inverse direction, or a transit under way or cooling down) take the
-    # step-by-step path, which plans the transits (_plan_transits) before the solves.
-    plan_rows, n_plan = _turned_rows(U2, prev_in, lim.lower_rad, lim.upper_rad, base.W_pinv, model.scale_rad2_s2,
-                                     base.R_AB, TRANSIT_MIN_ANGLE_RAD,
-                                     _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None)
+    # Rare calls (an arm far off the pseudo-inverse direction while no cool-down runs, or a transit under way) take
+    # the step-by-step path, which plans the transits (_plan_transits) before the solves.
+    plan_rows, n_plan, cooling = _turned_rows(
+        U2, prev_in, lim.lower_rad, lim.upper_rad, base.W_pinv, model.scale_rad2_s2, base.R_AB, TRANSIT_MIN_ANGLE_RAD,
+        _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None)
     planning = n_plan > 0
+    if not planning and transit_rad is not None:
+        left = cooling - 1.0  # (as _plan_transits counts a cool-down on)
+        transit[:, :, 1] = np.where(left > 0.0, left, np.nan)[:, None]
     if planning and n_plan < m:
         # Only those rows take the step-by-step path (rows are independent: batch = single).
         return _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors)
@@ -858,19 +861,26 @@ _NO_TRANSIT = np.full((1, 1, 2), np.nan)  # _turned_rows' transit argument when 
 
 @numba.njit(cache=True)
 def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has_t):
-    """Return (``(m,)`` bool, their count): rows with a transit entry in ``t_in`` (``has_t``), or with an arm whose
-    previous direction (joints clipped into the limits) is more than ``min_angle`` from its pseudo-inverse thrust
-    ``W⁺U`` (computed as :func:`_qp_rows` computes x0 and the clipped joints)."""
+    """Return (``(m,)`` bool, their count, ``(m,)`` cool-down periods left): the rows that plan transits
+    (:func:`_plan_transits`) — those with a transit under way in ``t_in`` (``has_t``), and, unless the vehicle is
+    cooling down after one (no transit can start then), those with an arm whose previous direction (joints clipped
+    into the limits) is more than ``min_angle`` from its pseudo-inverse thrust ``W⁺U`` (computed as
+    :func:`_qp_rows` computes x0 and the clipped joints). A row that only cools down takes the compiled path, which
+    solves the same QPs; the caller counts its cool-down on."""
     m, n = prev_in.shape[0], prev_in.shape[1]
     out = np.zeros(m, dtype=np.bool_)
+    cool = np.zeros(m)
     c_min = np.cos(min_angle)
     q = np.empty(3)
     for r in range(m):
         if has_t:
             for a in range(n):
-                if not (np.isnan(t_in[r, a, 0]) and np.isnan(t_in[r, a, 1])):
+                t0, t1 = t_in[r, a, 0], t_in[r, a, 1]
+                if not np.isnan(t0) and not np.isnan(t1):
                     out[r] = True
-            if out[r]:
+                elif np.isnan(t0) and not np.isnan(t1):
+                    cool[r] = max(cool[r], t1)
+            if out[r] or cool[r] > 0.0:
                 continue
         for a in range(n):
             al = min(max(prev_in[r, a, 0], lower[a, 0]), upper[a, 0])
@@ -888,7 +898,7 @@ def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has
                 dot += qi * (sb if i == 0 else (-sa * cb if i == 1 else ca * cb))
             if qq > 1e-12 and dot < c_min * np.sqrt(qq):
                 out[r] = True
-    return out, int(out.sum())
+    return out, int(out.sum()), cool
 
 
 def _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors) -> QPAllocationResult:
