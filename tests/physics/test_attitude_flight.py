@@ -85,3 +85,21 @@ def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(scheme, nam
     assert tilt > (175.0 if name.startswith("flip") else 85.0)
     if name == "flip-pitch-360":  # arms 2 and 4 crossed to their twin branch (the transits), not pinned or rewound
         assert frame["alloc_transiting"].max() >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known bug: on the noise-free design model the constrained allocator loses the "
+                   "vehicle when every arm reaches its ±180° limit at once (inverted, degraded solve, rewinds)")
+@pytest.mark.parametrize(("scheme", "name"), [("12-input", "flip-roll-180"), ("6-input", "flip-roll-180-fast"),
+                                              ("12-input", "flip-pitch-360")])
+def test_constrained_allocator_flies_the_flips_on_the_design_model(scheme, name):
+    """The design model has no noise and ideal actuators: at 180° of roll all four arms sit exactly on a ±180° joint
+    limit (arms 1 and 3 on α, 2 and 4 on β), each free on one side only, the exact wrench turns infeasible within
+    0.25 s, and the degraded solve's rewinds unload two arms (lost at 42.4 s, 16.6 s, 17.3 s). The multibody model
+    flies all three (noise keeps the arms off the limits together). When this passes, drop the xfail."""
+    vehicle = twisttilt.load_vehicle("twist-tilt-quad")
+    run = fly(vehicle, load_scenario(name), RunConfig(scheme=scheme, fidelity="design", allocator="qp"))
+    assert run.completed, run.failure
+    m = geodesic_metrics(run.log.to_frame())
+    assert m["max_error"]["attitude_deg"] <= GOAL["attitude_max_deg"]
+    assert m["max_error"]["position_m"] <= GOAL["position_max_m"]
