@@ -379,7 +379,7 @@ def test_lock_branch_finishes_an_alpha_swing_with_the_same_thrust_direction(qm):
             np.testing.assert_array_equal(out, target)
             continue
         assert abs(out[1]) < np.pi / 2 and abs(out[0] - p[0]) < np.pi - LOCK_BRANCH_RAD
-        excess = abs(out[0] - (target[0] - np.pi))  # the clip onto the α limit, rad
+        excess = min(abs(out[0] - (target[0] + da)) for da in (-np.pi, np.pi))  # the clip onto the α limit, rad
         angle = np.arccos(np.clip(thrust_direction(out) @ thrust_direction(np.array(target)), -1, 1))
         assert angle <= abs(np.cos(target[1])) * excess + 1e-12
         assert bool(clamped[0, 0]) == (excess > 0)

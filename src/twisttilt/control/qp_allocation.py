@@ -580,8 +580,7 @@ def allocate_12_qp(
     out = np.zeros((m, 6 + 3 * n + nr + kernels.DAQP_STATS))
     entry = kernels.daqp_entry()  # daqp's C solver called from compiled code (None: daqp.solve from Python)
     t_in = None if transit_rad is None else np.asarray(transit_rad, dtype=float).reshape(m, n, 2)
-    transit = np.empty((m, n, 2))
-    transit.fill(np.nan)
+    transit = np.full((m, n, 2), np.nan)
     held = np.zeros((m, n), dtype=bool)
     U2 = np.ascontiguousarray(U2)
     prev_in = (np.zeros((m, n, 2)) if prev_joint_rad is None
