@@ -88,15 +88,33 @@ def test_constrained_allocator_meets_the_accuracy_goal_after_liftoff(scheme, nam
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known bug: on the noise-free design model the constrained allocator loses the "
-                   "vehicle when every arm reaches its ±180° limit at once (inverted, degraded solve, rewinds)")
+@pytest.mark.slow
 @pytest.mark.parametrize(("scheme", "name"), [("12-input", "flip-roll-180"), ("6-input", "flip-roll-180-fast"),
-                                              ("12-input", "flip-pitch-360")])
+                                              ("12-input", "flip-roll-180-fast")])
+def test_constrained_allocator_flies_the_roll_flips_on_the_design_model(scheme, name):
+    """The design model has no noise and ideal actuators: at 180° of roll every arm reaches a ±180° joint limit in
+    the same period. Arms 2 and 4 cross gimbal lock at 90° with an α half-turn (lock transits), and an arm held on a
+    limit by a hair keeps its thrust instead of being unloaded to rewind: these flips were lost at 42.4 s and 17.3 s
+    before (the rewinds gave up 5.9 N of lift)."""
+    vehicle = twisttilt.load_vehicle("twist-tilt-quad")
+    run = fly(vehicle, load_scenario(name), RunConfig(scheme=scheme, fidelity="design", allocator="qp"))
+    assert run.completed, run.failure
+    m = geodesic_metrics(run.log.to_frame())
+    assert m["max_error"]["attitude_deg"] <= GOAL["attitude_max_deg"]
+    assert m["max_error"]["position_m"] <= GOAL["position_max_m"]
+    assert run.log.to_frame()["alloc_transiting"].max() >= 1  # the lock transits
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: on the noise-free design model the constrained allocator loses "
+                   "the 360° pitch (arms 2 and 4 reach their α limits in the same period and cross one at a time, "
+                   "the arms left have one-sided sideways authority) and the 6-input slow roll flip")
+@pytest.mark.parametrize(("scheme", "name"), [("12-input", "flip-pitch-360"), ("6-input", "flip-pitch-360"),
+                                              ("6-input", "flip-roll-180")])
 def test_constrained_allocator_flies_the_flips_on_the_design_model(scheme, name):
-    """The design model has no noise and ideal actuators: at 180° of roll all four arms sit exactly on a ±180° joint
-    limit (arms 1 and 3 on α, 2 and 4 on β), each free on one side only, the exact wrench turns infeasible within
-    0.25 s, and the degraded solve's rewinds unload two arms (lost at 42.4 s, 16.6 s, 17.3 s). The multibody model
-    flies all three (noise keeps the arms off the limits together). When this passes, drop the xfail."""
+    """The multibody model flies all three to issue 12's goal (tests above, bench/attitude_runs.py); on the design
+    model they complete (the 360°s) or are lost at the end (the 6-input slow roll) with position errors up to 2.6 m.
+    A pair of arms crossing together flies the design 360° within 12 cm but lost the multibody one (docs/attitude.md).
+    When this passes, drop the xfail."""
     vehicle = twisttilt.load_vehicle("twist-tilt-quad")
     run = fly(vehicle, load_scenario(name), RunConfig(scheme=scheme, fidelity="design", allocator="qp"))
     assert run.completed, run.failure

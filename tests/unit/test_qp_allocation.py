@@ -189,14 +189,27 @@ def test_slow_pitch_flip_keeps_joint_commands_continuous(vehicle, qm, mg):
     assert np.all((flagged | homing)[resid > 1e-6 * mg])
     assert homing.any() and np.all(resid[homing & ~flagged] < 0.02 * mg)
     assert np.all(np.isfinite(joints)) and np.median(resid) < 1e-9 * mg
-    # Past 180° every arm is pinned on a ±180° limit: arms are unloaded in turn to rewind, the others carry.
-    # Two arms at full speed give 2 C_p ω²_max = 0.90 mg, so the deficit is about 0.1 mg while a pair rewinds.
-    assert any(r.rewinding.any() for r in res)
-    two_arms = 2 * qm.base.arms.thrust_coefficient_N_s2[0] * qm.base.omega2_max_rad2_s2[0]
-    assert 0.85 * mg < two_arms < mg
-    assert np.mean(resid > 0.11 * mg) < 0.03 and np.mean(resid > 0.2 * mg) < 0.01
-    late = th > np.radians(200)  # once the arms have rewound: exact again, but for α homing at gimbal lock
-    assert np.all(resid[late & ~homing] < 1e-6 * mg) and np.all(resid[late] < 0.02 * mg)
+    # Through gimbal lock (90°) arms 1 and 3 swing α half a turn (lock transits) with the wrench exact, and leave the
+    # lock on the branch whose β heads back to mid-range: at 180° only arms 2 and 4 sit on a limit, and they cross to
+    # their twins one at a time (limit transits), the others carrying the wrench. No arm is unloaded to rewind.
+    tr = np.array([r.transiting for r in res])
+    deg = np.degrees(th)
+    lock = tr.any(axis=1) & (deg < 120)
+    assert np.array_equal(tr[lock].any(axis=0), [True, False, True, False]) and np.all(resid[lock] < 1e-6 * mg)
+    assert np.all(np.abs(joints[np.argmin(np.abs(deg - 170)), [0, 2], 1]) < np.pi / 2)  # near branch after the lock
+    limit = tr & (deg >= 120)[:, None]
+    assert np.array_equal(limit.any(axis=0), [False, True, False, True]) and limit.sum(axis=1).max() == 1
+    assert not any(r.rewinding.any() for r in res)
+    # The deficit while an arm crosses: its thrust is mostly radial half-way.
+    assert np.mean(resid > 0.11 * mg) < 0.005 and resid.max() < 0.2 * mg
+    # Once both have crossed (past 230°) all four arms rest on limits (1 and 3 on α = −π, 2 and 4 on β = π) and the
+    # wrench is exact but for arms 1 and 3 taking turns a step off their limit (the IK hops to the twin branch for a
+    # direction a hair past it, the rate clamp moves one step): about 1.5 % of mg, flagged. (Known; keeping such an
+    # arm on its limit instead lost the multibody 360° pitch, whose arms those hops help leave the limits.)
+    moving = tr.any(axis=1)
+    late = th > np.radians(230)
+    assert not moving[late].any()
+    assert np.all(resid[late] < 0.02 * mg) and np.all((flagged | homing)[late & (resid > 1e-6 * mg)])
 
 
 def test_batch_equals_single_calls(qm, mg):
@@ -384,3 +397,44 @@ def test_lock_branch_finishes_an_alpha_swing_with_the_same_thrust_direction(qm):
         assert angle <= abs(np.cos(target[1])) * excess + 1e-12
         assert bool(clamped[0, 0]) == (excess > 0)
         np.testing.assert_array_equal(joint[0, 1:], 0.0)  # other arms untouched
+
+
+def test_an_arm_pinned_on_its_limit_by_a_hair_keeps_its_thrust(qm, mg):
+    """Inverted, every arm on a ±180° limit (1 and 3 on α, 2 and 4 on β, the corner a noise-free roll flip reached):
+    each arm can push sideways one way only, all the same way, so a 1 mN sideways force is infeasible. The degraded
+    solve gives up that millinewton; no arm is unloaded to rewind (which gave up 5.9 N of lift on the design model),
+    because the wanted directions are a hair, not REWIND_MIN_ANGLE_RAD, past the limits."""
+    prev = np.array([[-np.pi, 0.0], [0.0, np.pi], [np.pi, 0.0], [0.0, -np.pi]])
+    r = allocate_12_qp([0.0, -1e-3, -mg, 0.0, 0.0, 0.0], prev, model=qm)
+    assert r.degraded and not r.rewinding.any()
+    assert np.abs(r.wrench_residual[:3]).max() < 2e-3 and np.abs(r.wrench_residual[3:]).max() < 1e-6
+    np.testing.assert_allclose(r.joint_rad, prev, atol=qm.step_rad.max() + 1e-12)  # within a step of the limits
+
+
+def test_a_transit_heads_somewhere_better_than_where_the_arm_points(qm):
+    """An arm on its α limit with the wanted thrust 16° past it: the twin chosen for its transit points closer to the
+    wanted direction than the arm does now and is half a turn away (a twin within TWIN_TOL_RAD of the wanted
+    direction once included the arm's own joints: that "transit" arrived at once and its cool-down blocked the real
+    ones for a second)."""
+    from twisttilt.control.qp_allocation import _twin_choice
+    from twisttilt.kinematics import thrust_direction
+
+    lim = qm.base.limits
+    p = np.array([-np.pi, 0.0])
+    q_A = thrust_direction(np.array([-np.pi - np.radians(16.0), 0.0]))
+    target = np.array([-np.radians(16.0), np.pi])  # the limited IK's answer: the twin branch (α + π, π − β)
+    out = _twin_choice(p, target, q_A, lim.lower_rad[1], lim.upper_rad[1])
+    assert thrust_direction(out) @ q_A > thrust_direction(p) @ q_A
+    assert np.max(np.abs(out - p)) > np.pi / 2
+
+
+def test_a_hold_at_gimbal_lock_starts_no_lock_transit(qm, mg):
+    """A 90° pitch hold wobbling ±2° about the lock (arms 1 and 3 at β = ±90°) starts no α half-turn: a lock transit
+    needs the wanted direction LOCK_SWITCH_RAD (3°) past the lock, a direction passing through, as in a flip."""
+    th = np.concatenate([np.linspace(0.0, np.pi / 2, 300),
+                         np.pi / 2 + np.radians(2.0) * np.sin(2 * np.pi * 0.5 * DT * np.arange(1500))])
+    U_seq = np.stack([-mg * np.sin(th), 0 * th, mg * np.cos(th), 0 * th, 0 * th, 0 * th], -1)
+    _, res = _flip(U_seq, np.zeros((4, 2)),
+                   lambda U, p, t: allocate_12_qp(U, p, model=qm, thrust_vectors=False, transit_rad=t))
+    assert not any(r.transiting.any() for r in res)
+    assert max(np.abs(r.wrench_residual).max() for r in res) < 0.02 * mg

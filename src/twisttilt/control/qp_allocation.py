@@ -39,12 +39,17 @@ divided by the arm length L (N like the force rows) and weighted ``TORQUE_PRIORI
 rows: **torque before force**, so attitude is kept and the force is given up first. ``given_up`` flags the
 axes whose residual exceeds ``GIVE_UP_TOL`` (relative to ``C_p ω²_max``). In a degraded tick, arms whose
 pseudo-inverse joints are more than ``REWIND_RAD`` away (pinned on a joint limit, e.g. past ±180° in a
-flip) may be unloaded so they can rewind (:func:`_rewind`, ``rewinding``).
+flip) and whose pseudo-inverse direction is more than ``REWIND_MIN_ANGLE_RAD`` from where they point may be unloaded
+so they can rewind (:func:`_rewind`, ``rewinding``).
 
 **Transits** (before the QP, :func:`_plan_transits`): an arm pinned on a limit the wrench has turned past crosses to
 its twin branch (α ± π, ±π − β), the same directions with both joints half a turn away, along a planned joint path
 at the rate limit while the QP keeps using its thrust; the crossing's target is controller memory
-(``transit_rad``). This is what lets a 360° pitch through: arms 2 and 4 must each cross once per turn.
+(``transit_rad``). This is what lets a 360° pitch through: arms 2 and 4 must each cross once per turn. One limit
+transit runs at a time. An arm near mid-range α whose wanted direction passes through its gimbal lock (β = ±90°) makes
+a *lock transit* instead: α swings half a turn while the direction is at the lock, where that costs almost no thrust
+direction, so the arm leaves the lock with β heading back to mid-range rather than on to its limit (arms 1 and 3 of
+a pitch turn, arms 2 and 4 of a roll flip).
 
 **After the QP**, per arm: the IK target is ``q_qp,i`` or, for an arm left (nearly) without thrust, the
 pseudo-inverse ``(W⁺U)_i`` (``unloaded``: near-zero thrust and rewinding arms turn toward where the
@@ -108,6 +113,14 @@ angle between the two directions: the short way is through a joint limit."""
 LOCK_BRANCH_RAD = math.radians(30.0)
 """Near gimbal lock an IK target on the far β branch whose α is farther than this from mid-range is moved to the
 near branch (:func:`_lock_branch`): a half-turn swing of α under way is finished, not reversed."""
+REWIND_MIN_ANGLE_RAD = math.radians(5.0)
+"""Degraded solve: an arm is unloaded to rewind only when the pseudo-inverse direction is this far from where it
+points (an arm resting on a limit with the wanted thrust just past it keeps its thrust; chosen: the design model's
+inverted roll holds need more than the 0.1° they sit past the limit, the multibody flips were unchanged at 5°)."""
+LOCK_SWITCH_RAD = math.radians(3.0)
+"""A direction this far past gimbal lock (|β| − π/2, within the lock band) makes an arm near mid-range α swing it half
+a turn (a lock transit, :func:`_plan_transits`; chosen: 5° left the swing too little of the lock band to finish in
+on the design model's 360° pitch, 3° did not start one in the multibody 90° pitch holds)."""
 UNLOADED_FRACTION = 0.02
 """An arm whose QP thrust is below this fraction of ω²_max is steered toward the pseudo-inverse direction."""
 _ROWS = 5  # constraint rows per arm
@@ -589,7 +602,8 @@ def allocate_12_qp(
     # the step-by-step path, which plans the transits (_plan_transits) before the solves.
     plan_rows, n_plan, cooling = _turned_rows(
         U2, prev_in, lim.lower_rad, lim.upper_rad, base.W_pinv, model.scale_rad2_s2, base.R_AB, TRANSIT_MIN_ANGLE_RAD,
-        _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None)
+        _NO_TRANSIT if t_in is None else np.ascontiguousarray(t_in), t_in is not None, model.home_alpha_rad,
+        model.lock_homing_cos, LOCK_SWITCH_RAD if model.lock_homing_cos > 0 else 0.0)
     planning = n_plan > 0
     if not planning and transit_rad is not None:
         left = cooling - 1.0  # (as _plan_transits counts a cool-down on)
@@ -859,7 +873,7 @@ _NO_TRANSIT = np.full((1, 1, 2), np.nan)  # _turned_rows' transit argument when 
 
 
 @numba.njit(cache=True)
-def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has_t):
+def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has_t, home, lock_cos, lock_switch):
     """Return (``(m,)`` bool, their count, ``(m,)`` cool-down periods left): the rows that plan transits
     (:func:`_plan_transits`) — those with a transit under way in ``t_in`` (``has_t``), and, unless the vehicle is
     cooling down after one (no transit can start then), those with an arm whose previous direction (joints clipped
@@ -871,6 +885,7 @@ def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has
     cool = np.zeros(m)
     c_min = np.cos(min_angle)
     q = np.empty(3)
+    qa = np.empty(3)
     for r in range(m):
         if has_t:
             for a in range(n):
@@ -897,7 +912,24 @@ def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has
                 dot += qi * (sb if i == 0 else (-sa * cb if i == 1 else ca * cb))
             if qq > 1e-12 and dot < c_min * np.sqrt(qq):
                 out[r] = True
+            elif lock_switch > 0.0 and qq > 1e-12:
+                for i in range(3):
+                    qa[i] = R_AB[a, i, 0] * q[0] + R_AB[a, i, 1] * q[1] + R_AB[a, i, 2] * q[2]
+                if _lock_crossing(al, qa, home[a], lock_cos, lock_switch):
+                    out[r] = True
     return out, int(out.sum()), cool
+
+
+@numba.njit(cache=True)
+def _lock_crossing(alpha, q_A, home, lock_cos, lock_switch):
+    """True when an arm at α within ``LOCK_BRANCH_RAD`` of mid-range ``home`` is asked for a direction ``q_A`` that,
+    on its branch (β = atan2(q_x, −sin α q_y + cos α q_z), the β pointing best at this α), lies within the lock band
+    (|cos β| < ``lock_cos``) and at least ``lock_switch`` past the lock (|β| − π/2): a direction passing
+    through the lock, which the arm follows by swinging α half a turn (:func:`_plan_transits`)."""
+    if abs(alpha - home) > LOCK_BRANCH_RAD:
+        return False
+    b = np.arctan2(q_A[0], -np.sin(alpha) * q_A[1] + np.cos(alpha) * q_A[2])
+    return abs(np.cos(b)) < lock_cos and abs(b) - 0.5 * np.pi >= lock_switch
 
 
 def _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors) -> QPAllocationResult:
@@ -953,11 +985,14 @@ def _plan_transits(rows, x0, prev, transit_in, transit, held, model) -> None:
     for arms 2 and 4 at (∓180°, 0) the path (−π + s, s) keeps their thrust along ``(sin s, sin s cos s,
     −cos² s)`` in the arm frame, on the side of the plane the wrench wants it, so the QP counts it as it goes
     (the two arms' radial parts cancel, and their equal z parts keep the roll torque balanced). A transit is
-    started by a *blocked* arm (``TRANSIT_MIN_ANGLE_RAD``, ``TRANSIT_DETOUR_RAD``), with the blocked arms past half
-    that angle joining it (:func:`_twin_choice` picks each target); the target then follows the wrench on its
+    started by a *blocked* arm (``TRANSIT_MIN_ANGLE_RAD``, ``TRANSIT_DETOUR_RAD``), the one farthest from its wanted
+    direction when several are (:func:`_twin_choice` picks its target); the target then follows the wrench on its
     branch (:func:`_nearest_joints`, clipped to the limits) until the arm is within one period's travel. No
-    transit starts while one is under way. The degraded solve's rewind (:func:`_rewind`) stays the fallback and
-    is suppressed while a transit is under way.
+    transit starts while one is under way. A *lock transit* (:func:`_lock_crossing`, ``LOCK_SWITCH_RAD``) takes an
+    arm near mid-range α whose wanted direction passes through its gimbal lock to its twin, α half a turn away, by
+    the same planned path, which stays near the lock (on the noise-free design model arms 1 and 3 of a 360° pitch
+    otherwise followed β on to its limit and all four arms reached their limits at 180° in the same period). The
+    degraded solve's rewind (:func:`_rewind`) stays the fallback and is suppressed while a transit is under way.
     After a transit the vehicle's arms ``TRANSIT_COOLDOWN`` periods start none (``transit`` = (NaN, periods left)):
     once arms 2 and 4 had crossed, the sideways demands on arms 1 and 3 resting on α = ±180° started a second
     group straight away, and the two undid each other.
@@ -974,10 +1009,30 @@ def _plan_transits(rows, x0, prev, transit_in, transit, held, model) -> None:
     travel = np.maximum(np.abs(target[..., 0] - p[..., 0]) * np.abs(np.cos(p[..., 1])),
                         np.abs(target[..., 1] - p[..., 1]))
     blocked = (travel > angle + TRANSIT_DETOUR_RAD) & (q_norm > model.unloaded_w2)
-    # A group starts when one arm is past the threshold; blocked arms past half of it go with it (arms 2 and 4 of
-    # a pitch flip reach it a period apart, and one arm of a symmetric pair in transit alone unbalances the roll).
-    moving = blocked & (angle > 0.5 * TRANSIT_MIN_ANGLE_RAD) & np.any(
-        blocked & (angle > TRANSIT_MIN_ANGLE_RAD), axis=-1, keepdims=True)
+    moving = blocked & (angle > TRANSIT_MIN_ANGLE_RAD)
+    # Directions passing through gimbal lock (β = ±π/2): an arm near mid-range α swings it half a turn while the
+    # direction is near the lock, where that costs almost no thrust direction, and leaves the lock on the branch
+    # whose β heads back to mid-range (the twin). Following β on past ±π/2 instead ends on the β limit half a turn
+    # later: on the noise-free design model all four arms of a 360° pitch then reached their limits in the same
+    # period (on the multibody model noise set the swing off, and the lock rule of _lock_branch finished it).
+    lock_twin = np.full(p.shape, np.nan)
+    if model.lock_homing_cos > 0:
+        home = model.home_alpha_rad
+        lo, hi = base.limits.lower_rad, base.limits.upper_rad
+        for j, a in itertools.product(range(len(rows)), range(n)):
+            al = float(np.clip(p[j, a, 0], lo[a, 0], hi[a, 0]))
+            if moving[j, a] or not _lock_crossing(al, q0_A[j, a], home[a], model.lock_homing_cos, LOCK_SWITCH_RAD):
+                continue
+            qa = q0_A[j, a]
+            b = math.atan2(qa[0], -math.sin(al) * qa[1] + math.cos(al) * qa[2])
+            b2 = (np.pi - b) if b > 0.0 else (-np.pi - b)
+            for da in ((np.pi, -np.pi) if al > home[a] else (-np.pi, np.pi)):
+                a2 = al + da
+                if lo[a, 0] - LOCK_BRANCH_RAD <= a2 <= hi[a, 0] + LOCK_BRANCH_RAD and lo[a, 1] <= b2 <= hi[a, 1]:
+                    lock_twin[j, a] = (min(max(a2, lo[a, 0]), hi[a, 0]), b2)
+                    break
+    locking = np.isfinite(lock_twin[..., 0])
+    moving |= locking
     going = np.zeros_like(moving)
     cooling = np.zeros(len(rows))
     if transit_in is not None:
@@ -988,12 +1043,21 @@ def _plan_transits(rows, x0, prev, transit_in, transit, held, model) -> None:
             follow = np.clip(_nearest_joints(q0_A, np.where(going[..., None], old, p)), base.limits.lower_rad,
                              base.limits.upper_rad)
             target = np.where(going[..., None], follow, target)
-    # One group at a time: no transit starts while another arm of the vehicle is in one (a transit costs the
-    # vehicle part of that arm's thrust; arms that start in the same period, as a symmetric pair, go together).
+    # No transit starts while another arm of the vehicle is in one or cools down after one, and one limit transit
+    # at a time: the blocked arm farthest from its wanted direction goes, the others wait. (Half-way its thrust is
+    # mostly radial. A symmetric pair in transit together, arms 2 and 4 of a 360° pitch, left arms 1 and 3 on their
+    # α limits with one-sided sideways authority: that lost the multibody 360°, seed 0, and one arm at a time with the
+    # cool-down between flew all three seeds with a lower max error. Lock transits cost almost no thrust and all go.)
     moving &= ~going.any(axis=-1, keepdims=True) & (cooling <= 0)[:, None]
-    for j, a in zip(*np.nonzero(moving), strict=True):
+    crossing = moving & ~locking
+    for j in np.flatnonzero(crossing.sum(axis=-1) > 1):
+        lead = int(np.argmax(np.where(crossing[j], angle[j], -np.inf)))
+        moving[j] &= locking[j]
+        moving[j, lead] = True
+    for j, a in zip(*np.nonzero(moving & ~locking), strict=True):
         target[j, a] = _twin_choice(p[j, a], target[j, a], q0_A[j, a], base.limits.lower_rad[a],
                                     base.limits.upper_rad[a])
+    target = np.where((moving & locking)[..., None], lock_twin, target)
     moving |= going
     left = target - p
     hold = moving & ~np.all(np.abs(left) <= step * (1.0 + 1e-9), axis=-1)
@@ -1054,7 +1118,12 @@ def _twin_choice(p: np.ndarray, target: np.ndarray, q_A: np.ndarray, lower: np.n
                   and lower[1] - 1e-9 <= x[1] <= upper[1] + 1e-9])
     c = np.clip(c, lower, upper)
     q_hat = q_A / max(float(np.linalg.norm(q_A)), 1e-300)
-    c = c[thrust_direction(c) @ q_hat >= np.cos(TWIN_TOL_RAD)]
+    # (pointing better than where the arm points now: with the wanted thrust within TWIN_TOL_RAD of a pinned arm,
+    # the arm itself qualified, the "transit" arrived at once and its cool-down blocked every real one for 1 s)
+    now = float(thrust_direction(p) @ q_hat)
+    c = c[thrust_direction(c) @ q_hat >= max(np.cos(TWIN_TOL_RAD), now + 1e-9)]
+    if len(c) == 0:
+        return np.asarray(target, dtype=float)
     travel = np.max(np.abs(c - p), axis=-1)
     c = c[travel <= travel.min() + 0.2]
     want = q_hat + np.array([1.0, 0.0, 0.0])
@@ -1082,6 +1151,12 @@ def _rewind(rows, x0, prev, H_d, f_d, G, lower, upper, x_d, lam_rows, solve_time
     # (rows, n); not while arms are in transit: the transit is the rewind, its planned path keeps the arm's thrust
     # where the wrench wants it, and unloading the others then dropped the lift the pair in transit relies on
     far = (np.max(np.abs(target - prev[rows]), axis=-1) > REWIND_RAD) & ~held[rows].any(axis=-1, keepdims=True)
+    # ... and only an arm the wrench has turned away from: one pinned on a limit by a hair (an inverted hold, where
+    # the wanted thrust sits a fraction of a degree past ±180°) keeps its thrust; unloading it gave up lift
+    r = np.linalg.norm(q0_A, axis=-1)
+    cos_off = np.einsum("mai,mai->ma", thrust_direction(np.clip(prev[rows], base.limits.lower_rad,
+                                                                  base.limits.upper_rad)), q0_A)
+    far &= cos_off < np.cos(REWIND_MIN_ANGLE_RAD) * r
     # Every row's candidate groups, in the order tried (single arms, then pairs), solved in one call.
     far_arms = [[a for a, f in enumerate(row) if f] for row in far.tolist()]
     cands = [(j, group) for j, arms in enumerate(far_arms) for size in (1, 2)
