@@ -13,7 +13,9 @@ its own monotonic schedule, tick 0 when the runtime's HELLO arrives. Every 100 H
 3. it waits up to ``command_wait_s`` after the tick's deadline (or after the STATE, if this tick started late)
    for tick k's COMMAND and applies it (a command
    that has not come by then is *late*: the previous one holds, and the late one is applied at the next
-   joint-loop sub-tick after it arrives, as the MyRIO's 500 Hz loops would pick it up);
+   joint-loop sub-tick after it arrives, as the MyRIO's 500 Hz loops would pick it up). A command that has not
+   come by the end of the tick is counted late then, so the next STATE reports it (it came during the next tick
+   once, under load, and the count reached the runtime one tick after the flights had parted);
 4. the physics to tick k + 1 in joint-loop-rate chunks (500 Hz), each at its own wall-clock deadline, under the
    scenario's disturbance force (the world's, not commanded).
 
@@ -97,6 +99,7 @@ class SimVehicle:
         self.client: tuple | None = None
         self.applied_tick = -1
         self.late_commands = 0
+        self._counted_late = -1  # the last tick already counted late because it ended without its command
         self.counts = {"malformed": 0, "foreign": 0, "commands": 0, "stale_commands": 0, "ahead_commands": 0}
         self.command_latency_s: list[float] = []
         self.sent = 0
@@ -146,7 +149,7 @@ class SimVehicle:
         if head.tick > k:  # the runtime's clock is ahead of this one (this process ran late): apply it all the same
             self.counts["ahead_commands"] += 1
         self.plant.actuate(Command(joint[None], omega[None], np.zeros((1, 6)), np.zeros(1, bool), np.zeros(1, bool)))
-        if head.tick < k or (head.tick == k and self._late_now):
+        if (self._counted_late < head.tick < k) or (head.tick == k and self._late_now):
             self.late_commands += 1
         self.applied_tick = head.tick
         return True
@@ -262,6 +265,9 @@ class SimVehicle:
             if bye:
                 ended = "bye"
                 break
+            if self.applied_tick < k:  # tick k was flown on the previous command: late, and the next STATE says so
+                self.late_commands += 1
+                self._counted_late = k
         self._send(wire.encode_bye(k, now_ns()))
         lat = np.asarray(self.command_latency_s)
         inner = np.asarray(inner_lateness)
