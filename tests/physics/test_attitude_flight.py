@@ -96,13 +96,8 @@ def test_constrained_allocator_flies_the_roll_flips_on_the_design_model(scheme, 
     the same period. Arms 2 and 4 cross gimbal lock at 90° with an α half-turn (lock transits), and an arm held on a
     limit by a hair keeps its thrust instead of being unloaded to rewind: these flips were lost at 42.4 s and 17.3 s
     before (the rewinds gave up 5.9 N of lift)."""
-    vehicle = twisttilt.load_vehicle("twist-tilt-quad")
-    run = fly(vehicle, load_scenario(name), RunConfig(scheme=scheme, fidelity="design", allocator="qp"))
-    assert run.completed, run.failure
-    m = geodesic_metrics(run.log.to_frame())
-    assert m["max_error"]["attitude_deg"] <= GOAL["attitude_max_deg"]
-    assert m["max_error"]["position_m"] <= GOAL["position_max_m"]
-    assert run.log.to_frame()["alloc_transiting"].max() >= 1  # the lock transits
+    frame = _design_flight_within_the_goal(scheme, name)
+    assert frame["alloc_transiting"].max() >= 1  # the lock transits
 
 
 @pytest.mark.xfail(strict=True, reason="known bug: on the noise-free design model the constrained allocator loses "
@@ -112,12 +107,19 @@ def test_constrained_allocator_flies_the_roll_flips_on_the_design_model(scheme, 
                                               ("6-input", "flip-roll-180")])
 def test_constrained_allocator_flies_the_flips_on_the_design_model(scheme, name):
     """The multibody model flies all three to issue 12's goal (tests above, bench/attitude_runs.py); on the design
-    model they complete (the 360°s) or are lost at the end (the 6-input slow roll) with position errors up to 2.6 m.
-    A pair of arms crossing together flies the design 360° within 12 cm but lost the multibody one (docs/attitude.md).
-    When this passes, drop the xfail."""
+    model all three lose tracking (2.0–2.6 m off). A pair of arms crossing together flies the design 360° within
+    12–24 cm but lost the multibody one (docs/attitude.md). When this passes, drop the xfail."""
+    _design_flight_within_the_goal(scheme, name)
+
+
+def _design_flight_within_the_goal(scheme: str, name: str):
+    """Fly ``name`` on the design model with the constrained allocator; assert it completes within issue 12's max
+    errors and return its log frame."""
     vehicle = twisttilt.load_vehicle("twist-tilt-quad")
     run = fly(vehicle, load_scenario(name), RunConfig(scheme=scheme, fidelity="design", allocator="qp"))
     assert run.completed, run.failure
-    m = geodesic_metrics(run.log.to_frame())
+    frame = run.log.to_frame()
+    m = geodesic_metrics(frame)
     assert m["max_error"]["attitude_deg"] <= GOAL["attitude_max_deg"]
     assert m["max_error"]["position_m"] <= GOAL["position_max_m"]
+    return frame
