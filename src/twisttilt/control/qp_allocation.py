@@ -915,21 +915,22 @@ def _turned_rows(U, prev_in, lower, upper, W_pinv, s, R_AB, min_angle, t_in, has
             elif lock_switch > 0.0 and qq > 1e-12:
                 for i in range(3):
                     qa[i] = R_AB[a, i, 0] * q[0] + R_AB[a, i, 1] * q[1] + R_AB[a, i, 2] * q[2]
-                if _lock_crossing(al, qa, home[a], lock_cos, lock_switch):
+                if not np.isnan(_lock_crossing(al, qa, home[a], lock_cos, lock_switch)):
                     out[r] = True
     return out, int(out.sum()), cool
 
 
 @numba.njit(cache=True)
 def _lock_crossing(alpha, q_A, home, lock_cos, lock_switch):
-    """True when an arm at α within ``LOCK_BRANCH_RAD`` of mid-range ``home`` is asked for a direction ``q_A`` that,
-    on its branch (β = atan2(q_x, −sin α q_y + cos α q_z), the β pointing best at this α), lies within the lock band
-    (|cos β| < ``lock_cos``) and at least ``lock_switch`` past the lock (|β| − π/2): a direction passing
-    through the lock, which the arm follows by swinging α half a turn (:func:`_plan_transits`)."""
+    """Return the β (rad) of a direction passing through the lock, NaN otherwise: an arm at α within
+    ``LOCK_BRANCH_RAD`` of mid-range ``home`` asked for a direction ``q_A`` that, on its branch
+    (β = atan2(q_x, −sin α q_y + cos α q_z), the β pointing best at this α), lies within the lock band
+    (|cos β| < ``lock_cos``) and at least ``lock_switch`` past the lock (|β| − π/2). The arm follows it by swinging
+    α half a turn (:func:`_plan_transits`)."""
     if abs(alpha - home) > LOCK_BRANCH_RAD:
-        return False
+        return np.nan
     b = np.arctan2(q_A[0], -np.sin(alpha) * q_A[1] + np.cos(alpha) * q_A[2])
-    return abs(np.cos(b)) < lock_cos and abs(b) - 0.5 * np.pi >= lock_switch
+    return b if abs(np.cos(b)) < lock_cos and abs(b) - 0.5 * np.pi >= lock_switch else np.nan
 
 
 def _split_rows(U, prev_joint_rad, t_in, plan_rows, model, thrust_vectors) -> QPAllocationResult:
@@ -1021,10 +1022,9 @@ def _plan_transits(rows, x0, prev, transit_in, transit, held, model) -> None:
         lo, hi = base.limits.lower_rad, base.limits.upper_rad
         for j, a in itertools.product(range(len(rows)), range(n)):
             al = float(np.clip(p[j, a, 0], lo[a, 0], hi[a, 0]))
-            if moving[j, a] or not _lock_crossing(al, q0_A[j, a], home[a], model.lock_homing_cos, LOCK_SWITCH_RAD):
+            b = _lock_crossing(al, q0_A[j, a], home[a], model.lock_homing_cos, LOCK_SWITCH_RAD)
+            if moving[j, a] or math.isnan(b):
                 continue
-            qa = q0_A[j, a]
-            b = math.atan2(qa[0], -math.sin(al) * qa[1] + math.cos(al) * qa[2])
             b2 = (np.pi - b) if b > 0.0 else (-np.pi - b)
             for da in ((np.pi, -np.pi) if al > home[a] else (-np.pi, np.pi)):
                 a2 = al + da
